@@ -1,0 +1,44 @@
+//! Linear blend skinning.
+
+use burn::tensor::Tensor;
+
+use crate::rig::Rig;
+use crate::tensor_util::assert_shape;
+use crate::transforms::RigidTransforms;
+
+/// Skins vertices with the posed joint transforms and the rig's inverse bind
+/// matrices: `T_j = G_j global_pose_inv_j`, `m_v = sum_j w_vj T_j [x_v; 1]`.
+/// The inverse bind matrices are those of the unrefined skeleton, so a
+/// skeleton corrective moves the skin too (as in the reference).
+///
+/// The blended per-vertex matrices `sum_j w_vj T_j` are one `[V, J] x [J, B*12]`
+/// matmul, then each vertex is transformed by its own matrix.
+///
+/// # Shapes
+/// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
+/// - vertices: `[B, V, 3]` rest-pose vertices (template plus offsets), mm
+/// - returns: `[B, V, 3]` posed vertices, mm
+pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tensor<3>) -> Tensor<3> {
+    let (nj, nv) = (rig.num_joints(), rig.num_vertices());
+    assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
+    let [b, _, _] = vertices.dims();
+    assert_shape("posed.rotation", &posed.rotation, [Some(b), Some(nj), Some(3), Some(3)]);
+    assert_shape("posed.translation", &posed.translation, [Some(b), Some(nj), Some(3)]);
+    // 1. Skinning transforms T_j = G_j * inverse_bind_j.
+    let skin_rot = posed.rotation.clone().matmul(rig.inverse_bind_rotation.clone().unsqueeze_dim::<4>(0));
+    let skin_tr = posed
+        .rotation
+        .clone()
+        .matmul(rig.inverse_bind_translation.clone().reshape([1, nj, 3, 1]))
+        .reshape([b, nj, 3])
+        + posed.translation.clone();
+    // 2. Blend: [V, J] x [J, B*12].
+    let per_joint = Tensor::cat(vec![skin_rot.reshape([b, nj, 9]), skin_tr], 2) // [B,J,12]
+        .swap_dims(0, 1)
+        .reshape([nj, b * 12]);
+    let blended = rig.skinning_weights.clone().matmul(per_joint).reshape([nv, b, 12]).swap_dims(0, 1); // [B,V,12]
+    // 3. Apply each vertex's blended matrix.
+    let rot = blended.clone().slice([0..b, 0..nv, 0..9]).reshape([b, nv, 3, 3]);
+    let tr = blended.slice([0..b, 0..nv, 9..12]);
+    (rot * vertices.unsqueeze_dim::<4>(2)).sum_dim(3).reshape([b, nv, 3]) + tr
+}

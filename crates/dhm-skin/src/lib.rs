@@ -1,0 +1,28 @@
+//! dhm-skin: the differentiable kinematics of the DeepHandMesh hand model on
+//! Burn tensors — pose vector to Euler angles, Euler to rotations
+//! (`R = Rz Ry Rx`), forward kinematics with the skeleton corrective, Kabsch
+//! root alignment, and linear blend skinning; batched, any backend, any
+//! float dtype (f32 for training, f64 for checks).
+//!
+//! It knows nothing of files (`dhm-model` loads them into a [`RigData`]),
+//! networks, rendering or losses. [`reference`] holds slow f64 versions of
+//! the same math that the tests compare against.
+
+pub mod euler;
+pub mod kabsch;
+pub mod lbs;
+pub mod pose;
+pub mod reference;
+pub mod rig;
+pub mod skeleton;
+pub mod synthetic;
+mod tensor_util;
+pub mod transforms;
+
+pub use euler::{euler_from_theta, rotation_from_euler};
+pub use kabsch::kabsch_align;
+pub use lbs::linear_blend_skinning;
+pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
+pub use rig::{Rig, RigData};
+pub use skeleton::{ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint};
+pub use transforms::{RigidTransforms, RootTransform, forward_kinematics};
