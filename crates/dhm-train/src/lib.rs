@@ -1,1 +1,8 @@
-//! dhm-train
+//! dhm-train: the `dhm` command line — posing, rendering, synthetic data,
+//! training and evaluation. The only crate that picks Burn backends (Cargo
+//! features `flex` (default), `wgpu`, `ndarray`; `--backend` at run time).
+
+pub mod backend;
+pub mod pose_cmd;
+
+pub use backend::BackendKind;

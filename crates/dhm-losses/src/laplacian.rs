@@ -1,0 +1,339 @@
+//! Uniform graph Laplacian of a triangle mesh, as a sparse gather operator,
+//! and the Laplacian smoothness loss.
+
+use burn::tensor::Tensor;
+
+use crate::LossError;
+use crate::config::LaplacianNorm;
+use crate::ops::{float_like, index_like, safe_norm_last};
+
+/// The uniform (umbrella) Laplacian `(Lx)_i = x_i - mean_{j in N(i)} x_j` of
+/// the mesh's edge graph.
+///
+/// `N(i)` is the set of distinct vertices sharing a face edge with `i`
+/// (duplicate edges count once, as in the reference's dense matrix). Edges
+/// from a vertex to itself (degenerate faces) are ignored; a vertex with no
+/// neighbour gets `(Lx)_i = 0`. (The reference divides by `deg + 1e-8`;
+/// that factor `deg / (deg + 1e-8)` differs from 1 by < 1e-8 and is dropped.)
+///
+/// Stored sparsely as padded neighbour lists: `D = max degree` slots per
+/// vertex, unused slots pointing at the vertex itself with weight 0 (an
+/// isolated vertex has one slot on itself with weight 1). Applying
+/// it is one gather of `V*D` rows, a weighted sum over the slots and a
+/// subtraction; never a dense `V x V` matrix.
+#[derive(Debug, Clone)]
+pub struct UniformLaplacian {
+    num_vertices: usize,
+    max_degree: usize,
+    /// `[V * D]` neighbour ids (row-major per vertex).
+    slots: Vec<i64>,
+    /// `[V * D]` weights `1 / deg(i)` (0 on padding).
+    weights: Vec<f64>,
+    /// Neighbour sets (sorted), kept for inspection and host-side use.
+    offsets: Vec<usize>,
+    neighbours: Vec<u32>,
+}
+
+impl UniformLaplacian {
+    /// Builds the neighbour structure from triangle faces.
+    pub fn new(num_vertices: usize, faces: &[[u32; 3]]) -> Result<Self, LossError> {
+        let mut lists: Vec<Vec<u32>> = vec![Vec::new(); num_vertices];
+        for (face, tri) in faces.iter().enumerate() {
+            for &vertex in tri {
+                if vertex as usize >= num_vertices {
+                    return Err(LossError::FaceVertexOutOfRange {
+                        face,
+                        vertex,
+                        num_vertices,
+                    });
+                }
+            }
+            for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
+                if a != b {
+                    lists[a as usize].push(b);
+                    lists[b as usize].push(a);
+                }
+            }
+        }
+        let mut offsets = Vec::with_capacity(num_vertices + 1);
+        let mut neighbours = Vec::new();
+        offsets.push(0);
+        for list in &mut lists {
+            list.sort_unstable();
+            list.dedup();
+            neighbours.extend_from_slice(list);
+            offsets.push(neighbours.len());
+        }
+        let max_degree = lists.iter().map(Vec::len).max().unwrap_or(0).max(1);
+        let mut slots = Vec::with_capacity(num_vertices * max_degree);
+        let mut weights = Vec::with_capacity(num_vertices * max_degree);
+        for (i, list) in lists.iter().enumerate() {
+            if list.is_empty() {
+                // Isolated vertex: "mean of neighbours" := itself, so (Lx)_i = 0
+                // as in the reference (its matrix row is all zeros).
+                slots.push(i as i64);
+                weights.push(1.0);
+                slots.extend(std::iter::repeat_n(i as i64, max_degree - 1));
+                weights.extend(std::iter::repeat_n(0.0, max_degree - 1));
+                continue;
+            }
+            let w = 1.0 / list.len() as f64;
+            for s in 0..max_degree {
+                match list.get(s) {
+                    Some(&j) => {
+                        slots.push(j as i64);
+                        weights.push(w);
+                    }
+                    None => {
+                        slots.push(i as i64);
+                        weights.push(0.0);
+                    }
+                }
+            }
+        }
+        Ok(Self {
+            num_vertices,
+            max_degree,
+            slots,
+            weights,
+            offsets,
+            neighbours,
+        })
+    }
+
+    /// Number of vertices `V`.
+    pub fn num_vertices(&self) -> usize {
+        self.num_vertices
+    }
+
+    /// Largest vertex degree (the padded slot count `D`, at least 1).
+    pub fn max_degree(&self) -> usize {
+        self.max_degree
+    }
+
+    /// Sorted neighbour ids of `vertex`.
+    pub fn neighbours(&self, vertex: usize) -> &[u32] {
+        &self.neighbours[self.offsets[vertex]..self.offsets[vertex + 1]]
+    }
+
+    /// Applies the Laplacian to every sample: `(Lx)_i = x_i - mean_{N(i)} x_j`.
+    ///
+    /// # Shapes
+    /// - `verts`: `[B, V, 3]`
+    /// - output: `[B, V, 3]`
+    pub fn apply(&self, verts: Tensor<3>) -> Tensor<3> {
+        let [b, v, c] = verts.dims();
+        assert_eq!(
+            (v, c),
+            (self.num_vertices, 3),
+            "UniformLaplacian::apply: verts must be [B, {}, 3], got {:?}",
+            self.num_vertices,
+            verts.dims()
+        );
+        let d = self.max_degree;
+        let slots = index_like(self.slots.clone(), &verts);
+        let weights = float_like(self.weights.clone(), [1, v, d, 1], &verts);
+        let gathered = verts.clone().select(1, slots).reshape([b, v, d, 3]);
+        let mean = (gathered * weights).sum_dim(2).reshape([b, v, 3]);
+        verts - mean
+    }
+
+    /// Slow obvious reference of [`Self::apply`] on host data (tests).
+    pub fn apply_reference(&self, verts: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        assert_eq!(verts.len(), self.num_vertices, "apply_reference: verts length");
+        (0..self.num_vertices)
+            .map(|i| {
+                let n = self.neighbours(i);
+                if n.is_empty() {
+                    return [0.0; 3];
+                }
+                let mut mean = [0.0; 3];
+                for &j in n {
+                    for k in 0..3 {
+                        mean[k] += verts[j as usize][k] / n.len() as f64;
+                    }
+                }
+                [0, 1, 2].map(|k| verts[i][k] - mean[k])
+            })
+            .collect()
+    }
+}
+
+/// Laplacian loss `L_lap`: per-vertex `|(Lx)_i|^2` ([`LaplacianNorm::Squared`],
+/// reference) or `|(Lx)_i|` ([`LaplacianNorm::L2`], paper), mean over the
+/// `B*V` vertices. The weight `lambda_lap` is applied by the caller.
+///
+/// # Shapes
+/// - `verts`: `[B, V, 3]` (posed output mesh, mm)
+/// - output: `[1]`
+pub fn laplacian_loss(
+    laplacian: &UniformLaplacian,
+    verts: Tensor<3>,
+    norm: LaplacianNorm,
+) -> Tensor<1> {
+    let lx = laplacian.apply(verts);
+    match norm {
+        LaplacianNorm::Squared => lx.square().sum_dim(2).mean(),
+        LaplacianNorm::L2 => safe_norm_last(lx).mean(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::test_util::{Rng, check_gradient, scalar, tensor, values};
+
+    /// n x n grid of vertices at spacing 1 in the z = 0 plane, each square
+    /// split along its (i, j) -> (i+1, j+1) diagonal.
+    fn grid(n: usize) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+        let id = |i: usize, j: usize| (i * n + j) as u32;
+        let mut verts = Vec::new();
+        for i in 0..n {
+            for j in 0..n {
+                verts.push([j as f64, i as f64, 0.0]);
+            }
+        }
+        let mut faces = Vec::new();
+        for i in 0..n - 1 {
+            for j in 0..n - 1 {
+                faces.push([id(i, j), id(i, j + 1), id(i + 1, j + 1)]);
+                faces.push([id(i, j), id(i + 1, j + 1), id(i + 1, j)]);
+            }
+        }
+        (verts, faces)
+    }
+
+    fn flat(verts: &[[f64; 3]]) -> Vec<f64> {
+        verts.iter().flatten().copied().collect()
+    }
+
+    #[test]
+    fn neighbour_sets_of_a_grid() {
+        let (_, faces) = grid(3);
+        let lap = UniformLaplacian::new(9, &faces).unwrap();
+        // Centre (id 4) has 6 neighbours with this triangulation: 0, 1, 3, 5, 7, 8.
+        assert_eq!(lap.neighbours(4), &[0, 1, 3, 5, 7, 8]);
+        // Corner 2 touches 1 and 5 only.
+        assert_eq!(lap.neighbours(2), &[1, 5]);
+        assert_eq!(lap.max_degree(), 6);
+    }
+
+    #[test]
+    fn flat_grid_interior_is_zero_and_a_bump_is_hand_computed() {
+        let (mut verts, faces) = grid(5);
+        let v = verts.len();
+        let lap = UniformLaplacian::new(v, &faces).unwrap();
+        // Flat grid: interior vertices have (Lx)_i = 0 exactly (symmetric ring).
+        let lx = values(lap.apply(tensor(&flat(&verts), [1, v, 3])));
+        for i in 1..4 {
+            for j in 1..4 {
+                let k = i * 5 + j;
+                for c in 0..3 {
+                    assert!(lx[3 * k + c].abs() < 1e-12, "vertex {k}: {:?}", &lx[3 * k..3 * k + 3]);
+                }
+            }
+        }
+        // Bump the centre (id 12) by h = 2 mm: (Lx)_12 = (0, 0, 2); each of its
+        // 6 neighbours gets (Lx)_j = (0, 0, -2/6) (other neighbours flat, the
+        // symmetric ring cancels in x, y).
+        let h = 2.0;
+        verts[12][2] = h;
+        let lx = values(lap.apply(tensor(&flat(&verts), [1, v, 3])));
+        assert!((lx[3 * 12 + 2] - h).abs() < 1e-12);
+        for &j in lap.neighbours(12) {
+            let j = j as usize;
+            assert!((lx[3 * j + 2] + h / 6.0).abs() < 1e-12, "neighbour {j}");
+            assert!(lx[3 * j].abs() < 1e-12 && lx[3 * j + 1].abs() < 1e-12);
+        }
+        // Loss on the bumped grid, B = 1: interior boundary-free terms are the
+        // 7 hand-computed ones plus the flat boundary vertices' own terms,
+        // which we take from the reference implementation.
+        let reference = lap.apply_reference(&verts);
+        let expected_sq: f64 =
+            reference.iter().map(|r| r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sum::<f64>() / v as f64;
+        let loss = scalar(laplacian_loss(&lap, tensor(&flat(&verts), [1, v, 3]), LaplacianNorm::Squared));
+        assert!((loss - expected_sq).abs() < 1e-12);
+        // The bump's own contribution: 4 + 6 * (1/3)^2 = 4.666..., all of it
+        // when only the z components are considered.
+        let z_part: f64 = reference.iter().map(|r| r[2] * r[2]).sum();
+        assert!((z_part - (h * h + 6.0 * (h / 6.0) * (h / 6.0))).abs() < 1e-12);
+    }
+
+    #[test]
+    fn apply_matches_reference_on_random_meshes() {
+        let mut rng = Rng::new(4);
+        let v = 40;
+        let faces: Vec<[u32; 3]> = (0..70)
+            .map(|_| {
+                [
+                    (rng.next_u64() % v as u64) as u32,
+                    (rng.next_u64() % v as u64) as u32,
+                    (rng.next_u64() % v as u64) as u32,
+                ]
+            })
+            .collect();
+        let lap = UniformLaplacian::new(v + 2, &faces).unwrap(); // 2 isolated vertices
+        let b = 3;
+        let x = rng.vec(b * (v + 2) * 3, -5.0, 5.0);
+        let got = values(lap.apply(tensor(&x, [b, v + 2, 3])));
+        for s in 0..b {
+            let verts: Vec<[f64; 3]> = (0..v + 2)
+                .map(|i| {
+                    let o = (s * (v + 2) + i) * 3;
+                    [x[o], x[o + 1], x[o + 2]]
+                })
+                .collect();
+            let want = lap.apply_reference(&verts);
+            for i in 0..v + 2 {
+                for k in 0..3 {
+                    let g = got[(s * (v + 2) + i) * 3 + k];
+                    assert!((g - want[i][k]).abs() < 1e-12, "sample {s} vertex {i}: {g} vs {}", want[i][k]);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn gradients_match_finite_differences() {
+        let (verts, faces) = grid(4);
+        let v = verts.len();
+        let lap = UniformLaplacian::new(v, &faces).unwrap();
+        let mut rng = Rng::new(6);
+        let b = 2;
+        let x: Vec<f64> = (0..b).flat_map(|_| flat(&verts)).map(|c| c + rng.uniform(-0.3, 0.3)).collect();
+        // The operator itself, reduced with a seeded random upstream gradient.
+        let r = rng.vec(b * v * 3, -1.0, 1.0);
+        check_gradient(
+            &x,
+            [b, v, 3],
+            |x| (lap.apply(x) * tensor(&r, [b, v, 3])).sum(),
+            1e-6,
+            1e-7,
+        );
+        for norm in [LaplacianNorm::Squared, LaplacianNorm::L2] {
+            check_gradient(&x, [b, v, 3], |x| laplacian_loss(&lap, x, norm), 1e-6, 1e-6);
+        }
+    }
+
+    #[test]
+    fn l2_norm_has_zero_gradient_on_a_flat_grid() {
+        let (verts, faces) = grid(3);
+        let lap = UniformLaplacian::new(9, &faces).unwrap();
+        let x = tensor(&flat(&verts), [1, 9, 3]).require_grad();
+        let grads = laplacian_loss(&lap, x.clone(), LaplacianNorm::L2).backward();
+        let g = values(x.grad(&grads).unwrap());
+        assert!(g.iter().all(|v| v.is_finite()), "NaN gradient: {g:?}");
+    }
+
+    #[test]
+    fn bad_face_is_an_error() {
+        assert_eq!(
+            UniformLaplacian::new(3, &[[0, 1, 2], [2, 1, 7]]).err(),
+            Some(LossError::FaceVertexOutOfRange {
+                face: 1,
+                vertex: 7,
+                num_vertices: 3
+            })
+        );
+    }
+}

@@ -1,0 +1,50 @@
+//! The training losses of DeepHandMesh (Moon et al., ECCV 2020) on Burn
+//! tensors: pose, depth-map, penetration (rigid + non-rigid) and Laplacian,
+//! all differentiable and batched, plus the closest-point queries
+//! ([`nearest`]) they and the mesh-error metric need.
+//!
+//! Reductions default to the authors' reference code; the paper's variants
+//! are selectable in a typed, serde-able [`LossConfig`]. The crate takes
+//! plain tensors and host-side index data (joint parents, per-vertex
+//! segmentation, faces): it knows nothing of skinning, rasterisation, the
+//! network or files, and does not depend on `dhm-skin`, `dhm-raster` or
+//! `dhm-model`. Units are millimetres.
+//!
+//! Code map:
+//! - [`pose_loss`], [`depth_loss`]: pure tensor functions.
+//! - [`PenetrationLoss`]: spheres along bones, radii from BVH queries
+//!   (detached), rigid sphere-overlap and non-rigid fingertip-palm terms.
+//! - [`UniformLaplacian`], [`laplacian_loss`]: sparse umbrella operator.
+//! - [`DeepHandMeshLoss`]: the weighted total and a host summary of the
+//!   non-image terms.
+//! - [`nearest`]: point and triangle BVHs (over `obvhs`) with exact
+//!   brute-force references.
+
+mod config;
+mod depth;
+mod error;
+mod laplacian;
+pub mod nearest;
+mod ops;
+mod penetration;
+mod pose;
+pub mod skeleton;
+mod total;
+
+#[cfg(test)]
+mod test_util;
+
+pub use config::{
+    DepthLossConfig, DepthReduction, LaplacianLossConfig, LaplacianNorm, LossConfig,
+    NonRigidReduction, PalmSkin, PenetrationLossConfig, PoseLossConfig, PoseReduction,
+    SpherePlacement, Term,
+};
+pub use depth::depth_loss;
+pub use error::LossError;
+pub use laplacian::{UniformLaplacian, laplacian_loss};
+pub use penetration::{FingertipContact, PenetrationLoss, PenetrationTerms, SphereRadii, SphereSet};
+pub use pose::pose_loss;
+pub use total::{
+    DeepHandMeshLoss, DepthTarget, LossInputs, LossTerms, LossValues, NonImageLossValues,
+    PoseTarget,
+};

@@ -1,0 +1,411 @@
+//! The total DeepHandMesh training loss and a host-side summary of the
+//! non-image terms.
+
+use burn::tensor::Tensor;
+use serde::{Deserialize, Serialize};
+
+use crate::config::LossConfig;
+use crate::depth::depth_loss;
+use crate::laplacian::{UniformLaplacian, laplacian_loss};
+use crate::ops::host_f64;
+use crate::penetration::{PenetrationLoss, PenetrationTerms};
+use crate::pose::pose_loss;
+use crate::LossError;
+
+/// Ground-truth joints for the pose loss.
+#[derive(Debug, Clone)]
+pub struct PoseTarget {
+    /// `[B, J, 3]` ground-truth joints (mm).
+    pub joints: Tensor<3>,
+    /// `[B, J]` validity (1 annotated, 0 missing).
+    pub valid: Tensor<2>,
+}
+
+/// Rendered and ground-truth depth maps for the depth loss.
+#[derive(Debug, Clone)]
+pub struct DepthTarget {
+    /// `[B, C, H, W]` rendered depth (mm, 0 = background).
+    pub rendered: Tensor<4>,
+    /// `[B, C, H, W]` ground-truth depth (mm, 0 = no depth).
+    pub target: Tensor<4>,
+}
+
+/// Everything the losses read for one batch.
+#[derive(Debug, Clone)]
+pub struct LossInputs {
+    /// `[B, J, 3]` posed (forward-kinematics) joints.
+    pub joints: Tensor<3>,
+    /// `[B, V, 3]` posed output mesh.
+    pub verts: Tensor<3>,
+    /// `[B, J, 3]` refined rest skeleton (read detached, for the radii).
+    pub rest_joints: Tensor<3>,
+    /// `[B, V, 3]` refined rest mesh (read detached, for the radii).
+    pub rest_verts: Tensor<3>,
+    /// Needed when the pose term is enabled.
+    pub pose: Option<PoseTarget>,
+    /// Needed when the depth term is enabled.
+    pub depth: Option<DepthTarget>,
+}
+
+/// Each term of one batch (unweighted, `[1]`), `None` when disabled, and the
+/// weighted total.
+#[derive(Debug, Clone)]
+pub struct LossTerms {
+    /// `L_pose`.
+    pub pose: Option<Tensor<1>>,
+    /// `L_depth`.
+    pub depth: Option<Tensor<1>>,
+    /// `L_penet^r`, `L_penet^nr` and `L_penet = 1 r + 5 nr`.
+    pub penetration: Option<PenetrationTerms>,
+    /// `L_lap` (before `lambda_lap`).
+    pub laplacian: Option<Tensor<1>>,
+    /// `w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap`.
+    pub total: Tensor<1>,
+}
+
+/// Host values of [`LossTerms`] (for logs).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct LossValues {
+    /// `L_pose`.
+    pub pose: Option<f64>,
+    /// `L_depth`.
+    pub depth: Option<f64>,
+    /// `L_penet^r`.
+    pub penetration_rigid: Option<f64>,
+    /// `L_penet^nr`.
+    pub penetration_non_rigid: Option<f64>,
+    /// `L_penet`.
+    pub penetration: Option<f64>,
+    /// `L_lap` (before `lambda_lap`).
+    pub laplacian: Option<f64>,
+    /// Weighted total.
+    pub total: f64,
+}
+
+fn value(t: &Tensor<1>) -> f64 {
+    host_f64(t)[0]
+}
+
+impl LossTerms {
+    /// Reads every term back to the host.
+    pub fn values(&self) -> LossValues {
+        LossValues {
+            pose: self.pose.as_ref().map(value),
+            depth: self.depth.as_ref().map(value),
+            penetration_rigid: self.penetration.as_ref().map(|p| value(&p.rigid)),
+            penetration_non_rigid: self.penetration.as_ref().map(|p| value(&p.non_rigid)),
+            penetration: self.penetration.as_ref().map(|p| value(&p.total)),
+            laplacian: self.laplacian.as_ref().map(value),
+            total: value(&self.total),
+        }
+    }
+}
+
+/// Non-image terms of one batch, always all computed (whatever the
+/// toggles), for `dhm pose`-style evaluation.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct NonImageLossValues {
+    /// `L_penet^r`.
+    pub penetration_rigid: f64,
+    /// `L_penet^nr`.
+    pub penetration_non_rigid: f64,
+    /// `L_penet = rigid_weight * r + non_rigid_weight * nr`.
+    pub penetration: f64,
+    /// `L_lap` (before `lambda_lap`).
+    pub laplacian: f64,
+    /// `L_pose`, when ground-truth joints were given.
+    pub pose: Option<f64>,
+}
+
+/// All DeepHandMesh losses, set up once per hand model.
+#[derive(Debug, Clone)]
+pub struct DeepHandMeshLoss {
+    config: LossConfig,
+    penetration: PenetrationLoss,
+    laplacian: UniformLaplacian,
+}
+
+impl DeepHandMeshLoss {
+    /// Builds the penetration and Laplacian operators.
+    ///
+    /// - `parents`: one entry per joint (`None` = root)
+    /// - `segmentation`: argmax skinning-weight joint of each of the `V` vertices
+    /// - `faces`: triangles (vertex ids `< V`)
+    pub fn new(
+        parents: &[Option<usize>],
+        segmentation: &[usize],
+        faces: &[[u32; 3]],
+        config: &LossConfig,
+    ) -> Result<Self, LossError> {
+        config.validate()?;
+        Ok(Self {
+            config: config.clone(),
+            penetration: PenetrationLoss::new(parents, segmentation, &config.penetration)?,
+            laplacian: UniformLaplacian::new(segmentation.len(), faces)?,
+        })
+    }
+
+    /// The config.
+    pub fn config(&self) -> &LossConfig {
+        &self.config
+    }
+
+    /// The penetration operator.
+    pub fn penetration(&self) -> &PenetrationLoss {
+        &self.penetration
+    }
+
+    /// The Laplacian operator.
+    pub fn laplacian(&self) -> &UniformLaplacian {
+        &self.laplacian
+    }
+
+    /// Every enabled term and the weighted total. Errors if an enabled term's
+    /// inputs are missing.
+    ///
+    /// # Shapes
+    /// See [`LossInputs`]; all terms and the total are `[1]`.
+    pub fn forward(&self, inputs: LossInputs) -> Result<LossTerms, LossError> {
+        let c = &self.config;
+        let pose = match (c.pose.term.is_enabled(), inputs.pose) {
+            (false, _) => None,
+            (true, None) => return Err(LossError::MissingInput { term: "pose" }),
+            (true, Some(target)) => Some(pose_loss(
+                inputs.joints.clone(),
+                target.joints,
+                target.valid,
+                c.pose.reduction,
+            )),
+        };
+        let depth = match (c.depth.term.is_enabled(), inputs.depth) {
+            (false, _) => None,
+            (true, None) => return Err(LossError::MissingInput { term: "depth" }),
+            (true, Some(d)) => Some(depth_loss(
+                d.rendered,
+                d.target,
+                c.depth.beta_mm,
+                c.depth.reduction,
+            )),
+        };
+        let penetration = c.penetration.term.is_enabled().then(|| {
+            self.penetration.forward(
+                &inputs.rest_joints,
+                &inputs.rest_verts,
+                inputs.joints.clone(),
+                inputs.verts.clone(),
+            )
+        });
+        let laplacian = c
+            .laplacian
+            .term
+            .is_enabled()
+            .then(|| laplacian_loss(&self.laplacian, inputs.verts.clone(), c.laplacian.norm));
+
+        // Zero connected to the graph, so `total` is valid with every term off.
+        let mut total = inputs.joints.sum().mul_scalar(0.0) + inputs.verts.sum().mul_scalar(0.0);
+        if let Some(p) = &pose {
+            total = total + p.clone().mul_scalar(c.pose.weight);
+        }
+        if let Some(d) = &depth {
+            total = total + d.clone().mul_scalar(c.depth.weight);
+        }
+        if let Some(p) = &penetration {
+            total = total + p.total.clone().mul_scalar(c.penetration.weight);
+        }
+        if let Some(l) = &laplacian {
+            total = total + l.clone().mul_scalar(c.laplacian.weight);
+        }
+        Ok(LossTerms {
+            pose,
+            depth,
+            penetration,
+            laplacian,
+            total,
+        })
+    }
+
+    /// All non-image terms of one batch as host scalars: rigid, non-rigid and
+    /// total penetration, Laplacian (config's norm), and the pose loss when
+    /// `pose` is given. Computed whatever the config's toggles say.
+    ///
+    /// # Shapes
+    /// - `joints`, `rest_joints`: `[B, J, 3]`; `verts`, `rest_verts`: `[B, V, 3]`
+    pub fn non_image_terms(
+        &self,
+        joints: &Tensor<3>,
+        verts: &Tensor<3>,
+        rest_joints: &Tensor<3>,
+        rest_verts: &Tensor<3>,
+        pose: Option<&PoseTarget>,
+    ) -> NonImageLossValues {
+        let joints = joints.clone().detach();
+        let verts = verts.clone().detach();
+        let p = self
+            .penetration
+            .forward(rest_joints, rest_verts, joints.clone(), verts.clone());
+        let lap = laplacian_loss(&self.laplacian, verts, self.config.laplacian.norm);
+        NonImageLossValues {
+            penetration_rigid: value(&p.rigid),
+            penetration_non_rigid: value(&p.non_rigid),
+            penetration: value(&p.total),
+            laplacian: value(&lap),
+            pose: pose.map(|t| {
+                value(&pose_loss(
+                    joints,
+                    t.joints.clone(),
+                    t.valid.clone(),
+                    self.config.pose.reduction,
+                ))
+            }),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{PenetrationLossConfig, Term};
+    use crate::test_util::{Rng, check_gradient, scalar, tensor};
+
+    /// Finger (0 -> 1 -> 2) over a palm patch of 3 x 3 vertices plus a ring
+    /// of finger vertices; faces fan the patch.
+    struct Toy {
+        loss: DeepHandMeshLoss,
+        verts: Vec<f64>,
+        rest_joints: Vec<f64>,
+        posed_joints: Vec<f64>,
+        v: usize,
+    }
+
+    fn toy(config: LossConfig) -> Toy {
+        let parents = [None, Some(0), Some(1)];
+        let mut verts = Vec::new();
+        let mut segmentation = Vec::new();
+        for i in 0..3 {
+            for j in 0..3 {
+                verts.extend([8.0 + 2.0 * i as f64, -2.0 + 2.0 * j as f64, 0.0]);
+                segmentation.push(0);
+            }
+        }
+        for x in [0.0, 5.0, 10.0, 15.0, 20.0] {
+            verts.extend([x, 0.0, 12.0, x, 0.0, 8.0]);
+            segmentation.extend([1, 2]);
+        }
+        let v = segmentation.len();
+        let faces = [[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7], [9, 10, 11]];
+        let config = LossConfig {
+            penetration: PenetrationLossConfig {
+                spheres_per_bone: 4,
+                palm_joints: vec![0],
+                fingertip_bones: vec![[1, 2]],
+                ..config.penetration
+            },
+            ..config
+        };
+        let loss = DeepHandMeshLoss::new(&parents, &segmentation, &faces, &config).unwrap();
+        Toy {
+            loss,
+            verts,
+            rest_joints: vec![0.0, 0.0, 10.0, 10.0, 0.0, 10.0, 20.0, 0.0, 10.0],
+            posed_joints: vec![0.0, 0.0, 10.0, 10.3, 0.2, 5.5, 9.6, -0.3, -6.0],
+            v,
+        }
+    }
+
+    fn inputs(t: &Toy, joints: Tensor<3>, with_targets: bool) -> LossInputs {
+        let mut rng = Rng::new(30);
+        let depth = with_targets.then(|| DepthTarget {
+            rendered: tensor(&rng.vec(8, 400.0, 410.0), [1, 2, 2, 2]),
+            target: tensor(&rng.vec(8, 400.0, 410.0), [1, 2, 2, 2]),
+        });
+        let pose = with_targets.then(|| PoseTarget {
+            joints: tensor(&rng.vec(9, -5.0, 15.0), [1, 3, 3]),
+            valid: tensor(&[1.0, 0.0, 1.0], [1, 3]),
+        });
+        LossInputs {
+            joints,
+            verts: tensor(&t.verts, [1, t.v, 3]),
+            rest_joints: tensor(&t.rest_joints, [1, 3, 3]),
+            rest_verts: tensor(&t.verts, [1, t.v, 3]),
+            pose,
+            depth,
+        }
+    }
+
+    #[test]
+    fn total_is_the_weighted_sum_of_terms() {
+        let t = toy(LossConfig::default());
+        let terms = t
+            .loss
+            .forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true))
+            .unwrap();
+        let v = terms.values();
+        let expected = v.pose.unwrap()
+            + v.depth.unwrap()
+            + v.penetration_rigid.unwrap()
+            + 5.0 * v.penetration_non_rigid.unwrap()
+            + 5.0 * v.laplacian.unwrap();
+        assert!((v.total - expected).abs() < 1e-12, "{v:?}");
+        assert!(v.penetration_non_rigid.unwrap() > 0.0 && v.laplacian.unwrap() > 0.0);
+        assert!((v.penetration.unwrap() - (v.penetration_rigid.unwrap() + 5.0 * v.penetration_non_rigid.unwrap())).abs() < 1e-12);
+        // Host summary agrees with the tensor terms.
+        let pose = inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true).pose.unwrap();
+        let n = t.loss.non_image_terms(
+            &tensor(&t.posed_joints, [1, 3, 3]),
+            &tensor(&t.verts, [1, t.v, 3]),
+            &tensor(&t.rest_joints, [1, 3, 3]),
+            &tensor(&t.verts, [1, t.v, 3]),
+            Some(&pose),
+        );
+        assert_eq!(n.penetration_rigid, v.penetration_rigid.unwrap());
+        assert_eq!(n.penetration_non_rigid, v.penetration_non_rigid.unwrap());
+        assert_eq!(n.laplacian, v.laplacian.unwrap());
+        assert_eq!(n.pose, v.pose);
+        let json = serde_json::to_string(&n).unwrap();
+        // serde_json's default float parsing may differ in the last ulp.
+        let back: NonImageLossValues = serde_json::from_str(&json).unwrap();
+        assert!((back.penetration - n.penetration).abs() < 1e-12);
+        assert_eq!(back.pose.is_some(), n.pose.is_some());
+    }
+
+    #[test]
+    fn ablation_toggles_and_missing_inputs() {
+        let mut config = LossConfig::default();
+        config.pose.term = Term::Disabled;
+        config.depth.term = Term::Disabled;
+        config.penetration.term = Term::Disabled;
+        let t = toy(config);
+        // Disabled terms need no targets and are None.
+        let terms = t
+            .loss
+            .forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), false))
+            .unwrap();
+        assert!(terms.pose.is_none() && terms.depth.is_none() && terms.penetration.is_none());
+        let v = terms.values();
+        assert!((v.total - 5.0 * v.laplacian.unwrap()).abs() < 1e-12);
+        // Enabled pose term without targets is an error.
+        let t = toy(LossConfig::default());
+        assert_eq!(
+            t.loss
+                .forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), false))
+                .err(),
+            Some(LossError::MissingInput { term: "pose" })
+        );
+    }
+
+    #[test]
+    fn total_gradient_matches_finite_differences() {
+        for config in [LossConfig::default(), LossConfig::paper()] {
+            let t = toy(config);
+            check_gradient(
+                &t.posed_joints,
+                [1, 3, 3],
+                |j| t.loss.forward(inputs(&t, j, true)).unwrap().total,
+                1e-6,
+                1e-6,
+            );
+            let total = scalar(t.loss.forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true)).unwrap().total);
+            assert!(total.is_finite() && total > 0.0);
+        }
+    }
+}

@@ -1,0 +1,13 @@
+//! dhm-model: the template hand model — the reference on-disk format
+//! ([`files`], validated once at load), the [`HandModel`] that turns it into a
+//! `dhm_skin::Rig`, and atomic output ([`io`]).
+//!
+//! It is not the kinematics (that is `dhm-skin`) and does no rendering.
+
+pub mod error;
+pub mod files;
+pub mod hand_model;
+pub mod io;
+
+pub use error::HandModelError;
+pub use hand_model::{HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm};

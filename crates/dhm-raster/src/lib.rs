@@ -1,0 +1,41 @@
+//! dhm-raster: cameras, a fast differentiable hard z-buffer depth renderer
+//! on Burn tensors, and preview shading.
+//!
+//! - [`camera`]: pinhole [`Camera`] with an optional crop affine; pixel
+//!   centres at integer coordinates ([`PIXEL_CENTER`]).
+//! - [`raster`]: host rasterizer producing [`Fragments`] (face id,
+//!   barycentrics, depth per pixel); parallel over views with rayon.
+//! - [`grad`]: the analytic depth gradient (inside covered pixels only, as in
+//!   the reference Neural 3D Mesh Renderer); no silhouette gradient.
+//! - [`render_depth`]: the differentiable Burn op `[B, V, 3] -> [B, C, H, W]`,
+//!   on any backend (host rasterization, upload of the result).
+//! - [`shade`]: Lambert head-light previews and PNG output.
+//!
+//! It is not a general renderer: no clipping at the near plane (faces
+//! crossing it are dropped), no anti-aliasing, no textures. It knows nothing
+//! of hand models, losses or datasets.
+
+pub mod camera;
+mod error;
+pub mod grad;
+mod mesh;
+mod op;
+pub mod primitives;
+pub mod raster;
+pub mod shade;
+
+#[cfg(test)]
+mod tests;
+
+pub use camera::{Camera, ImageAffine, Intrinsics, PIXEL_CENTER, PixelCenter, crop_affine};
+pub use error::RasterError;
+pub use grad::{depth_vertex_jacobian, depth_vjp};
+pub use mesh::Faces;
+pub use op::{render_depth, render_depth_batch};
+pub use raster::{
+    CullMode, DepthMap, Fragments, NO_FACE, RasterConfig, rasterize, rasterize_batch,
+    render_depth_maps,
+};
+pub use shade::{
+    Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, save_depth_png, save_rgb_png, shade,
+};

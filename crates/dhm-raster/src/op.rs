@@ -1,0 +1,267 @@
+//! The differentiable depth render as a Burn op.
+//!
+//! Strategy (works on every backend, no backend extension): a detached host
+//! pass rasterizes and precomputes, for every covered pixel `p` with face
+//! `f`, the scales `s_pk` of [`crate::grad`] (`∂D_p/∂v_k = s_pk n̂_f`).
+//! The depth is then re-expressed with ordinary tensor ops,
+//!
+//! `out = D_host + scatter_p( Σ_k s_pk · n̂_f · (v_{f,k} - detach(v_{f,k})) )`,
+//!
+//! whose value is exactly `D_host` (the added term is `0·s = 0`) and whose
+//! autodiff gradient is exactly the analytic one. Per face, `a_fk = n̂_f ·
+//! Δv_{f,k}` is formed once (`[B*F, 3]`), so the per-pixel work is one row
+//! gather, a 3-term dot and a scatter (`select`/`select_assign`).
+
+use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
+use rayon::prelude::*;
+
+use crate::camera::Camera;
+use crate::grad::{jacobian_scales, unit_normal};
+use crate::mesh::Faces;
+use crate::raster::{NO_FACE, RasterConfig, ViewScratch, perspective_bary, zbuffer_view};
+
+/// Host-side result of the batched render: depth plus, if requested, the
+/// sparse per-pixel Jacobian data.
+pub(crate) struct HostRender {
+    /// `[B * C * H * W]` depth (mm), 0 = background.
+    pub depth: Vec<f32>,
+    /// Per covered pixel: flat index into `[B * C * H * W]`.
+    pub pixel: Vec<i64>,
+    /// Per covered pixel: row `b * F + f` of the per-face table.
+    pub face_row: Vec<i64>,
+    /// Per covered pixel: `s_p0, s_p1, s_p2`, `[N * 3]`.
+    pub scale: Vec<f32>,
+    /// `[B * F * 3]` unit world normals of every face.
+    pub normal: Vec<f32>,
+}
+
+fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u32, u32) {
+    assert_eq!(
+        cameras.len(),
+        batch,
+        "cameras: expected [B = {batch}][C], got {} rows",
+        cameras.len()
+    );
+    let c = cameras[0].len();
+    assert!(c > 0, "cameras: expected C > 0 views");
+    let (w, h) = (cameras[0][0].width, cameras[0][0].height);
+    for (b, row) in cameras.iter().enumerate() {
+        assert_eq!(row.len(), c, "cameras[{b}]: expected C = {c} views");
+        for (ci, cam) in row.iter().enumerate() {
+            assert!(
+                cam.width == w && cam.height == h,
+                "cameras[{b}][{ci}]: expected image {w}x{h}, got {}x{}",
+                cam.width,
+                cam.height
+            );
+            if let Err(e) = cam.validate() {
+                panic!("cameras[{b}][{ci}]: {e}");
+            }
+        }
+    }
+    (c, w, h)
+}
+
+/// Rasterizes `[B][C]` views on the host in parallel; with `with_jacobian`
+/// also gathers the sparse Jacobian data.
+///
+/// # Shapes
+/// - verts: `[B * V]` world (mm); cameras `[B][C]`, all `W x H`.
+pub(crate) fn render_host(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    cameras: &[Vec<Camera>],
+    config: &RasterConfig,
+    with_jacobian: bool,
+) -> HostRender {
+    let nv = faces.num_verts();
+    let nf = faces.len();
+    let batch = cameras.len();
+    assert_eq!(verts.len(), batch * nv, "verts: expected [B * V]");
+    let (c, w, h) = check_cameras(cameras, batch);
+    let npix = (w * h) as usize;
+    let mut depth = vec![0.0f32; batch * c * npix];
+
+    let normal: Vec<f32> = if with_jacobian {
+        let mut normal = vec![0.0f32; batch * nf * 3];
+        normal
+            .par_chunks_mut(nf * 3)
+            .enumerate()
+            .for_each(|(b, out)| {
+                let vb = &verts[b * nv..(b + 1) * nv];
+                for (f, tri) in faces.indices().iter().enumerate() {
+                    let p = tri.map(|k| vb[k as usize].map(|x| x as f64));
+                    let n = unit_normal(p);
+                    out[f * 3..f * 3 + 3].copy_from_slice(&n.map(|x| x as f32));
+                }
+            });
+        normal
+    } else {
+        Vec::new()
+    };
+
+    struct ViewSparse {
+        pixel: Vec<i64>,
+        face_row: Vec<i64>,
+        scale: Vec<f32>,
+    }
+    let sparse: Vec<ViewSparse> = depth
+        .par_chunks_mut(npix)
+        .enumerate()
+        .map_init(ViewScratch::default, |scratch, (view, depth_view)| {
+            let (b, ci) = (view / c, view % c);
+            let cam = &cameras[b][ci];
+            let vb = &verts[b * nv..(b + 1) * nv];
+            zbuffer_view(vb, faces, cam, config, depth_view, scratch);
+            let mut out = ViewSparse {
+                pixel: Vec::new(),
+                face_row: Vec::new(),
+                scale: Vec::new(),
+            };
+            if !with_jacobian {
+                return out;
+            }
+            let base = (view * npix) as i64;
+            for (p, &f) in scratch.face.iter().enumerate() {
+                if f == NO_FACE {
+                    continue;
+                }
+                let tri = faces.indices()[f as usize];
+                let z = tri.map(|k| scratch.proj.cam[k as usize][2]);
+                let bary = perspective_bary(scratch.lambda[p], z);
+                let nrm = &normal[(b * nf + f as usize) * 3..][..3];
+                let nrm = [nrm[0] as f64, nrm[1] as f64, nrm[2] as f64];
+                let v0 = vb[tri[0] as usize].map(|x| x as f64);
+                let s = jacobian_scales(bary, depth_view[p] as f64, nrm, v0, cam.campos);
+                out.pixel.push(base + p as i64);
+                out.face_row.push((b * nf) as i64 + f as i64);
+                out.scale.extend(s.map(|x| x as f32));
+            }
+            out
+        })
+        .collect();
+
+    let n: usize = sparse.iter().map(|s| s.pixel.len()).sum();
+    let mut pixel = Vec::with_capacity(n);
+    let mut face_row = Vec::with_capacity(n);
+    let mut scale = Vec::with_capacity(n * 3);
+    for s in sparse {
+        pixel.extend_from_slice(&s.pixel);
+        face_row.extend_from_slice(&s.face_row);
+        scale.extend_from_slice(&s.scale);
+    }
+    HostRender {
+        depth,
+        pixel,
+        face_row,
+        scale,
+        normal,
+    }
+}
+
+/// Renders `[B][C]` depth maps on the host (no tensors), in parallel over
+/// views: the forward of [`render_depth`] without the upload.
+///
+/// # Shapes
+/// - verts: `[B * V]` world (mm); cameras: `[B][C]`, all `W x H`;
+/// - returns `[B * C * H * W]` (row-major `[B][C][H][W]`), 0 = background.
+pub fn render_depth_batch(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    cameras: &[Vec<Camera>],
+    config: &RasterConfig,
+) -> Vec<f32> {
+    render_host(verts, faces, cameras, config, false).depth
+}
+
+/// Reads a float tensor to host f32 values.
+fn host_f32(t: Tensor<3>) -> Vec<f32> {
+    t.into_data()
+        .try_into_vec_as::<f32>()
+        .expect("verts: float data convertible to f32")
+}
+
+/// Renders depth maps of a batch of meshes, differentiably.
+///
+/// Forward: hard z-buffer, camera z (mm), 0 = background (see
+/// [`crate::raster`]). Backward: for every covered pixel, the exact
+/// derivative of its depth w.r.t. the world positions of the three
+/// vertices of its visible face (pixel and face held fixed); no silhouette
+/// gradient. Works on any backend: the vertices are read to the host,
+/// rasterized there in parallel, and the result uploaded to `verts`' device.
+///
+/// # Shapes
+/// - verts: `[B, V, 3]` world positions (mm), `V = faces.num_verts()`;
+/// - cameras: `[B][C]`, every camera of image size `W x H`;
+/// - returns `[B, C, H, W]`.
+pub fn render_depth(
+    verts: Tensor<3>,
+    faces: &Faces,
+    cameras: &[Vec<Camera>],
+    config: &RasterConfig,
+) -> Tensor<4> {
+    let [b, v, three] = verts.dims();
+    assert!(
+        three == 3 && v == faces.num_verts(),
+        "verts: expected [B, V = {}, 3], got {:?}",
+        faces.num_verts(),
+        verts.dims()
+    );
+    let (c, w, h) = check_cameras(cameras, b);
+    let device = verts.device();
+    let tracked = verts.is_tracked();
+    let host: Vec<f32> = host_f32(verts.clone().detach());
+    let host_verts: Vec<[f32; 3]> = host.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    let r = render_host(&host_verts, faces, cameras, config, tracked);
+    let shape = [b, c, h as usize, w as usize];
+    let mut r = r;
+    let depth_host = std::mem::take(&mut r.depth);
+    let depth = Tensor::<1>::from_data(
+        TensorData::new(depth_host, [b * c * (w * h) as usize]),
+        &device,
+    );
+    if !tracked {
+        return depth.reshape(shape);
+    }
+    let delta = verts.clone() - verts.detach();
+    if r.pixel.is_empty() {
+        // Keep the graph connected with an exactly zero gradient.
+        let zero = (delta.sum() * 0.0).reshape([1, 1, 1, 1]);
+        return depth.reshape(shape) + zero;
+    }
+    let (pixel, lin) = linear_term(delta, faces, r, &device);
+    depth
+        .select_assign(0, pixel, lin, IndexingUpdateOp::Add)
+        .reshape(shape)
+}
+
+/// `(pixel indices [N], Σ_k s_pk n̂_f·Δv_{f,k} [N])` as tensors on `device`.
+fn linear_term(
+    delta: Tensor<3>,
+    faces: &Faces,
+    r: HostRender,
+    device: &Device,
+) -> (Tensor<1, Int>, Tensor<1>) {
+    let [b, v, _] = delta.dims();
+    let nf = faces.len();
+    let n = r.pixel.len();
+    // Row b*V + vertex of every face corner, [B * F * 3].
+    let mut corner = Vec::with_capacity(b * nf * 3);
+    for bi in 0..b {
+        let base = (bi * v) as i64;
+        for tri in faces.indices() {
+            corner.extend(tri.map(|k| base + k as i64));
+        }
+    }
+    let corner = Tensor::<1, Int>::from_data(TensorData::new(corner, [b * nf * 3]), device);
+    let normal = Tensor::<3>::from_data(TensorData::new(r.normal, [b * nf, 1, 3]), device);
+    // a_fk = n̂_f · Δv_{f,k}: [B*F, 3]
+    let a = (delta.reshape([b * v, 3]).select(0, corner).reshape([b * nf, 3, 3]) * normal)
+        .sum_dim(2)
+        .reshape([b * nf, 3]);
+    let face_row = Tensor::<1, Int>::from_data(TensorData::new(r.face_row, [n]), device);
+    let scale = Tensor::<2>::from_data(TensorData::new(r.scale, [n, 3]), device);
+    let lin = (a.select(0, face_row) * scale).sum_dim(1).reshape([n]);
+    let pixel = Tensor::<1, Int>::from_data(TensorData::new(r.pixel, [n]), device);
+    (pixel, lin)
+}

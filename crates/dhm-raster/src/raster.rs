@@ -1,0 +1,516 @@
+//! Hard z-buffer rasterization on the host.
+//!
+//! Per view: vertices are moved to camera space and projected in f64, screen
+//! positions kept in f32. Per face: a conservative pixel bounding box, then
+//! per pixel three edge functions evaluated in f32 *relative to the face's
+//! first screen vertex* (small magnitudes, so no cancellation at 4k pixel
+//! coordinates), and the depth of the pixel ray's intersection with the
+//! triangle's plane, `1/D = n·r / n·p0`, whose coefficients are set up in f64.
+//! `D` is the camera z (mm), the same as the perspective-correct
+//! `1 / sum_k(w_k / z_k)`. Ties in depth go to the lower face id.
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::camera::{Camera, PIXEL_CENTER};
+use crate::mesh::Faces;
+
+/// Face id of a pixel that no face covers.
+pub const NO_FACE: i32 = -1;
+
+/// Which faces are discarded before rasterization.
+///
+/// Orientation: a face `(a, b, c)` is front-facing when its normal
+/// `(b - a) x (c - a)` points towards the camera, i.e. it is counter-clockwise
+/// as seen on screen by the viewer (closed meshes with outward CCW faces show
+/// their front faces).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum CullMode {
+    /// Keep every face.
+    None,
+    /// Drop faces whose normal points away from the camera (the reference).
+    #[default]
+    Back,
+    /// Drop faces whose normal points towards the camera.
+    Front,
+}
+
+/// Rasterizer settings. Defaults follow the reference renderer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct RasterConfig {
+    /// Face culling; default [`CullMode::Back`].
+    pub cull: CullMode,
+    /// Near plane (mm); faces with any vertex closer are dropped (no
+    /// clipping). Default 1.
+    pub near: f32,
+    /// Far plane (mm); fragments farther are dropped. Default 99999.
+    pub far: f32,
+}
+
+impl Default for RasterConfig {
+    fn default() -> Self {
+        RasterConfig {
+            cull: CullMode::Back,
+            near: 1.0,
+            far: 99999.0,
+        }
+    }
+}
+
+/// Per-pixel rasterization result of one view.
+///
+/// # Shapes
+/// All buffers are row-major `[H][W]` (index `j * W + i` for column `i`, row `j`).
+/// - `face`: visible face id, or [`NO_FACE`];
+/// - `bary`: perspective-correct barycentric weights `w_k` of the visible
+///   face's vertices (3D barycentrics of the hit point; sum 1), zeros where no face;
+/// - `depth`: camera z of the hit (mm), 0 where no face.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Fragments {
+    /// Image width `W`.
+    pub width: u32,
+    /// Image height `H`.
+    pub height: u32,
+    /// `[H][W]` face ids.
+    pub face: Vec<i32>,
+    /// `[H][W]` barycentrics.
+    pub bary: Vec<[f32; 3]>,
+    /// `[H][W]` depth (mm), 0 = background.
+    pub depth: Vec<f32>,
+}
+
+/// One depth map, row-major `[H][W]`, camera z in mm, 0 = background.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DepthMap {
+    /// Width `W`.
+    pub width: u32,
+    /// Height `H`.
+    pub height: u32,
+    /// `[H][W]` depth values.
+    pub depth: Vec<f32>,
+}
+
+/// Vertices of one view: camera space (f64) and output-image position (f32).
+pub(crate) struct ProjectedVerts {
+    pub cam: Vec<[f64; 3]>,
+    pub screen: Vec<[f32; 2]>,
+}
+
+/// The view-constant quantities of one camera.
+pub(crate) struct ViewSetup {
+    width: u32,
+    height: u32,
+    /// `normalized_from_image` linear part and offset.
+    l: [[f64; 2]; 2],
+    o: [f64; 2],
+    near: f32,
+    far: f32,
+    cull: CullMode,
+}
+
+impl ViewSetup {
+    pub fn new(camera: &Camera, config: &RasterConfig) -> ViewSetup {
+        let (l, o) = camera.normalized_from_image();
+        ViewSetup {
+            width: camera.width,
+            height: camera.height,
+            l,
+            o,
+            near: config.near,
+            far: config.far,
+            cull: config.cull,
+        }
+    }
+}
+
+pub(crate) fn project_verts(verts: &[[f32; 3]], camera: &Camera, out: &mut ProjectedVerts) {
+    let m = camera.image_from_normalized();
+    out.cam.clear();
+    out.screen.clear();
+    for p in verts {
+        let c = camera.camera_from_world([p[0] as f64, p[1] as f64, p[2] as f64]);
+        let xn = c[0] / c[2];
+        let yn = c[1] / c[2];
+        out.cam.push(c);
+        out.screen.push([
+            (m[0][0] * xn + m[0][1] * yn + m[0][2]) as f32,
+            (m[1][0] * xn + m[1][1] * yn + m[1][2]) as f32,
+        ]);
+    }
+}
+
+/// Inclusive pixel index range `[i0, i1] x [j0, j1]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct PixelBox {
+    pub i0: u32,
+    pub i1: u32,
+    pub j0: u32,
+    pub j1: u32,
+}
+
+/// Margin (pixels) that makes the box conservative w.r.t. f32 rounding of
+/// the edge functions, so the box never changes which pixels are covered.
+const BOX_MARGIN: f32 = 1e-3;
+
+/// Everything needed to sample one face at a pixel.
+pub(crate) struct FaceSetup {
+    s0: [f32; 2],
+    /// Screen positions of vertices 1 and 2 relative to `s0`.
+    s1: [f32; 2],
+    s2: [f32; 2],
+    /// Sign of the screen area (so "inside" is `sign * e_k >= 0`).
+    sign: f32,
+    inv_area: f32,
+    /// `1/D = k0 + ku qx + kv qy` with `q` the pixel centre relative to `s0`.
+    k0: f64,
+    ku: f64,
+    kv: f64,
+    near: f32,
+    far: f32,
+    off: f32,
+}
+
+/// A fragment of one face at one pixel.
+pub(crate) struct Sample {
+    pub depth: f32,
+    /// Screen-space barycentrics of vertices 0 and 1.
+    pub lambda: [f32; 2],
+}
+
+#[inline]
+fn cross2(ax: f32, ay: f32, bx: f32, by: f32) -> f32 {
+    ax * by - ay * bx
+}
+
+impl FaceSetup {
+    /// Conservative pixel box of the face, or `None` when no pixel centre can be inside.
+    #[inline]
+    pub fn pixel_box(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<PixelBox> {
+        let a = proj.screen[tri[0] as usize];
+        let b = proj.screen[tri[1] as usize];
+        let c = proj.screen[tri[2] as usize];
+        let off = PIXEL_CENTER.offset() as f32;
+        let min_x = a[0].min(b[0]).min(c[0]) - off - BOX_MARGIN;
+        let max_x = a[0].max(b[0]).max(c[0]) - off + BOX_MARGIN;
+        let min_y = a[1].min(b[1]).min(c[1]) - off - BOX_MARGIN;
+        let max_y = a[1].max(b[1]).max(c[1]) - off + BOX_MARGIN;
+        // NaN-safe: comparisons with NaN fail and reject the face.
+        if !(max_x >= 0.0
+            && max_y >= 0.0
+            && min_x <= (view.width - 1) as f32
+            && min_y <= (view.height - 1) as f32)
+        {
+            return None;
+        }
+        let i0 = min_x.ceil().max(0.0) as u32;
+        let j0 = min_y.ceil().max(0.0) as u32;
+        let i1 = (max_x.floor() as u32).min(view.width - 1);
+        let j1 = (max_y.floor() as u32).min(view.height - 1);
+        (i0 <= i1 && j0 <= j1).then_some(PixelBox { i0, i1, j0, j1 })
+    }
+
+    /// Culling, near test and plane setup; `None` for dropped or degenerate faces.
+    #[inline]
+    pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<FaceSetup> {
+        let [p0, p1, p2] = tri.map(|k| proj.cam[k as usize]);
+        let near = view.near as f64;
+        if !(p0[2] >= near && p1[2] >= near && p2[2] >= near) {
+            return None;
+        }
+        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
+        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let n_dot_p0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2];
+        // Front-facing: the normal points towards the camera centre (origin).
+        let keep = match view.cull {
+            CullMode::None => n_dot_p0 != 0.0,
+            CullMode::Back => n_dot_p0 < 0.0,
+            CullMode::Front => n_dot_p0 > 0.0,
+        };
+        if !keep {
+            return None;
+        }
+        let s0 = proj.screen[tri[0] as usize];
+        let sa = proj.screen[tri[1] as usize];
+        let sb = proj.screen[tri[2] as usize];
+        let s1 = [sa[0] - s0[0], sa[1] - s0[1]];
+        let s2 = [sb[0] - s0[0], sb[1] - s0[1]];
+        let area = cross2(s1[0], s1[1], s2[0], s2[1]);
+        if area == 0.0 || !area.is_finite() {
+            return None;
+        }
+        // Ray through image point s: r = (L s + o, 1); n·r is affine in s.
+        let (l, o) = (&view.l, &view.o);
+        let (s0x, s0y) = (s0[0] as f64, s0[1] as f64);
+        let r0 = [
+            l[0][0] * s0x + l[0][1] * s0y + o[0],
+            l[1][0] * s0x + l[1][1] * s0y + o[1],
+        ];
+        let n_dot_r0 = n[0] * r0[0] + n[1] * r0[1] + n[2];
+        let inv = 1.0 / n_dot_p0;
+        Some(FaceSetup {
+            s0,
+            s1,
+            s2,
+            sign: area.signum(),
+            inv_area: 1.0 / area,
+            k0: n_dot_r0 * inv,
+            ku: (n[0] * l[0][0] + n[1] * l[1][0]) * inv,
+            kv: (n[0] * l[0][1] + n[1] * l[1][1]) * inv,
+            near: view.near,
+            far: view.far,
+            off: PIXEL_CENTER.offset() as f32,
+        })
+    }
+
+    /// The fragment at pixel `(i, j)`, if the pixel centre is inside (edges
+    /// inclusive) and the depth within `[near, far]`.
+    #[inline(always)]
+    pub fn sample(&self, i: u32, j: u32) -> Option<Sample> {
+        let qx = (i as f32 + self.off) - self.s0[0];
+        let qy = (j as f32 + self.off) - self.s0[1];
+        let [s1x, s1y] = self.s1;
+        let [s2x, s2y] = self.s2;
+        // e_k: twice the signed area of the sub-triangle opposite vertex k.
+        let e0 = cross2(s2x - s1x, s2y - s1y, qx - s1x, qy - s1y);
+        let e1 = cross2(-s2x, -s2y, qx - s2x, qy - s2y);
+        let e2 = cross2(s1x, s1y, qx, qy);
+        if !(self.sign * e0 >= 0.0 && self.sign * e1 >= 0.0 && self.sign * e2 >= 0.0) {
+            return None;
+        }
+        let inv_depth = self.k0 + self.ku * qx as f64 + self.kv * qy as f64;
+        let depth = (1.0 / inv_depth) as f32;
+        if !(depth >= self.near && depth <= self.far) {
+            return None;
+        }
+        Some(Sample {
+            depth,
+            lambda: [e0 * self.inv_area, e1 * self.inv_area],
+        })
+    }
+}
+
+/// Scratch buffers of one view's z-buffer pass.
+#[derive(Default)]
+pub(crate) struct ViewScratch {
+    pub proj: ProjectedVerts,
+    pub face: Vec<i32>,
+    pub lambda: Vec<[f32; 2]>,
+}
+
+impl Default for ProjectedVerts {
+    fn default() -> Self {
+        ProjectedVerts {
+            cam: Vec::new(),
+            screen: Vec::new(),
+        }
+    }
+}
+
+/// Z-buffer pass of one view: fills `depth` (0 = background) and, in
+/// `scratch`, face ids and screen-space barycentrics.
+///
+/// # Shapes
+/// - verts: `[V]`; depth: `[H * W]`.
+pub(crate) fn zbuffer_view(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    camera: &Camera,
+    config: &RasterConfig,
+    depth: &mut [f32],
+    scratch: &mut ViewScratch,
+) {
+    let npix = camera.width as usize * camera.height as usize;
+    assert_eq!(depth.len(), npix, "depth buffer: expected H*W = {npix}");
+    let view = ViewSetup::new(camera, config);
+    project_verts(verts, camera, &mut scratch.proj);
+    scratch.face.clear();
+    scratch.face.resize(npix, NO_FACE);
+    scratch.lambda.clear();
+    scratch.lambda.resize(npix, [0.0; 2]);
+    depth.fill(f32::INFINITY);
+    let w = camera.width as usize;
+    let proj = &scratch.proj;
+    for (f, &tri) in faces.indices().iter().enumerate() {
+        let Some(bb) = FaceSetup::pixel_box(&view, proj, tri) else {
+            continue;
+        };
+        let Some(fs) = FaceSetup::new(&view, proj, tri) else {
+            continue;
+        };
+        for j in bb.j0..=bb.j1 {
+            let row = j as usize * w;
+            for i in bb.i0..=bb.i1 {
+                if let Some(s) = fs.sample(i, j) {
+                    let idx = row + i as usize;
+                    if s.depth < depth[idx] {
+                        depth[idx] = s.depth;
+                        scratch.face[idx] = f as i32;
+                        scratch.lambda[idx] = s.lambda;
+                    }
+                }
+            }
+        }
+    }
+    for d in depth.iter_mut() {
+        if *d == f32::INFINITY {
+            *d = 0.0;
+        }
+    }
+}
+
+/// Perspective-correct barycentrics from screen-space ones: `w_k ∝ λ_k / z_k`.
+#[inline]
+pub(crate) fn perspective_bary(lambda: [f32; 2], z: [f64; 3]) -> [f64; 3] {
+    let l = [
+        lambda[0] as f64,
+        lambda[1] as f64,
+        1.0 - lambda[0] as f64 - lambda[1] as f64,
+    ];
+    let a = [l[0] / z[0], l[1] / z[1], l[2] / z[2]];
+    let s = a[0] + a[1] + a[2];
+    [a[0] / s, a[1] / s, a[2] / s]
+}
+
+fn assert_verts(verts: &[[f32; 3]], faces: &Faces) {
+    assert_eq!(
+        verts.len(),
+        faces.num_verts(),
+        "verts: expected [V = {}] (the vertex count faces were validated against)",
+        faces.num_verts()
+    );
+}
+
+/// Rasterizes one mesh into one camera.
+///
+/// # Shapes
+/// - verts: `[V]` world positions (mm), `V = faces.num_verts()`;
+/// - returns [`Fragments`] of `[H][W]` with `H x W` the camera's image size.
+pub fn rasterize(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    camera: &Camera,
+    config: &RasterConfig,
+) -> Fragments {
+    assert_verts(verts, faces);
+    let npix = camera.width as usize * camera.height as usize;
+    let mut depth = vec![0.0f32; npix];
+    let mut scratch = ViewScratch::default();
+    zbuffer_view(verts, faces, camera, config, &mut depth, &mut scratch);
+    let mut bary = vec![[0.0f32; 3]; npix];
+    for p in 0..npix {
+        let f = scratch.face[p];
+        if f == NO_FACE {
+            continue;
+        }
+        let tri = faces.indices()[f as usize];
+        let z = tri.map(|k| scratch.proj.cam[k as usize][2]);
+        bary[p] = perspective_bary(scratch.lambda[p], z).map(|x| x as f32);
+    }
+    Fragments {
+        width: camera.width,
+        height: camera.height,
+        face: scratch.face,
+        bary,
+        depth,
+    }
+}
+
+/// Rasterizes a batch of meshes into their cameras, in parallel over
+/// (batch, view) images.
+///
+/// # Shapes
+/// - verts: `[B * V]` world positions (mm), batch-major;
+/// - cameras: `[B][C]`;
+/// - returns `[B * C]` fragments, index `b * C + c`.
+pub fn rasterize_batch(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    cameras: &[Vec<Camera>],
+    config: &RasterConfig,
+) -> Vec<Fragments> {
+    let nv = faces.num_verts();
+    assert_eq!(
+        verts.len(),
+        cameras.len() * nv,
+        "verts: expected [B * V] = [{} * {nv}]",
+        cameras.len()
+    );
+    let jobs: Vec<(usize, &Camera)> = cameras
+        .iter()
+        .enumerate()
+        .flat_map(|(b, cams)| cams.iter().map(move |c| (b, c)))
+        .collect();
+    jobs.par_iter()
+        .map(|&(b, cam)| rasterize(&verts[b * nv..(b + 1) * nv], faces, cam, config))
+        .collect()
+}
+
+/// Renders full-size depth maps of one mesh from several cameras (in
+/// parallel), e.g. for the `dhm render` CLI.
+///
+/// # Shapes
+/// - verts: `[V]` world positions (mm);
+/// - returns `[C]` depth maps, each `[H_c][W_c]` (cameras may differ in size).
+pub fn render_depth_maps(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    cameras: &[Camera],
+    config: &RasterConfig,
+) -> Vec<DepthMap> {
+    assert_verts(verts, faces);
+    cameras
+        .par_iter()
+        .map_init(ViewScratch::default, |scratch, cam| {
+            let mut depth = vec![0.0f32; cam.width as usize * cam.height as usize];
+            zbuffer_view(verts, faces, cam, config, &mut depth, scratch);
+            DepthMap {
+                width: cam.width,
+                height: cam.height,
+                depth,
+            }
+        })
+        .collect()
+}
+
+/// Naive reference: every face tested at every pixel, with the same
+/// per-(face, pixel) arithmetic as the fast path. Tests only.
+#[cfg(test)]
+pub(crate) fn rasterize_naive(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    camera: &Camera,
+    config: &RasterConfig,
+) -> (Vec<i32>, Vec<f32>) {
+    let view = ViewSetup::new(camera, config);
+    let mut proj = ProjectedVerts::default();
+    project_verts(verts, camera, &mut proj);
+    let setups: Vec<Option<FaceSetup>> = faces
+        .indices()
+        .iter()
+        .map(|&tri| FaceSetup::new(&view, &proj, tri))
+        .collect();
+    let (w, h) = (camera.width, camera.height);
+    let mut face = vec![NO_FACE; (w * h) as usize];
+    let mut depth = vec![0.0f32; (w * h) as usize];
+    for j in 0..h {
+        for i in 0..w {
+            let mut best = f32::INFINITY;
+            for (f, fs) in setups.iter().enumerate() {
+                let Some(fs) = fs else { continue };
+                if let Some(s) = fs.sample(i, j)
+                    && s.depth < best
+                {
+                    best = s.depth;
+                    face[(j * w + i) as usize] = f as i32;
+                    depth[(j * w + i) as usize] = s.depth;
+                }
+            }
+        }
+    }
+    (face, depth)
+}

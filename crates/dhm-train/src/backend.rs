@@ -1,0 +1,56 @@
+//! Run-time choice among the Burn backends compiled into this binary.
+
+use burn::tensor::{DType, Device};
+use serde::{Deserialize, Serialize};
+
+/// A Burn backend, chosen on the command line (`--backend`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum BackendKind {
+    /// Pure-Rust CPU backend (`flex`, the default feature).
+    Cpu,
+    /// GPU through wgpu (Vulkan, Metal, DX12); feature `wgpu`.
+    Wgpu,
+    /// The deprecated ndarray CPU backend; feature `ndarray`.
+    Ndarray,
+}
+
+/// The requested backend was not compiled in.
+#[derive(Debug, thiserror::Error)]
+#[error("backend `{0:?}` is not compiled into this binary; rebuild with `--features {1}`")]
+pub struct BackendUnavailable(pub BackendKind, pub &'static str);
+
+impl BackendKind {
+    /// The device of this backend (without autodiff).
+    pub fn device(self) -> Result<Device, BackendUnavailable> {
+        match self {
+            #[cfg(feature = "flex")]
+            BackendKind::Cpu => Ok(Device::flex()),
+            #[cfg(feature = "wgpu")]
+            BackendKind::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[cfg(feature = "ndarray")]
+            #[allow(deprecated)]
+            BackendKind::Ndarray => Ok(Device::ndarray()),
+            #[allow(unreachable_patterns)]
+            other => Err(BackendUnavailable(other, other.feature())),
+        }
+    }
+
+    /// The Cargo feature that compiles this backend in.
+    pub fn feature(self) -> &'static str {
+        match self {
+            BackendKind::Cpu => "flex",
+            BackendKind::Wgpu => "wgpu",
+            BackendKind::Ndarray => "ndarray",
+        }
+    }
+
+    /// The most precise float dtype this backend computes in: f64 on the
+    /// CPU backends, f32 on GPUs (wgpu has no portable f64).
+    pub fn precise_dtype(self) -> DType {
+        match self {
+            BackendKind::Wgpu => DType::F32,
+            BackendKind::Cpu | BackendKind::Ndarray => DType::F64,
+        }
+    }
+}

@@ -1,0 +1,35 @@
+//! `cargo xtask`: developer and user workflows of the DeepHandMesh workspace.
+
+mod ci;
+mod import_hand;
+
+use anyhow::Result;
+use clap::{Parser, Subcommand};
+
+/// Developer and user workflows (`cargo xtask <command>`).
+#[derive(Debug, Parser)]
+#[command(name = "xtask", about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+/// The workflows.
+#[derive(Debug, Subcommand)]
+enum Command {
+    /// Import the WebXR generic hand (GLB) into the reference hand-model
+    /// format: writes `<out>/hand_model/` (Loop-subdivided, high resolution)
+    /// and `<out>/hand_model_low/` (the welded original mesh).
+    ImportHand(import_hand::ImportHandArgs),
+    /// The test command of the README and CI: `cargo fmt --check`, every test
+    /// of the workspace on the CPU backend, and the wgpu backend (a smoke test
+    /// on a software Vulkan driver when one is installed, else a compile check).
+    Ci(ci::CiArgs),
+}
+
+fn main() -> Result<()> {
+    match Cli::parse().command {
+        Command::ImportHand(args) => import_hand::run(&args),
+        Command::Ci(args) => ci::run(&args),
+    }
+}
