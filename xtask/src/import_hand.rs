@@ -1,6 +1,6 @@
 //! `cargo xtask import-hand`: the WebXR generic hand (MIT, `right.glb`) to the
-//! reference hand-model directories `hand_model/` (Loop-subdivided, high
-//! resolution) and `hand_model_low/` (the welded original mesh).
+//! reference hand-model directories `hand_model/` (Loop-subdivided then
+//! decimated, high resolution) and `hand_model_low/` (the welded original mesh).
 //!
 //! The pipeline, in [`import_hand`]:
 //! 1. read the skinned mesh and skin of the GLB (metres), convert to mm;
@@ -879,6 +879,12 @@ mod tests {
             let read = read_hand_model_dir(&dir).unwrap();
             let diff = compare_read_back(&files, &read).unwrap();
             assert!(diff.iter().all(|d| *d < 1e-9), "{name}: read-back {diff:?}");
+            let readme_committed =
+                std::fs::read_to_string(assets.join(name).join("README.md")).unwrap();
+            assert!(
+                readme(name, v, h, diff) == readme_committed,
+                "{name}/README.md is stale; run `cargo xtask import-hand`"
+            );
             for file in [
                 "hand.obj",
                 "skeleton.txt",

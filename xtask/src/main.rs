@@ -18,7 +18,8 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Import the WebXR generic hand (GLB) into the reference hand-model
-    /// format: writes `<out>/hand_model/` (Loop-subdivided, high resolution)
+    /// format: writes `<out>/hand_model/` (Loop-subdivided and decimated,
+    /// 12.5k vertices)
     /// and `<out>/hand_model_low/` (the welded original mesh).
     ImportHand(import_hand::ImportHandArgs),
     /// The test command of the README and CI: `cargo fmt --check`, every test

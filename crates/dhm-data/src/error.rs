@@ -108,13 +108,23 @@ pub(crate) fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
 }
 
 /// Parses one finite float of a text file.
-pub(crate) fn parse_f64(path: &Path, line: usize, field: &str, token: Option<&str>) -> Result<f64, DataError> {
+pub(crate) fn parse_f64(
+    path: &Path,
+    line: usize,
+    field: &str,
+    token: Option<&str>,
+) -> Result<f64, DataError> {
     let token = token.ok_or_else(|| DataError::parse(path, line, field, "missing value"))?;
     let value: f64 = token
         .parse()
         .map_err(|_| DataError::parse(path, line, field, format!("`{token}` is not a number")))?;
     if !value.is_finite() {
-        return Err(DataError::parse(path, line, field, format!("`{token}` is not finite")));
+        return Err(DataError::parse(
+            path,
+            line,
+            field,
+            format!("`{token}` is not finite"),
+        ));
     }
     Ok(value)
 }

@@ -32,8 +32,9 @@ pub const THUMB0: usize = 4;
 /// File: thumb_null, thumb3, thumb2, thumb1, index_null..index1 (4-7),
 /// middle (8-11), ring (12-15), pinky (16-19), wrist (20). Ours inserts
 /// `thumb0` at 4 and puts the wrist at 21.
-pub const OURS_FROM_FILE: [usize; FILE_JOINTS_PER_HAND] =
-    [0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21];
+pub const OURS_FROM_FILE: [usize; FILE_JOINTS_PER_HAND] = [
+    0, 1, 2, 3, 5, 6, 7, 8, 9, 10, 11, 12, 13, 14, 15, 16, 17, 18, 19, 20, 21,
+];
 
 /// Joint positions in our 22-joint order with validity flags.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -72,7 +73,11 @@ pub enum Hand {
 }
 
 /// Reads a `.pts` file.
-pub fn read_keypoints(path: &Path, hand: Hand, rule: JointValidityRule) -> Result<JointAnnotation, DataError> {
+pub fn read_keypoints(
+    path: &Path,
+    hand: Hand,
+    rule: JointValidityRule,
+) -> Result<JointAnnotation, DataError> {
     let text = read_text(path)?;
     parse_keypoints(path, &text, hand, rule)
 }
@@ -103,11 +108,21 @@ pub fn parse_keypoints(
         // Some writers print the index as a float ("3.0"), as the reference parses floats.
         let idx = parse_f64(path, line_no, "idx", Some(idx_token))?;
         if idx.fract() != 0.0 || !(0.0..(2 * FILE_JOINTS_PER_HAND) as f64).contains(&idx) {
-            return Err(DataError::parse(path, line_no, "idx", format!("`{idx_token}` is not an integer in 0..42")));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                "idx",
+                format!("`{idx_token}` is not an integer in 0..42"),
+            ));
         }
         let idx = idx as usize;
         if seen[idx] {
-            return Err(DataError::parse(path, line_no, "idx", format!("joint {idx} appears twice")));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                "idx",
+                format!("joint {idx} appears twice"),
+            ));
         }
         seen[idx] = true;
         let x = parse_f64(path, line_no, "x", tokens.next())?;
@@ -116,10 +131,20 @@ pub fn parse_keypoints(
         let score = parse_f64(path, line_no, "score", tokens.next())?;
         let num_views = parse_f64(path, line_no, "num_views", tokens.next())?;
         if tokens.next().is_some() {
-            return Err(DataError::parse(path, line_no, "line", "more than 6 values"));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                "line",
+                "more than 6 values",
+            ));
         }
         if num_views < 0.0 || num_views.fract() != 0.0 {
-            return Err(DataError::parse(path, line_no, "num_views", "not a non-negative integer"));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                "num_views",
+                "not a non-negative integer",
+            ));
         }
         if !(first..first + FILE_JOINTS_PER_HAND).contains(&idx) {
             continue;
@@ -170,13 +195,26 @@ mod tests {
     /// 42 rows; file row i has x = i, y = 10 i, z = 100 + i.
     fn full_file() -> String {
         (0..42)
-            .map(|i| format!("{i} {} {} {} 0.9 5\n", i as f64, 10.0 * i as f64, 100.0 + i as f64))
+            .map(|i| {
+                format!(
+                    "{i} {} {} {} 0.9 5\n",
+                    i as f64,
+                    10.0 * i as f64,
+                    100.0 + i as f64
+                )
+            })
             .collect()
     }
 
     #[test]
     fn reorders_right_hand_into_our_skeleton() {
-        let a = parse_keypoints(p(), &full_file(), Hand::Right, JointValidityRule::RowPresent).unwrap();
+        let a = parse_keypoints(
+            p(),
+            &full_file(),
+            Hand::Right,
+            JointValidityRule::RowPresent,
+        )
+        .unwrap();
         assert_eq!(a.valid_count(), 21);
         assert!(!a.valid[THUMB0]);
         assert_eq!(a.joints[THUMB0], [0.0; 3]);
@@ -187,7 +225,8 @@ mod tests {
         // file 19 = pinky1 -> ours 20, file 20 = wrist -> ours 21
         assert_eq!(a.joints[20], [19.0, 190.0, 119.0]);
         assert_eq!(a.joints[21], [20.0, 200.0, 120.0]);
-        let l = parse_keypoints(p(), &full_file(), Hand::Left, JointValidityRule::RowPresent).unwrap();
+        let l =
+            parse_keypoints(p(), &full_file(), Hand::Left, JointValidityRule::RowPresent).unwrap();
         assert_eq!(l.joints[21], [41.0, 410.0, 141.0]);
     }
 
@@ -197,19 +236,36 @@ mod tests {
         let a = parse_keypoints(p(), text, Hand::Right, JointValidityRule::RowPresent).unwrap();
         assert_eq!(a.valid_count(), 5);
         assert!(a.valid[0] && a.valid[5] && a.valid[9] && a.valid[13] && a.valid[21]);
-        let b = parse_keypoints(p(), text, Hand::Right, JointValidityRule::RowPresentAndObserved).unwrap();
+        let b = parse_keypoints(
+            p(),
+            text,
+            Hand::Right,
+            JointValidityRule::RowPresentAndObserved,
+        )
+        .unwrap();
         assert_eq!(b.valid_count(), 2);
         assert!(b.valid[0] && b.valid[21] && !b.valid[5] && !b.valid[9] && !b.valid[13]);
     }
 
     #[test]
     fn writer_round_trips() {
-        let mut a = parse_keypoints(p(), &full_file(), Hand::Right, JointValidityRule::RowPresent).unwrap();
+        let mut a = parse_keypoints(
+            p(),
+            &full_file(),
+            Hand::Right,
+            JointValidityRule::RowPresent,
+        )
+        .unwrap();
         a.joints[7] = [0.1 + 0.2, -1e-7, 12345.678901234];
         a.valid[10] = false;
         a.joints[10] = [0.0; 3];
-        let back = parse_keypoints(p(), &format_keypoints(&a), Hand::Right, JointValidityRule::RowPresentAndObserved)
-            .unwrap();
+        let back = parse_keypoints(
+            p(),
+            &format_keypoints(&a),
+            Hand::Right,
+            JointValidityRule::RowPresentAndObserved,
+        )
+        .unwrap();
         assert_eq!(back, a);
     }
 
@@ -217,15 +273,37 @@ mod tests {
     fn errors_name_line_and_field() {
         let mut text = full_file();
         text = text.replacen("3 3 30 103 0.9 5", "3 3 NaN 103 0.9 5", 1);
-        let e = parse_keypoints(p(), &text, Hand::Right, JointValidityRule::RowPresent).unwrap_err().to_string();
-        assert!(e.contains("keypoints0007.pts:4:") && e.contains("`y`"), "{e}");
-        let e = parse_keypoints(p(), "0 1 2\n", Hand::Right, JointValidityRule::RowPresent).unwrap_err().to_string();
-        assert!(e.contains(":1:") && e.contains("`score`") && e.contains("missing"), "{e}");
-        let e = parse_keypoints(p(), "0 1 2 3 1 1\n\n0 1 2 3 1 1\n", Hand::Right, JointValidityRule::RowPresent)
+        let e = parse_keypoints(p(), &text, Hand::Right, JointValidityRule::RowPresent)
             .unwrap_err()
             .to_string();
+        assert!(
+            e.contains("keypoints0007.pts:4:") && e.contains("`y`"),
+            "{e}"
+        );
+        let e = parse_keypoints(p(), "0 1 2 3\n", Hand::Right, JointValidityRule::RowPresent)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains(":1:") && e.contains("`score`") && e.contains("missing"),
+            "{e}"
+        );
+        let e = parse_keypoints(
+            p(),
+            "0 1 2 3 1 1\n\n0 1 2 3 1 1\n",
+            Hand::Right,
+            JointValidityRule::RowPresent,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains(":3:") && e.contains("twice"), "{e}");
-        let e = parse_keypoints(p(), "42 1 2 3 1 1\n", Hand::Right, JointValidityRule::RowPresent).unwrap_err().to_string();
+        let e = parse_keypoints(
+            p(),
+            "42 1 2 3 1 1\n",
+            Hand::Right,
+            JointValidityRule::RowPresent,
+        )
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("`idx`"), "{e}");
     }
 

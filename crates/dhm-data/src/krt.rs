@@ -135,16 +135,26 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
     let mut i = 0;
     let floats = |index: usize, count: usize, field: &str| -> Result<Vec<f64>, DataError> {
         let line_no = index + 1;
-        let line = lines.get(index).ok_or_else(|| {
-            DataError::parse(path, line_no, field, "unexpected end of file")
-        })?;
+        let line = lines
+            .get(index)
+            .ok_or_else(|| DataError::parse(path, line_no, field, "unexpected end of file"))?;
         let mut tokens = line.split_whitespace();
         let mut values = Vec::with_capacity(count);
         for k in 0..count {
-            values.push(parse_f64(path, line_no, &format!("{field}[{k}]"), tokens.next())?);
+            values.push(parse_f64(
+                path,
+                line_no,
+                &format!("{field}[{k}]"),
+                tokens.next(),
+            )?);
         }
         if tokens.next().is_some() {
-            return Err(DataError::parse(path, line_no, field, format!("more than {count} values")));
+            return Err(DataError::parse(
+                path,
+                line_no,
+                field,
+                format!("more than {count} values"),
+            ));
         }
         Ok(values)
     };
@@ -155,18 +165,28 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
         }
         let name = lines[i].trim().to_string();
         if name.split_whitespace().count() != 1 {
-            return Err(DataError::parse(path, i + 1, "camera name", format!("`{name}` is not one word")));
+            return Err(DataError::parse(
+                path,
+                i + 1,
+                "camera name",
+                format!("`{name}` is not one word"),
+            ));
         }
         let k: Vec<Vec<f64>> = (0..3)
             .map(|r| floats(i + 1 + r, 3, &format!("K row {r}")))
             .collect::<Result<_, _>>()?;
         // Distortion: any number of finite values, ignored.
         let dist_line = i + 4;
-        let dist = lines
-            .get(dist_line)
-            .ok_or_else(|| DataError::parse(path, dist_line + 1, "distortion", "unexpected end of file"))?;
+        let dist = lines.get(dist_line).ok_or_else(|| {
+            DataError::parse(path, dist_line + 1, "distortion", "unexpected end of file")
+        })?;
         for (n, token) in dist.split_whitespace().enumerate() {
-            parse_f64(path, dist_line + 1, &format!("distortion[{n}]"), Some(token))?;
+            parse_f64(
+                path,
+                dist_line + 1,
+                &format!("distortion[{n}]"),
+                Some(token),
+            )?;
         }
         let rt: Vec<Vec<f64>> = (0..3)
             .map(|r| floats(i + 5 + r, 4, &format!("[R|t] row {r}")))
@@ -175,11 +195,21 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
         if let Some(line) = lines.get(end)
             && !line.trim().is_empty()
         {
-            return Err(DataError::parse(path, end + 1, "separator", "expected a blank line after [R|t]"));
+            return Err(DataError::parse(
+                path,
+                end + 1,
+                "separator",
+                "expected a blank line after [R|t]",
+            ));
         }
         let (fx, fy) = (k[0][0], k[1][1]);
         if fx <= 0.0 || fy <= 0.0 {
-            return Err(DataError::parse(path, i + 2, "K", "focal lengths must be positive"));
+            return Err(DataError::parse(
+                path,
+                i + 2,
+                "K",
+                "focal lengths must be positive",
+            ));
         }
         let rotation = [
             [rt[0][0], rt[0][1], rt[0][2]],
@@ -191,7 +221,12 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
                 let dot: f64 = (0..3).map(|r| rotation[r][a] * rotation[r][b]).sum();
                 let expected = if a == b { 1.0 } else { 0.0 };
                 if (dot - expected).abs() > ROTATION_TOLERANCE {
-                    return Err(DataError::parse(path, i + 6, "R", "not a rotation (R^T R != I)"));
+                    return Err(DataError::parse(
+                        path,
+                        i + 6,
+                        "R",
+                        "not a rotation (R^T R != I)",
+                    ));
                 }
             }
         }
@@ -289,7 +324,9 @@ mod tests {
         let c = &set.cameras[0];
         // p_world (0,0,70): p_cam = (10,20,100); u = 100*0.1+160 = 170, v = 120*0.2+250 = 274
         let [u, v, z] = c.project([0.0, 0.0, 70.0]).unwrap();
-        assert!((u - 170.0).abs() < 1e-12 && (v - 274.0).abs() < 1e-12 && (z - 100.0).abs() < 1e-12);
+        assert!(
+            (u - 170.0).abs() < 1e-12 && (v - 274.0).abs() < 1e-12 && (z - 100.0).abs() < 1e-12
+        );
         // behind the camera
         assert!(c.project([0.0, 0.0, -40.0]).is_none());
         // camera 2: R maps world x to cam -y... p_world (10,0,0) -> d = (10,0,1000) -> cam (0,10,1000)
@@ -326,7 +363,11 @@ mod tests {
             fy: 511.75,
             cx: 166.9,
             cy: 255.1,
-            rotation: [[a.cos(), 0.0, a.sin()], [0.0, 1.0, 0.0], [-a.sin(), 0.0, a.cos()]],
+            rotation: [
+                [a.cos(), 0.0, a.sin()],
+                [0.0, 1.0, 0.0],
+                [-a.sin(), 0.0, a.cos()],
+            ],
             position: [123.456, -789.0, 1500.5],
             width: 334,
             height: 512,
@@ -348,16 +389,24 @@ mod tests {
     #[test]
     fn errors_name_file_line_and_field() {
         let bad = SAMPLE.replacen("0 120 250", "0 abc 250", 1);
-        let e = parse_krt(p(), &bad, &KrtReadConfig::default()).unwrap_err().to_string();
+        let e = parse_krt(p(), &bad, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("KRT_512:3:") && e.contains("K row 1[1]"), "{e}");
         let nan = SAMPLE.replacen("1 0 0 10", "1 0 0 NaN", 1);
-        let e = parse_krt(p(), &nan, &KrtReadConfig::default()).unwrap_err().to_string();
+        let e = parse_krt(p(), &nan, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(":6:") && e.contains("not finite"), "{e}");
         let truncated = &SAMPLE[..SAMPLE.find("0 0 1 30").unwrap()];
-        let e = parse_krt(p(), truncated, &KrtReadConfig::default()).unwrap_err().to_string();
+        let e = parse_krt(p(), truncated, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains(":8:") && e.contains("end of file"), "{e}");
         let not_rot = SAMPLE.replacen("1 0 0 10", "2 0 0 10", 1);
-        let e = parse_krt(p(), &not_rot, &KrtReadConfig::default()).unwrap_err().to_string();
+        let e = parse_krt(p(), &not_rot, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("not a rotation"), "{e}");
         let e = read_krt(Path::new("/nonexistent/KRT_512"), &KrtReadConfig::default()).unwrap_err();
         assert!(e.to_string().contains("/nonexistent/KRT_512"));

@@ -1,1 +1,61 @@
-//! dhm-data
+//! `dhm-data`: readers and writers of the DeepHandMesh reference dataset
+//! files, and the crop geometry of the training samples.
+//!
+//! What it is:
+//! - [`krt`]: camera calibrations (`annotations/KRT_512`), projection;
+//! - [`keypoints`]: 3-D joint annotations (`keypoints%04d.pts`) re-ordered
+//!   into our 22-joint skeleton;
+//! - [`pickle`]: a minimal pickle VM for the numpy depth maps
+//!   (`depthmap<cam>.pkl`) and a writer of the same format;
+//! - [`ply`]: reconstruction meshes (`3D_scans_decimated/%06d.ply`);
+//! - [`crop`]: hand crop box, image-to-crop affine, bilinear warps of RGB
+//!   images and depth maps;
+//! - [`layout`]: the dataset directory layout, sample enumeration, split and
+//!   skip report.
+//!
+//! What it is not (yet): the synthetic capture studio (it needs the
+//! renderer) and the batching threads. It does no tensor math: everything
+//! here is plain `f64`/`f32` arrays; the training crate turns them into
+//! tensors. Units are millimetres; errors are [`DataError`] naming the file,
+//! the 1-based line and the field; bad files never panic.
+
+pub mod crop;
+pub mod error;
+pub mod keypoints;
+pub mod krt;
+pub mod layout;
+pub mod pickle;
+pub mod ply;
+
+pub use error::DataError;
+
+#[cfg(test)]
+pub(crate) mod test_rng {
+    /// A tiny deterministic xorshift generator for fuzz-style tests.
+    pub struct Rng(u64);
+
+    impl Rng {
+        pub fn new(seed: u64) -> Self {
+            Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
+        }
+        pub fn next_u64(&mut self) -> u64 {
+            let mut x = self.0;
+            x ^= x << 13;
+            x ^= x >> 7;
+            x ^= x << 17;
+            self.0 = x;
+            x
+        }
+        /// Uniform in `0..n` (n > 0).
+        pub fn below(&mut self, n: usize) -> usize {
+            (self.next_u64() % n as u64) as usize
+        }
+        /// A random string of up to `max_len` chars drawn from `alphabet`.
+        pub fn text(&mut self, max_len: usize, alphabet: &[u8]) -> String {
+            let n = self.below(max_len + 1);
+            (0..n)
+                .map(|_| alphabet[self.below(alphabet.len())] as char)
+                .collect()
+        }
+    }
+}

@@ -132,9 +132,16 @@ impl UniformLaplacian {
         );
         let d = self.max_degree;
         let slots = index_like(self.slots.clone(), &verts);
-        let weights = float_like(self.weights.clone(), [1, v, d, 1], &verts);
-        let gathered = verts.clone().select(1, slots).reshape([b, v, d, 3]);
-        let mean = (gathered * weights).sum_dim(2).reshape([b, v, 3]);
+        let weights = float_like(self.weights.clone(), [v, d, 1], &verts);
+        // Vertex-major layout [V, B*3]: the gather then copies whole rows of
+        // B*3 contiguous values (much faster in flex than gathering along
+        // dim 1 of [B, V, 3]), and its backward is a row scatter-add.
+        let rows = verts.clone().swap_dims(0, 1).reshape([v, b * 3]);
+        let gathered = rows.select(0, slots).reshape([v, d, b * 3]);
+        let mean = (gathered * weights)
+            .sum_dim(1)
+            .reshape([v, b, 3])
+            .swap_dims(0, 1);
         verts - mean
     }
 

@@ -394,6 +394,34 @@ mod tests {
     }
 
     #[test]
+    fn f32_inputs_follow_the_f64_values() {
+        use burn::tensor::DType;
+        let t = toy(LossConfig::default());
+        let f64_inputs = inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true);
+        let cast = |x: Tensor<3>| x.cast(DType::F32);
+        let f32_inputs = LossInputs {
+            joints: cast(f64_inputs.joints.clone()),
+            verts: cast(f64_inputs.verts.clone()),
+            rest_joints: cast(f64_inputs.rest_joints.clone()),
+            rest_verts: cast(f64_inputs.rest_verts.clone()),
+            pose: f64_inputs.pose.clone().map(|p| PoseTarget {
+                joints: cast(p.joints),
+                valid: p.valid.cast(DType::F32),
+            }),
+            depth: f64_inputs.depth.clone().map(|d| DepthTarget {
+                rendered: d.rendered.cast(DType::F32),
+                target: d.target.cast(DType::F32),
+            }),
+        };
+        let a = t.loss.forward(f64_inputs).unwrap();
+        let b = t.loss.forward(f32_inputs).unwrap();
+        assert_eq!(b.total.dtype(), DType::F32);
+        let (a, b) = (a.values(), b.values());
+        // f32 rounding: relative tolerance 1e-5.
+        assert!((a.total - b.total).abs() <= 1e-5 * a.total.abs(), "{a:?} vs {b:?}");
+    }
+
+    #[test]
     fn total_gradient_matches_finite_differences() {
         for config in [LossConfig::default(), LossConfig::paper()] {
             let t = toy(config);

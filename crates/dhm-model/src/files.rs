@@ -46,7 +46,7 @@
 //! parser cannot read; ours can.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use serde::{Deserialize, Serialize};
 
@@ -1715,8 +1715,8 @@ fn write_atomic(dir: &Path, name: &str, contents: &str) -> Result<(), HandModelE
 mod tests {
     use super::*;
 
-    fn p() -> PathBuf {
-        PathBuf::from("m/file.txt")
+    fn p() -> std::path::PathBuf {
+        std::path::PathBuf::from("m/file.txt")
     }
 
     #[test]

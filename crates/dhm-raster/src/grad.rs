@@ -53,8 +53,9 @@ pub(crate) fn jacobian_scales(
     v0: [f64; 3],
     campos: [f64; 3],
 ) -> [f64; 3] {
-    let denom = dot3(normal, sub3(v0, campos));
-    if denom.abs() < 1e-9 * dot3(sub3(v0, campos), sub3(v0, campos)).sqrt() {
+    let d = sub3(v0, campos);
+    let denom = dot3(normal, d);
+    if denom * denom < 1e-18 * dot3(d, d) {
         return [0.0; 3];
     }
     let c = depth / denom;

@@ -141,14 +141,27 @@ pub(crate) fn render_host(
         })
         .collect();
 
+    // Concatenate the per-view lists in parallel into preallocated buffers.
     let n: usize = sparse.iter().map(|s| s.pixel.len()).sum();
-    let mut pixel = Vec::with_capacity(n);
-    let mut face_row = Vec::with_capacity(n);
-    let mut scale = Vec::with_capacity(n * 3);
-    for s in sparse {
-        pixel.extend_from_slice(&s.pixel);
-        face_row.extend_from_slice(&s.face_row);
-        scale.extend_from_slice(&s.scale);
+    let mut pixel = vec![0i64; n];
+    let mut face_row = vec![0i64; n];
+    let mut scale = vec![0.0f32; n * 3];
+    {
+        let mut jobs = Vec::with_capacity(sparse.len());
+        let (mut px, mut fr, mut sc) = (&mut pixel[..], &mut face_row[..], &mut scale[..]);
+        for s in &sparse {
+            let k = s.pixel.len();
+            let (a, rest_px) = px.split_at_mut(k);
+            let (b, rest_fr) = fr.split_at_mut(k);
+            let (c, rest_sc) = sc.split_at_mut(3 * k);
+            jobs.push((s, a, b, c));
+            (px, fr, sc) = (rest_px, rest_fr, rest_sc);
+        }
+        jobs.into_par_iter().for_each(|(s, a, b, c)| {
+            a.copy_from_slice(&s.pixel);
+            b.copy_from_slice(&s.face_row);
+            c.copy_from_slice(&s.scale);
+        });
     }
     HostRender {
         depth,

@@ -106,12 +106,16 @@ pub(crate) struct ViewSetup {
     near: f32,
     far: f32,
     cull: CullMode,
+    /// Whether `image_from_normalized` flips orientation (det < 0).
+    flip: bool,
 }
 
 impl ViewSetup {
     pub fn new(camera: &Camera, config: &RasterConfig) -> ViewSetup {
         let (l, o) = camera.normalized_from_image();
+        let m = camera.image_from_normalized();
         ViewSetup {
+            flip: m[0][0] * m[1][1] - m[0][1] * m[1][0] < 0.0,
             width: camera.width,
             height: camera.height,
             l,
@@ -210,28 +214,16 @@ impl FaceSetup {
     }
 
     /// Culling, near test and plane setup; `None` for dropped or degenerate faces.
+    ///
+    /// Culling uses the sign of the screen-space area: with every vertex in
+    /// front of the camera it equals the sign of `-n·p0` (normal towards the
+    /// camera), up to the orientation of the image map, and it is cheaper
+    /// than the f64 plane set up only for kept faces.
     #[inline]
     pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<FaceSetup> {
         let [p0, p1, p2] = tri.map(|k| proj.cam[k as usize]);
         let near = view.near as f64;
         if !(p0[2] >= near && p1[2] >= near && p2[2] >= near) {
-            return None;
-        }
-        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
-        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let n_dot_p0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2];
-        // Front-facing: the normal points towards the camera centre (origin).
-        let keep = match view.cull {
-            CullMode::None => n_dot_p0 != 0.0,
-            CullMode::Back => n_dot_p0 < 0.0,
-            CullMode::Front => n_dot_p0 > 0.0,
-        };
-        if !keep {
             return None;
         }
         let s0 = proj.screen[tri[0] as usize];
@@ -242,6 +234,28 @@ impl FaceSetup {
         let area = cross2(s1[0], s1[1], s2[0], s2[1]);
         if area == 0.0 || !area.is_finite() {
             return None;
+        }
+        // Front-facing (normal towards the camera) <=> negative screen area
+        // (x right, y down), unless the image map flips orientation.
+        let front = (area < 0.0) != view.flip;
+        let keep = match view.cull {
+            CullMode::None => true,
+            CullMode::Back => front,
+            CullMode::Front => !front,
+        };
+        if !keep {
+            return None;
+        }
+        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
+        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let n_dot_p0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2];
+        if n_dot_p0 == 0.0 {
+            return None; // plane through the camera centre: edge-on
         }
         // Ray through image point s: r = (L s + o, 1); n·r is affine in s.
         let (l, o) = (&view.l, &view.o);

@@ -11,8 +11,8 @@ use crate::transforms::RigidTransforms;
 /// The inverse bind matrices are those of the unrefined skeleton, so a
 /// skeleton corrective moves the skin too (as in the reference).
 ///
-/// The blended per-vertex matrices `sum_j w_vj T_j` are one `[V, J] x [J, B*12]`
-/// matmul, then each vertex is transformed by its own matrix.
+/// The blended per-vertex matrices `sum_j w_vj T_j` are one broadcast
+/// `[1, V, J] x [B, J, 12]` matmul, then each vertex is transformed by its own matrix.
 ///
 /// # Shapes
 /// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
@@ -32,13 +32,11 @@ pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tenso
         .matmul(rig.inverse_bind_translation.clone().reshape([1, nj, 3, 1]))
         .reshape([b, nj, 3])
         + posed.translation.clone();
-    // 2. Blend: [V, J] x [J, B*12].
-    let per_joint = Tensor::cat(vec![skin_rot.reshape([b, nj, 9]), skin_tr], 2) // [B,J,12]
-        .swap_dims(0, 1)
-        .reshape([nj, b * 12]);
-    let blended = rig.skinning_weights.clone().matmul(per_joint).reshape([nv, b, 12]).swap_dims(0, 1); // [B,V,12]
-    // 3. Apply each vertex's blended matrix.
-    let rot = blended.clone().slice([0..b, 0..nv, 0..9]).reshape([b, nv, 3, 3]);
-    let tr = blended.slice([0..b, 0..nv, 9..12]);
-    (rot * vertices.unsqueeze_dim::<4>(2)).sum_dim(3).reshape([b, nv, 3]) + tr
+    // 2. Blend the [R | t] rows: [1, V, J] x [B, J, 12] -> [B, V, 3, 4].
+    let per_joint = Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12]);
+    let blended = rig.skinning_weights.clone().unsqueeze_dim::<3>(0).matmul(per_joint).reshape([b, nv, 3, 4]);
+    // 3. Apply each vertex's blended matrix to [x; 1].
+    let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
+    let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);
+    (blended * homogeneous).sum_dim(3).reshape([b, nv, 3])
 }

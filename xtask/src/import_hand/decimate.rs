@@ -383,8 +383,13 @@ pub fn decimate(
         let p = face.map(|i| mesh.positions[i as usize]);
         let normal = face_normal(p);
         let area = 0.5 * normal.length();
-        let unit = normal / (2.0 * area);
-        let plane = Quadric::plane(unit, -unit.dot(p[0]), area);
+        // A zero-area face has no plane; it adds nothing to the quadrics.
+        let plane = if area > 0.0 {
+            let unit = normal / (2.0 * area);
+            Quadric::plane(unit, -unit.dot(p[0]), area)
+        } else {
+            Quadric::default()
+        };
         for k in 0..3 {
             let v = face[k] as usize;
             vertex_faces[v].push(f as u32);

@@ -1,0 +1,561 @@
+//! The reference dataset directory layout, sample enumeration, the
+//! train/test split and the skip report.
+//!
+//! ```text
+//! <root>/images/subject_N/<sequence>/cam<camera>/image<frame>.jpg
+//! <root>/annotations/KRT_512
+//! <root>/annotations/keypoints/subject_N/keypoints<frame:04>.pts
+//! <root>/annotations/depthmaps/subject_N/<frame:06>/depthmap<camera>.pkl
+//! <root>/annotations/3D_scans_decimated/subject_N/<frame:06>.ply
+//! ```
+//!
+//! A sample is `(sequence, frame, input camera)`. Frames are numbered per
+//! subject (the annotation paths do not contain the sequence). Samples whose
+//! keypoint file is missing, which have too few valid joints, or (if
+//! required) no depth map for the input camera are skipped and counted in a
+//! [`DatasetReport`]; a keypoint file that exists but is malformed is an
+//! error, not a skip.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use serde::{Deserialize, Serialize};
+
+use crate::error::DataError;
+use crate::keypoints::{Hand, JointAnnotation, JointValidityRule, read_keypoints};
+
+/// Paths of one dataset root.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DatasetLayout {
+    /// The directory holding `images/` and `annotations/`.
+    pub root: PathBuf,
+}
+
+impl DatasetLayout {
+    /// A layout rooted at `root`.
+    pub fn new(root: impl Into<PathBuf>) -> Self {
+        Self { root: root.into() }
+    }
+
+    fn subject(subject: u32) -> String {
+        format!("subject_{subject}")
+    }
+
+    /// `annotations/KRT_512`.
+    pub fn krt_path(&self) -> PathBuf {
+        self.root.join("annotations").join("KRT_512")
+    }
+
+    /// `images/subject_N`.
+    pub fn images_dir(&self, subject: u32) -> PathBuf {
+        self.root.join("images").join(Self::subject(subject))
+    }
+
+    /// `images/subject_N/<sequence>/cam<camera>/image<frame:04>.jpg` (the
+    /// 4-digit spelling of the reference code; [`DatasetLayout::index_subject`]
+    /// records the actual file names instead).
+    pub fn image_path(&self, subject: u32, sequence: &str, camera: &str, frame: u32) -> PathBuf {
+        self.images_dir(subject)
+            .join(sequence)
+            .join(format!("cam{camera}"))
+            .join(format!("image{frame:04}.jpg"))
+    }
+
+    /// `annotations/keypoints/subject_N/keypoints<frame:04>.pts`.
+    pub fn keypoints_path(&self, subject: u32, frame: u32) -> PathBuf {
+        self.root
+            .join("annotations/keypoints")
+            .join(Self::subject(subject))
+            .join(format!("keypoints{frame:04}.pts"))
+    }
+
+    /// `annotations/depthmaps/subject_N/<frame:06>/depthmap<camera>.pkl`.
+    pub fn depth_path(&self, subject: u32, frame: u32, camera: &str) -> PathBuf {
+        self.root
+            .join("annotations/depthmaps")
+            .join(Self::subject(subject))
+            .join(format!("{frame:06}"))
+            .join(format!("depthmap{camera}.pkl"))
+    }
+
+    /// `annotations/3D_scans_decimated/subject_N/<frame:06>.ply`.
+    pub fn scan_path(&self, subject: u32, frame: u32) -> PathBuf {
+        self.root
+            .join("annotations/3D_scans_decimated")
+            .join(Self::subject(subject))
+            .join(format!("{frame:06}.ply"))
+    }
+
+    /// Lists the sequences, cameras and frames of a subject's images.
+    /// Entries not matching `cam<name>/image<digits>.jpg` are ignored.
+    /// Everything is sorted (sequence and camera by name, frames by number).
+    pub fn index_subject(&self, subject: u32) -> Result<SubjectIndex, DataError> {
+        let dir = self.images_dir(subject);
+        let mut sequences = Vec::new();
+        for seq_dir in sorted_dirs(&dir)? {
+            let name = file_name(&seq_dir);
+            let mut cameras = Vec::new();
+            for cam_dir in sorted_dirs(&seq_dir)? {
+                let Some(camera) = file_name(&cam_dir).strip_prefix("cam").map(str::to_string)
+                else {
+                    continue;
+                };
+                if camera.is_empty() {
+                    continue;
+                }
+                let mut frames = BTreeMap::new();
+                for entry in read_dir(&cam_dir)? {
+                    let fname = file_name(&entry);
+                    let frame = fname
+                        .strip_prefix("image")
+                        .and_then(|s| s.strip_suffix(".jpg"))
+                        .filter(|d| !d.is_empty() && d.bytes().all(|b| b.is_ascii_digit()))
+                        .and_then(|d| d.parse::<u32>().ok());
+                    if let Some(frame) = frame
+                        && entry.is_file()
+                    {
+                        frames.insert(frame, entry);
+                    }
+                }
+                cameras.push(CameraFrames {
+                    camera,
+                    frames: frames.into_iter().collect(),
+                });
+            }
+            sequences.push(SequenceIndex { name, cameras });
+        }
+        Ok(SubjectIndex { subject, sequences })
+    }
+
+    /// Builds the samples of one split part from an index, reading each
+    /// frame's keypoints once, and reports what was skipped and why.
+    pub fn build_samples(
+        &self,
+        index: &SubjectIndex,
+        split: &SplitConfig,
+        part: SplitPart,
+        requirements: &SampleRequirements,
+    ) -> Result<(Vec<Sample>, DatasetReport), DataError> {
+        if let Some(both) = split
+            .train_sequences
+            .iter()
+            .find(|s| split.test_sequences.contains(s))
+        {
+            return Err(DataError::invalid(
+                &self.root,
+                "split",
+                format!("sequence `{both}` is in both the train and the test list"),
+            ));
+        }
+        let mut report = DatasetReport {
+            subject: index.subject,
+            part,
+            sequences_indexed: index.sequences.len(),
+            ..Default::default()
+        };
+        let mut joints_by_frame: BTreeMap<u32, Option<JointAnnotation>> = BTreeMap::new();
+        let mut samples = Vec::new();
+        for seq in &index.sequences {
+            if split.part_of(&seq.name) != Some(part) {
+                report.sequences_outside_part += 1;
+                continue;
+            }
+            report.sequences_used += 1;
+            for cam in &seq.cameras {
+                for (frame, image) in &cam.frames {
+                    report.candidate_samples += 1;
+                    let joints = match joints_by_frame.get(frame) {
+                        Some(j) => j.clone(),
+                        None => {
+                            let path = self.keypoints_path(index.subject, *frame);
+                            let j = if path.is_file() {
+                                Some(read_keypoints(
+                                    &path,
+                                    Hand::Right,
+                                    requirements.joint_validity,
+                                )?)
+                            } else {
+                                None
+                            };
+                            joints_by_frame.insert(*frame, j.clone());
+                            j
+                        }
+                    };
+                    let Some(joints) = joints else {
+                        report.skipped_missing_keypoints += 1;
+                        continue;
+                    };
+                    if joints.valid_count() < requirements.min_valid_joints {
+                        report.skipped_too_few_valid_joints += 1;
+                        continue;
+                    }
+                    if requirements.depth == DepthRequirement::InputCamera
+                        && !self
+                            .depth_path(index.subject, *frame, &cam.camera)
+                            .is_file()
+                    {
+                        report.skipped_missing_depth += 1;
+                        continue;
+                    }
+                    samples.push(Sample {
+                        sequence: seq.name.clone(),
+                        frame: *frame,
+                        camera: cam.camera.clone(),
+                        image: image.clone(),
+                        joints,
+                    });
+                }
+            }
+        }
+        report.kept_samples = samples.len();
+        Ok((samples, report))
+    }
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default()
+}
+
+fn read_dir(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
+    let mut out = Vec::new();
+    for entry in std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))? {
+        out.push(entry.map_err(|e| DataError::io(dir, e))?.path());
+    }
+    out.sort();
+    Ok(out)
+}
+
+fn sorted_dirs(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
+    Ok(read_dir(dir)?.into_iter().filter(|p| p.is_dir()).collect())
+}
+
+/// The frames of one camera of one sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct CameraFrames {
+    /// Camera name (the directory name without `cam`).
+    pub camera: String,
+    /// Frame numbers and their image paths, ascending.
+    pub frames: Vec<(u32, PathBuf)>,
+}
+
+/// The cameras of one sequence.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SequenceIndex {
+    /// Sequence (directory) name.
+    pub name: String,
+    /// Cameras, by name.
+    pub cameras: Vec<CameraFrames>,
+}
+
+/// What the images directory of a subject holds.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SubjectIndex {
+    /// Subject number `N` of `subject_N`.
+    pub subject: u32,
+    /// Sequences, by name.
+    pub sequences: Vec<SequenceIndex>,
+}
+
+/// Train or test.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SplitPart {
+    /// Training sequences.
+    #[default]
+    Train,
+    /// Test sequences (unseen gestures).
+    Test,
+}
+
+/// Split by sequence name. A sequence in neither list is used by neither
+/// part; one in both lists is an error.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct SplitConfig {
+    /// Sequence names of the training part.
+    pub train_sequences: Vec<String>,
+    /// Sequence names of the test part.
+    pub test_sequences: Vec<String>,
+}
+
+impl SplitConfig {
+    /// Which part a sequence belongs to.
+    pub fn part_of(&self, sequence: &str) -> Option<SplitPart> {
+        if self.train_sequences.iter().any(|s| s == sequence) {
+            Some(SplitPart::Train)
+        } else if self.test_sequences.iter().any(|s| s == sequence) {
+            Some(SplitPart::Test)
+        } else {
+            None
+        }
+    }
+}
+
+/// Whether a sample needs a depth map.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub enum DepthRequirement {
+    /// Keep samples without depth maps.
+    NotRequired,
+    /// Skip a sample when its input camera has no depth map for its frame.
+    #[default]
+    InputCamera,
+}
+
+/// Which samples are kept.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SampleRequirements {
+    /// Validity rule of the keypoints (default: the reference's).
+    pub joint_validity: JointValidityRule,
+    /// Fewest valid joints (a crop box needs 2 distinct points). Default 2.
+    pub min_valid_joints: usize,
+    /// Depth maps needed. Default: the input camera's.
+    pub depth: DepthRequirement,
+}
+
+impl Default for SampleRequirements {
+    fn default() -> Self {
+        Self {
+            joint_validity: JointValidityRule::RowPresent,
+            min_valid_joints: 2,
+            depth: DepthRequirement::InputCamera,
+        }
+    }
+}
+
+/// One training/test sample.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Sample {
+    /// Sequence name.
+    pub sequence: String,
+    /// Frame number.
+    pub frame: u32,
+    /// Input camera name.
+    pub camera: String,
+    /// Input image path.
+    pub image: PathBuf,
+    /// The frame's joints (our order).
+    pub joints: JointAnnotation,
+}
+
+/// What [`DatasetLayout::build_samples`] kept and skipped.
+#[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct DatasetReport {
+    /// Subject number.
+    pub subject: u32,
+    /// Split part.
+    pub part: SplitPart,
+    /// Sequences found in the images directory.
+    pub sequences_indexed: usize,
+    /// Sequences of this part.
+    pub sequences_used: usize,
+    /// Sequences of the other part or of neither.
+    pub sequences_outside_part: usize,
+    /// `(frame, camera)` images of the used sequences.
+    pub candidate_samples: usize,
+    /// Samples kept.
+    pub kept_samples: usize,
+    /// Skipped: no keypoint file for the frame.
+    pub skipped_missing_keypoints: usize,
+    /// Skipped: fewer valid joints than required.
+    pub skipped_too_few_valid_joints: usize,
+    /// Skipped: no depth map for the input camera.
+    pub skipped_missing_depth: usize,
+}
+
+/// Reads a JPEG or PNG image as 8-bit RGB.
+pub fn read_rgb_image(path: &Path) -> Result<image::RgbImage, DataError> {
+    let img = image::open(path).map_err(|e| match e {
+        image::ImageError::IoError(io) => DataError::io(path, io),
+        other => DataError::invalid(path, "image", other.to_string()),
+    })?;
+    Ok(img.to_rgb8())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::keypoints::{JOINT_COUNT, write_keypoints};
+
+    struct TempDir(PathBuf);
+    impl TempDir {
+        fn new(tag: &str) -> Self {
+            let p = std::env::temp_dir().join(format!("dhm-data-{tag}-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&p);
+            std::fs::create_dir_all(&p).unwrap();
+            Self(p)
+        }
+    }
+    impl Drop for TempDir {
+        fn drop(&mut self) {
+            let _ = std::fs::remove_dir_all(&self.0);
+        }
+    }
+
+    fn touch(p: &Path) {
+        std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+        std::fs::write(p, b"").unwrap();
+    }
+
+    #[test]
+    fn paths_follow_the_reference_layout() {
+        let l = DatasetLayout::new("/data");
+        assert_eq!(
+            l.keypoints_path(4, 7),
+            Path::new("/data/annotations/keypoints/subject_4/keypoints0007.pts")
+        );
+        assert_eq!(
+            l.depth_path(4, 7, "400002"),
+            Path::new("/data/annotations/depthmaps/subject_4/000007/depthmap400002.pkl")
+        );
+        assert_eq!(
+            l.scan_path(4, 12345),
+            Path::new("/data/annotations/3D_scans_decimated/subject_4/012345.ply")
+        );
+        assert_eq!(
+            l.image_path(4, "seq", "400002", 7),
+            Path::new("/data/images/subject_4/seq/cam400002/image0007.jpg")
+        );
+        assert_eq!(l.krt_path(), Path::new("/data/annotations/KRT_512"));
+    }
+
+    #[test]
+    fn index_split_and_skip_report_on_a_tiny_tree() {
+        let tmp = TempDir::new("layout");
+        let l = DatasetLayout::new(&tmp.0);
+        for (seq, cam, frame) in [
+            ("seqA", "400001", 1),
+            ("seqA", "400001", 2),
+            ("seqA", "400002", 1),
+            ("seqB", "400001", 3),
+        ] {
+            touch(&l.image_path(1, seq, cam, frame));
+        }
+        touch(&l.images_dir(1).join("seqA/cam400001/notes.txt"));
+        touch(&l.images_dir(1).join("seqA/cam400001/imageX.jpg"));
+        std::fs::create_dir_all(l.images_dir(1).join("seqA/other")).unwrap();
+        std::fs::create_dir_all(l.images_dir(1).join("seqC/cam400009")).unwrap();
+        // frame 1: all 21 joints; frame 2: one joint; frame 3: none (missing file)
+        let mut full = JointAnnotation {
+            joints: [[1.0, 2.0, 3.0]; JOINT_COUNT],
+            valid: [true; JOINT_COUNT],
+        };
+        full.valid[crate::keypoints::THUMB0] = false;
+        full.joints[crate::keypoints::THUMB0] = [0.0; 3];
+        let mut one = full.clone();
+        one.valid = [false; JOINT_COUNT];
+        one.valid[21] = true;
+        for (frame, a) in [(1, &full), (2, &one)] {
+            let p = l.keypoints_path(1, frame);
+            std::fs::create_dir_all(p.parent().unwrap()).unwrap();
+            write_keypoints(&p, a).unwrap();
+        }
+        touch(&l.depth_path(1, 1, "400001"));
+
+        let index = l.index_subject(1).unwrap();
+        let names: Vec<&str> = index.sequences.iter().map(|s| s.name.as_str()).collect();
+        assert_eq!(names, ["seqA", "seqB", "seqC"]);
+        let cams: Vec<&str> = index.sequences[0]
+            .cameras
+            .iter()
+            .map(|c| c.camera.as_str())
+            .collect();
+        assert_eq!(cams, ["400001", "400002"]);
+        let frames: Vec<u32> = index.sequences[0].cameras[0]
+            .frames
+            .iter()
+            .map(|f| f.0)
+            .collect();
+        assert_eq!(frames, [1, 2]);
+
+        let split = SplitConfig {
+            train_sequences: vec!["seqA".into(), "seqB".into()],
+            test_sequences: vec!["seqC".into()],
+        };
+        let (samples, report) = l
+            .build_samples(
+                &index,
+                &split,
+                SplitPart::Train,
+                &SampleRequirements::default(),
+            )
+            .unwrap();
+        assert_eq!(samples.len(), 1);
+        assert_eq!(
+            (
+                samples[0].sequence.as_str(),
+                samples[0].frame,
+                samples[0].camera.as_str()
+            ),
+            ("seqA", 1, "400001")
+        );
+        assert_eq!(samples[0].joints, full);
+        assert_eq!(samples[0].image, l.image_path(1, "seqA", "400001", 1));
+        let expected = DatasetReport {
+            subject: 1,
+            part: SplitPart::Train,
+            sequences_indexed: 3,
+            sequences_used: 2,
+            sequences_outside_part: 1,
+            candidate_samples: 4,
+            kept_samples: 1,
+            skipped_missing_keypoints: 1,
+            skipped_too_few_valid_joints: 1,
+            skipped_missing_depth: 1,
+        };
+        assert_eq!(report, expected);
+        let json = serde_json::to_string(&report).unwrap();
+        assert_eq!(
+            serde_json::from_str::<DatasetReport>(&json).unwrap(),
+            report
+        );
+
+        let no_depth = SampleRequirements {
+            depth: DepthRequirement::NotRequired,
+            ..Default::default()
+        };
+        let (samples, report) = l
+            .build_samples(&index, &split, SplitPart::Train, &no_depth)
+            .unwrap();
+        assert_eq!((samples.len(), report.skipped_missing_depth), (2, 0));
+
+        let (samples, report) = l
+            .build_samples(&index, &split, SplitPart::Test, &no_depth)
+            .unwrap();
+        assert_eq!(
+            (
+                samples.len(),
+                report.sequences_used,
+                report.candidate_samples
+            ),
+            (0, 1, 0)
+        );
+
+        let overlapping = SplitConfig {
+            train_sequences: vec!["seqA".into()],
+            test_sequences: vec!["seqA".into()],
+        };
+        let e = l
+            .build_samples(&index, &overlapping, SplitPart::Train, &no_depth)
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("seqA") && e.contains("both"), "{e}");
+
+        // a malformed keypoint file is an error naming it, not a skip
+        std::fs::write(l.keypoints_path(1, 2), "0 1 2 x 1 1\n").unwrap();
+        let e = l
+            .build_samples(&index, &split, SplitPart::Train, &no_depth)
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("keypoints0002.pts:1:") && e.contains("`z`"),
+            "{e}"
+        );
+
+        let e = l.index_subject(9).unwrap_err().to_string();
+        assert!(e.contains("subject_9"), "{e}");
+        let e = read_rgb_image(&l.image_path(1, "seqA", "400001", 1))
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("image0001.jpg"), "{e}");
+    }
+}
