@@ -27,7 +27,15 @@ pub mod layout;
 pub mod pickle;
 pub mod ply;
 
+pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
 pub use error::DataError;
+pub use keypoints::{JointAnnotation, JointValidityRule};
+pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};
+pub use layout::{
+    DatasetLayout, DatasetReport, Sample, SampleRequirements, SplitConfig, SplitPart,
+};
+pub use pickle::{DepthMap, NumpyArray, PickleProtocol};
+pub use ply::{PlyFormat, TriangleMesh};
 
 #[cfg(test)]
 pub(crate) mod test_rng {

@@ -10,7 +10,7 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::nearest::{PointBvh, nearest_point_brute_force};
 use dhm_losses::skeleton::dhm_parents;
-use dhm_losses::{LaplacianNorm, PenetrationLoss, PenetrationLossConfig, UniformLaplacian, laplacian_loss};
+use dhm_losses::{LaplacianLayout, LaplacianNorm, PenetrationLoss, PenetrationLossConfig, UniformLaplacian, laplacian_loss};
 use glam::DVec3;
 
 fn main() {
@@ -166,7 +166,9 @@ fn sphere_radii_batch(bencher: divan::Bencher) {
 fn laplacian_forward_backward(bencher: divan::Bencher) {
     let h = hand();
     let dev = device();
+    // The UV-sphere poles have degree 125, so the automatic layout is CSR.
     let lap = UniformLaplacian::new(h.verts.len(), &h.faces).unwrap();
+    assert_eq!(lap.layout(), LaplacianLayout::Csr);
     let verts = batched(&h.verts, &dev);
     bencher.bench_local(|| {
         let x = verts.clone().require_grad();
@@ -285,4 +287,23 @@ fn sphere_centres(joints: &[[f64; 3]]) -> Vec<[f64; 3]> {
         }
     }
     out
+}
+
+
+/// The padded layout on the same mesh without the two pole fans (max degree
+/// 6, as on a regular hand mesh).
+#[divan::bench(sample_count = 10)]
+fn laplacian_forward_backward_padded_no_poles(bencher: divan::Bencher) {
+    let h = hand();
+    let dev = device();
+    let faces: Vec<[u32; 3]> = h.faces[2 * N_LON..].to_vec();
+    let lap = UniformLaplacian::new(h.verts.len(), &faces).unwrap();
+    assert_eq!(lap.layout(), LaplacianLayout::Padded);
+    let verts = batched(&h.verts, &dev);
+    bencher.bench_local(|| {
+        let x = verts.clone().require_grad();
+        let l = laplacian_loss(&lap, x.clone(), LaplacianNorm::Squared);
+        let grads = l.backward();
+        divan::black_box(x.grad(&grads).unwrap().sum().into_scalar::<f32>())
+    });
 }

@@ -1,7 +1,7 @@
 //! Uniform graph Laplacian of a triangle mesh, as a sparse gather operator,
 //! and the Laplacian smoothness loss.
 
-use burn::tensor::Tensor;
+use burn::tensor::{IndexingUpdateOp, Tensor};
 
 use crate::LossError;
 use crate::config::LaplacianNorm;
@@ -29,9 +29,27 @@ pub struct UniformLaplacian {
     slots: Vec<i64>,
     /// `[V * D]` weights `1 / deg(i)` (0 on padding).
     weights: Vec<f64>,
-    /// Neighbour sets (sorted), kept for inspection and host-side use.
+    /// Neighbour sets (sorted): CSR offsets `[V + 1]` and ids `[E]`.
     offsets: Vec<usize>,
     neighbours: Vec<u32>,
+    /// CSR row (source vertex) of every directed edge `[E]`.
+    edge_source: Vec<i64>,
+    /// `1 / deg(source)` of every directed edge `[E]`.
+    edge_weight: Vec<f64>,
+    layout: LaplacianLayout,
+}
+
+/// How [`UniformLaplacian::apply`] gathers neighbours (chosen automatically).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum LaplacianLayout {
+    /// Padded neighbour lists: one gather of `V * D_max` rows and a weighted
+    /// sum over the slots. Used when `V * D_max <= 1.5 E`.
+    Padded,
+    /// CSR: gather of the `E` directed edges, weighted, then a segment sum
+    /// (row scatter-add). Used when some vertices have a much larger degree
+    /// than the rest (e.g. the poles of a UV sphere), where padding would
+    /// waste most of the gather.
+    Csr,
 }
 
 impl UniformLaplacian {
@@ -91,6 +109,20 @@ impl UniformLaplacian {
                 }
             }
         }
+        let mut edge_source = Vec::with_capacity(neighbours.len());
+        let mut edge_weight = Vec::with_capacity(neighbours.len());
+        for i in 0..num_vertices {
+            let degree = offsets[i + 1] - offsets[i];
+            for _ in 0..degree {
+                edge_source.push(i as i64);
+                edge_weight.push(1.0 / degree as f64);
+            }
+        }
+        let layout = if 2 * num_vertices * max_degree <= 3 * neighbours.len().max(1) {
+            LaplacianLayout::Padded
+        } else {
+            LaplacianLayout::Csr
+        };
         Ok(Self {
             num_vertices,
             max_degree,
@@ -98,6 +130,9 @@ impl UniformLaplacian {
             weights,
             offsets,
             neighbours,
+            edge_source,
+            edge_weight,
+            layout,
         })
     }
 
@@ -109,6 +144,17 @@ impl UniformLaplacian {
     /// Largest vertex degree (the padded slot count `D`, at least 1).
     pub fn max_degree(&self) -> usize {
         self.max_degree
+    }
+
+    /// The gather layout in use.
+    pub fn layout(&self) -> LaplacianLayout {
+        self.layout
+    }
+
+    /// Forces a gather layout (both give the same result; for benchmarks).
+    pub fn with_layout(mut self, layout: LaplacianLayout) -> Self {
+        self.layout = layout;
+        self
     }
 
     /// Sorted neighbour ids of `vertex`.
@@ -130,19 +176,51 @@ impl UniformLaplacian {
             self.num_vertices,
             verts.dims()
         );
-        let d = self.max_degree;
-        let slots = index_like(self.slots.clone(), &verts);
-        let weights = float_like(self.weights.clone(), [v, d, 1], &verts);
-        // Vertex-major layout [V, B*3]: the gather then copies whole rows of
-        // B*3 contiguous values (much faster in flex than gathering along
-        // dim 1 of [B, V, 3]), and its backward is a row scatter-add.
+        // Vertex-major layout [V, B*3]: gathers then copy whole rows of B*3
+        // contiguous values (about 2x faster in flex than gathering along
+        // dim 1 of [B, V, 3]); their backward is a row scatter-add.
         let rows = verts.clone().swap_dims(0, 1).reshape([v, b * 3]);
-        let gathered = rows.select(0, slots).reshape([v, d, b * 3]);
-        let mean = (gathered * weights)
-            .sum_dim(1)
-            .reshape([v, b, 3])
-            .swap_dims(0, 1);
-        verts - mean
+        let mean = match self.layout {
+            LaplacianLayout::Padded => {
+                let d = self.max_degree;
+                let slots = index_like(self.slots.clone(), &verts);
+                let weights = float_like(self.weights.clone(), [v, d, 1], &verts);
+                let gathered = rows.clone().select(0, slots).reshape([v, d, b * 3]);
+                (gathered * weights).sum_dim(1).reshape([v, b * 3])
+            }
+            LaplacianLayout::Csr => {
+                let e = self.neighbours.len();
+                if e == 0 {
+                    rows.zeros_like()
+                } else {
+                    let targets: Vec<i64> = self.neighbours.iter().map(|&j| j as i64).collect();
+                    let weights = float_like(self.edge_weight.clone(), [e, 1], &verts);
+                    let gathered = rows.clone().select(0, index_like(targets, &verts)) * weights;
+                    rows.zeros_like().select_assign(
+                        0,
+                        index_like(self.edge_source.clone(), &verts),
+                        gathered,
+                        IndexingUpdateOp::Add,
+                    )
+                }
+            }
+        };
+        // Isolated vertices: the CSR sum is 0 there; (Lx)_i must be 0 too.
+        let mean = match self.layout {
+            LaplacianLayout::Csr if self.has_isolated() => {
+                let isolated: Vec<f64> = (0..v)
+                    .map(|i| (self.offsets[i + 1] == self.offsets[i]) as u8 as f64)
+                    .collect();
+                let isolated = float_like(isolated, [v, 1], &verts);
+                mean + rows * isolated
+            }
+            _ => mean,
+        };
+        verts - mean.reshape([v, b, 3]).swap_dims(0, 1)
+    }
+
+    fn has_isolated(&self) -> bool {
+        (0..self.num_vertices).any(|i| self.offsets[i + 1] == self.offsets[i])
     }
 
     /// Slow obvious reference of [`Self::apply`] on host data (tests).
@@ -282,6 +360,8 @@ mod tests {
         let lap = UniformLaplacian::new(v + 2, &faces).unwrap(); // 2 isolated vertices
         let b = 3;
         let x = rng.vec(b * (v + 2) * 3, -5.0, 5.0);
+        for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
+        let lap = lap.clone().with_layout(layout);
         let got = values(lap.apply(tensor(&x, [b, v + 2, 3])));
         for s in 0..b {
             let verts: Vec<[f64; 3]> = (0..v + 2)
@@ -294,9 +374,10 @@ mod tests {
             for i in 0..v + 2 {
                 for k in 0..3 {
                     let g = got[(s * (v + 2) + i) * 3 + k];
-                    assert!((g - want[i][k]).abs() < 1e-12, "sample {s} vertex {i}: {g} vs {}", want[i][k]);
+                    assert!((g - want[i][k]).abs() < 1e-12, "{layout:?} sample {s} vertex {i}: {g} vs {}", want[i][k]);
                 }
             }
+        }
         }
     }
 
@@ -305,6 +386,9 @@ mod tests {
         let (verts, faces) = grid(4);
         let v = verts.len();
         let lap = UniformLaplacian::new(v, &faces).unwrap();
+        assert_eq!(lap.layout(), LaplacianLayout::Padded);
+        for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
+        let lap = lap.clone().with_layout(layout);
         let mut rng = Rng::new(6);
         let b = 2;
         let x: Vec<f64> = (0..b).flat_map(|_| flat(&verts)).map(|c| c + rng.uniform(-0.3, 0.3)).collect();
@@ -319,6 +403,7 @@ mod tests {
         );
         for norm in [LaplacianNorm::Squared, LaplacianNorm::L2] {
             check_gradient(&x, [b, v, 3], |x| laplacian_loss(&lap, x, norm), 1e-6, 1e-6);
+        }
         }
     }
 

@@ -41,7 +41,7 @@ pub use config::{
 };
 pub use depth::depth_loss;
 pub use error::LossError;
-pub use laplacian::{UniformLaplacian, laplacian_loss};
+pub use laplacian::{LaplacianLayout, UniformLaplacian, laplacian_loss};
 pub use penetration::{FingertipContact, PenetrationLoss, PenetrationTerms, SphereRadii, SphereSet};
 pub use pose::pose_loss;
 pub use total::{

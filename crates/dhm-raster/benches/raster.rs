@@ -31,14 +31,22 @@ fn scene() -> &'static Scene {
         let faces = Faces::new(tris, nv).unwrap();
         let mut verts = Vec::with_capacity(B * nv);
         for b in 0..B {
-            let shift = [(b % 4) as f32 * 3.0, (b / 8) as f32 * 2.0, (b % 3) as f32 * 4.0];
+            let shift = [
+                (b % 4) as f32 * 3.0,
+                (b / 8) as f32 * 2.0,
+                (b % 3) as f32 * 4.0,
+            ];
             verts.extend(unit.iter().map(|p| {
-                [p[0] * 45.0 + shift[0], p[1] * 90.0 + shift[1], p[2] * 30.0 + shift[2]]
+                [
+                    p[0] * 45.0 + shift[0],
+                    p[1] * 90.0 + shift[1],
+                    p[2] * 30.0 + shift[2],
+                ]
             }));
         }
         let k = Intrinsics {
-            fx: 300.0,
-            fy: 300.0,
+            fx: 560.0,
+            fy: 560.0,
             cx: 128.0,
             cy: 128.0,
         };
@@ -54,7 +62,9 @@ fn scene() -> &'static Scene {
             })
             .collect();
         let n = B * C * (W * W) as usize;
-        let upstream = (0..n).map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5).collect();
+        let upstream = (0..n)
+            .map(|i| ((i * 7919) % 1000) as f32 / 1000.0 - 0.5)
+            .collect();
         let s = Scene {
             verts,
             faces,
@@ -85,7 +95,10 @@ fn single_view_forward(bencher: divan::Bencher) {
     let s = scene();
     let nv = s.faces.num_verts();
     let cam = std::slice::from_ref(&s.cameras[0][0]);
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     bencher.bench(|| {
         pool.install(|| render_depth_maps(&s.verts[..nv], &s.faces, cam, &RasterConfig::default()))
     });
@@ -95,9 +108,14 @@ fn single_view_forward(bencher: divan::Bencher) {
 #[divan::bench(sample_count = 5, sample_size = 1)]
 fn batch_forward_host_1_thread(bencher: divan::Bencher) {
     let s = scene();
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     bencher.bench(|| {
-        pool.install(|| render_depth_batch(&s.verts, &s.faces, &s.cameras, &RasterConfig::default()))
+        pool.install(|| {
+            render_depth_batch(&s.verts, &s.faces, &s.cameras, &RasterConfig::default())
+        })
     });
 }
 

@@ -17,13 +17,26 @@ fn main() {
     for _ in 0..b {
         verts.extend(unit.iter().map(|p| [p[0] * 45.0, p[1] * 90.0, p[2] * 30.0]));
     }
-    let k = Intrinsics { fx: 560.0, fy: 560.0, cx: 128.0, cy: 128.0 };
+    let k = Intrinsics {
+        fx: 560.0,
+        fy: 560.0,
+        cx: 128.0,
+        cy: 128.0,
+    };
     let cameras: Vec<Vec<Camera>> = (0..b)
         .map(|_| {
             (0..c)
                 .map(|ci| {
                     let a = ci as f64 * std::f64::consts::TAU / c as f64;
-                    Camera::look_at(k, [450.0 * a.sin(), 60.0, -450.0 * a.cos()], [0.0; 3], [0.0, 1.0, 0.0], w, w).unwrap()
+                    Camera::look_at(
+                        k,
+                        [450.0 * a.sin(), 60.0, -450.0 * a.cos()],
+                        [0.0; 3],
+                        [0.0, 1.0, 0.0],
+                        w,
+                        w,
+                    )
+                    .unwrap()
                 })
                 .collect()
         })
@@ -32,12 +45,19 @@ fn main() {
     let t = Instant::now();
     let d = render_depth_batch(&verts, &faces, &cameras, &config);
     let n = d.iter().filter(|&&x| x > 0.0).count();
-    println!("host forward {:?}, covered {n} ({:.1}%)", t.elapsed(), 100.0 * n as f64 / d.len() as f64);
+    println!(
+        "host forward {:?}, covered {n} ({:.1}%)",
+        t.elapsed(),
+        100.0 * n as f64 / d.len() as f64
+    );
 
     let device = Device::flex().autodiff();
     let flat: Vec<f32> = verts.iter().flatten().copied().collect();
     let x = Tensor::<3>::from_data(TensorData::new(flat, [b, nv, 3]), &device).require_grad();
-    let r = Tensor::<4>::from_data(TensorData::new(vec![0.5f32; d.len()], [b, c, 256, 256]), &device);
+    let r = Tensor::<4>::from_data(
+        TensorData::new(vec![0.5f32; d.len()], [b, c, 256, 256]),
+        &device,
+    );
     for _ in 0..2 {
         let t = Instant::now();
         let out = render_depth(x.clone(), &faces, &cameras, &config);
@@ -47,7 +67,12 @@ fn main() {
         let g = loss.backward();
         let t3 = t.elapsed();
         let _ = x.grad(&g).unwrap().into_data();
-        println!("op fwd {t1:?}, loss {:?}, backward {:?}, grad read {:?}", t2 - t1, t3 - t2, t.elapsed() - t3);
+        println!(
+            "op fwd {t1:?}, loss {:?}, backward {:?}, grad read {:?}",
+            t2 - t1,
+            t3 - t2,
+            t.elapsed() - t3
+        );
     }
     // Primitive costs on flex (no autodiff).
     let dev = Device::flex();
@@ -58,7 +83,9 @@ fn main() {
     println!("upload {n} i64: {:?}", t.elapsed());
     let vals = Tensor::<1>::ones([n], &dev);
     let t = Instant::now();
-    let s = big.clone().select_assign(0, it.clone(), vals, IndexingUpdateOp::Add);
+    let s = big
+        .clone()
+        .select_assign(0, it.clone(), vals, IndexingUpdateOp::Add);
     let _ = s.into_data();
     println!("select_assign N into B*C*H*W: {:?}", t.elapsed());
     let t = Instant::now();

@@ -164,8 +164,12 @@ impl Camera {
             for b in 0..3 {
                 let dot: f64 = (0..3).map(|i| r[a][i] * r[b][i]).sum();
                 let want = if a == b { 1.0 } else { 0.0 };
-                if !((dot - want).abs() <= 1e-4) {
-                    return bad("rotation", format!("not orthonormal: R R^T[{a}][{b}] = {dot}"));
+                // Written so that NaN fails the check.
+                if (dot - want).abs().partial_cmp(&1e-4) != Some(std::cmp::Ordering::Less) {
+                    return bad(
+                        "rotation",
+                        format!("not orthonormal: R R^T[{a}][{b}] = {dot}"),
+                    );
                 }
             }
         }
@@ -334,7 +338,10 @@ mod tests {
         let c = cam();
         let (u, v, z) = c.project([0.0, 10.0, 0.0]);
         // Tolerance 1e-9 px: the target lies on the optical axis.
-        assert!((u - 60.0).abs() < 1e-9 && (v - 50.0).abs() < 1e-9, "{u} {v}");
+        assert!(
+            (u - 60.0).abs() < 1e-9 && (v - 50.0).abs() < 1e-9,
+            "{u} {v}"
+        );
         assert!(z > 0.0);
         // Up in the world is up on screen (smaller v).
         let (_, v_up, _) = c.project([0.0, 20.0, 0.0]);
@@ -380,7 +387,10 @@ mod tests {
         c.rotation[0][0] *= 2.0;
         assert!(matches!(
             c.validate(),
-            Err(RasterError::InvalidCamera { field: "rotation", .. })
+            Err(RasterError::InvalidCamera {
+                field: "rotation",
+                ..
+            })
         ));
         let mut c = cam();
         c.intrinsics.fx = -1.0;
@@ -397,7 +407,10 @@ mod tests {
         let back: Camera = serde_json::from_str(&s).unwrap();
         // serde_json's default float parsing may be off by one ulp: 1e-12 relative.
         let close = |a: f64, b: f64| (a - b).abs() <= 1e-12 * a.abs().max(1.0);
-        assert!(close(c.intrinsics.fx, back.intrinsics.fx) && close(c.intrinsics.cy, back.intrinsics.cy));
+        assert!(
+            close(c.intrinsics.fx, back.intrinsics.fx)
+                && close(c.intrinsics.cy, back.intrinsics.cy)
+        );
         for r in 0..3 {
             for k in 0..3 {
                 assert!(close(c.rotation[r][k], back.rotation[r][k]));

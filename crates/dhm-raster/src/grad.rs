@@ -154,6 +154,10 @@ pub fn depth_vjp(
             view += 1;
         }
     }
-    assert_eq!(offset, grad_depth.len(), "grad_depth: expected [B * C * H * W]");
+    assert_eq!(
+        offset,
+        grad_depth.len(),
+        "grad_depth: expected [B * C * H * W]"
+    );
     grad
 }

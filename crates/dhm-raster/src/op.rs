@@ -18,7 +18,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::grad::{jacobian_scales, unit_normal};
 use crate::mesh::Faces;
-use crate::raster::{NO_FACE, RasterConfig, ViewScratch, perspective_bary, zbuffer_view};
+use crate::raster::{NO_FACE, RasterConfig, SCRATCH, perspective_bary, zbuffer_view};
 
 /// Host-side result of the batched render: depth plus, if requested, the
 /// sparse per-pixel Jacobian data.
@@ -108,36 +108,43 @@ pub(crate) fn render_host(
     let sparse: Vec<ViewSparse> = depth
         .par_chunks_mut(npix)
         .enumerate()
-        .map_init(ViewScratch::default, |scratch, (view, depth_view)| {
-            let (b, ci) = (view / c, view % c);
-            let cam = &cameras[b][ci];
-            let vb = &verts[b * nv..(b + 1) * nv];
-            zbuffer_view(vb, faces, cam, config, depth_view, scratch);
-            let mut out = ViewSparse {
-                pixel: Vec::new(),
-                face_row: Vec::new(),
-                scale: Vec::new(),
-            };
-            if !with_jacobian {
-                return out;
-            }
-            let base = (view * npix) as i64;
-            for (p, &f) in scratch.face.iter().enumerate() {
-                if f == NO_FACE {
-                    continue;
+        .map(|(view, depth_view)| {
+            SCRATCH.with_borrow_mut(|scratch| {
+                let (b, ci) = (view / c, view % c);
+                let cam = &cameras[b][ci];
+                let vb = &verts[b * nv..(b + 1) * nv];
+                zbuffer_view(vb, faces, cam, config, depth_view, scratch);
+                if !with_jacobian {
+                    return ViewSparse {
+                        pixel: Vec::new(),
+                        face_row: Vec::new(),
+                        scale: Vec::new(),
+                    };
                 }
-                let tri = faces.indices()[f as usize];
-                let z = tri.map(|k| scratch.proj.cam[k as usize][2]);
-                let bary = perspective_bary(scratch.lambda[p], z);
-                let nrm = &normal[(b * nf + f as usize) * 3..][..3];
-                let nrm = [nrm[0] as f64, nrm[1] as f64, nrm[2] as f64];
-                let v0 = vb[tri[0] as usize].map(|x| x as f64);
-                let s = jacobian_scales(bary, depth_view[p] as f64, nrm, v0, cam.campos);
-                out.pixel.push(base + p as i64);
-                out.face_row.push((b * nf) as i64 + f as i64);
-                out.scale.extend(s.map(|x| x as f32));
-            }
-            out
+                let k = scratch.face.iter().filter(|&&f| f != NO_FACE).count();
+                let mut out = ViewSparse {
+                    pixel: Vec::with_capacity(k),
+                    face_row: Vec::with_capacity(k),
+                    scale: Vec::with_capacity(3 * k),
+                };
+                let base = (view * npix) as i64;
+                for (p, &f) in scratch.face.iter().enumerate() {
+                    if f == NO_FACE {
+                        continue;
+                    }
+                    let tri = faces.indices()[f as usize];
+                    let z = tri.map(|k| scratch.proj.cam[k as usize][2]);
+                    let bary = perspective_bary(scratch.lambda[p], z);
+                    let nrm = &normal[(b * nf + f as usize) * 3..][..3];
+                    let nrm = [nrm[0] as f64, nrm[1] as f64, nrm[2] as f64];
+                    let v0 = vb[tri[0] as usize].map(|x| x as f64);
+                    let s = jacobian_scales(bary, depth_view[p] as f64, nrm, v0, cam.campos);
+                    out.pixel.push(base + p as i64);
+                    out.face_row.push((b * nf) as i64 + f as i64);
+                    out.scale.extend(s.map(|x| x as f32));
+                }
+                out
+            })
         })
         .collect();
 
@@ -269,7 +276,11 @@ fn linear_term(
     let corner = Tensor::<1, Int>::from_data(TensorData::new(corner, [b * nf * 3]), device);
     let normal = Tensor::<3>::from_data(TensorData::new(r.normal, [b * nf, 1, 3]), device);
     // a_fk = n̂_f · Δv_{f,k}: [B*F, 3]
-    let a = (delta.reshape([b * v, 3]).select(0, corner).reshape([b * nf, 3, 3]) * normal)
+    let a = (delta
+        .reshape([b * v, 3])
+        .select(0, corner)
+        .reshape([b * nf, 3, 3])
+        * normal)
         .sum_dim(2)
         .reshape([b * nf, 3]);
     let face_row = Tensor::<1, Int>::from_data(TensorData::new(r.face_row, [n]), device);

@@ -77,11 +77,7 @@ pub fn icosphere(subdivisions: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
             let key = (a.min(b), a.max(b));
             *mid.entry(key).or_insert_with(|| {
                 let (pa, pb) = (verts[a as usize], verts[b as usize]);
-                verts.push(normalize([
-                    pa[0] + pb[0],
-                    pa[1] + pb[1],
-                    pa[2] + pb[2],
-                ]));
+                verts.push(normalize([pa[0] + pb[0], pa[1] + pb[1], pa[2] + pb[2]]));
                 (verts.len() - 1) as u32
             })
         };
@@ -106,7 +102,10 @@ pub fn icosphere(subdivisions: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
 /// # Shapes
 /// - returns (verts `[V]`, faces `[F][3]`).
 pub fn uv_sphere(rings: u32, segments: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-    assert!(rings >= 2 && segments >= 3, "uv_sphere: rings >= 2, segments >= 3");
+    assert!(
+        rings >= 2 && segments >= 3,
+        "uv_sphere: rings >= 2, segments >= 3"
+    );
     let mut verts = vec![[0.0f32, 0.0, 1.0]];
     for r in 1..rings {
         let theta = std::f64::consts::PI * r as f64 / rings as f64;
@@ -154,13 +153,20 @@ mod tests {
             let mut edges = std::collections::HashSet::new();
             for t in &f {
                 for k in 0..3 {
-                    assert!(edges.insert((t[k], t[(k + 1) % 3])), "duplicate directed edge");
+                    assert!(
+                        edges.insert((t[k], t[(k + 1) % 3])),
+                        "duplicate directed edge"
+                    );
                 }
             }
             for &(a, b) in &edges {
                 assert!(edges.contains(&(b, a)), "open edge {a}-{b}");
             }
-            assert_eq!(v.len() + f.len() - edges.len() / 2, 2, "Euler characteristic");
+            assert_eq!(
+                v.len() + f.len() - edges.len() / 2,
+                2,
+                "Euler characteristic"
+            );
         }
     }
 }

@@ -91,6 +91,7 @@ pub struct DepthMap {
 }
 
 /// Vertices of one view: camera space (f64) and output-image position (f32).
+#[derive(Default)]
 pub(crate) struct ProjectedVerts {
     pub cam: Vec<[f64; 3]>,
     pub screen: Vec<[f32; 2]>,
@@ -206,10 +207,16 @@ impl FaceSetup {
         {
             return None;
         }
-        let i0 = min_x.ceil().max(0.0) as u32;
-        let j0 = min_y.ceil().max(0.0) as u32;
-        let i1 = (max_x.floor() as u32).min(view.width - 1);
-        let j1 = (max_y.floor() as u32).min(view.height - 1);
+        // ceil / floor of values clamped to >= 0 without libm calls
+        // (`as u32` truncates, saturating at 0 and u32::MAX).
+        let ceil_pos = |x: f32| {
+            let t = x as u32;
+            t + ((t as f32) < x) as u32
+        };
+        let i0 = ceil_pos(min_x);
+        let j0 = ceil_pos(min_y);
+        let i1 = (max_x as u32).min(view.width - 1);
+        let j1 = (max_y as u32).min(view.height - 1);
         (i0 <= i1 && j0 <= j1).then_some(PixelBox { i0, i1, j0, j1 })
     }
 
@@ -316,13 +323,11 @@ pub(crate) struct ViewScratch {
     pub lambda: Vec<[f32; 2]>,
 }
 
-impl Default for ProjectedVerts {
-    fn default() -> Self {
-        ProjectedVerts {
-            cam: Vec::new(),
-            screen: Vec::new(),
-        }
-    }
+thread_local! {
+    /// Per-thread scratch reused across views: no page faults from fresh
+    /// allocations in the parallel loops.
+    pub(crate) static SCRATCH: std::cell::RefCell<ViewScratch> =
+        std::cell::RefCell::new(ViewScratch::default());
 }
 
 /// Z-buffer pass of one view: fills `depth` (0 = background) and, in
@@ -479,9 +484,11 @@ pub fn render_depth_maps(
     assert_verts(verts, faces);
     cameras
         .par_iter()
-        .map_init(ViewScratch::default, |scratch, cam| {
+        .map(|cam| {
             let mut depth = vec![0.0f32; cam.width as usize * cam.height as usize];
-            zbuffer_view(verts, faces, cam, config, &mut depth, scratch);
+            SCRATCH.with_borrow_mut(|scratch| {
+                zbuffer_view(verts, faces, cam, config, &mut depth, scratch)
+            });
             DepthMap {
                 width: cam.width,
                 height: cam.height,

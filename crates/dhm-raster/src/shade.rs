@@ -145,7 +145,9 @@ pub fn shade(
                 }
             }
             let n = match config.normals {
-                ShadingNormals::Flat => normalize(cross3(sub3(pos[1], pos[0]), sub3(pos[2], pos[0]))),
+                ShadingNormals::Flat => {
+                    normalize(cross3(sub3(pos[1], pos[0]), sub3(pos[2], pos[0])))
+                }
                 ShadingNormals::Smooth => {
                     let mut n = [0.0; 3];
                     for k in 0..3 {
@@ -248,7 +250,13 @@ pub fn save_depth_png(path: &Path, depth: &DepthMap) -> Result<(), RasterError> 
         });
     }
     let gray = depth_to_gray(depth);
-    write_png_atomic(path, &gray, depth.width, depth.height, image::ExtendedColorType::L8)
+    write_png_atomic(
+        path,
+        &gray,
+        depth.width,
+        depth.height,
+        image::ExtendedColorType::L8,
+    )
 }
 
 /// Saves an RGB8 image as PNG atomically.

@@ -173,8 +173,11 @@ fn closed_sphere_culling_modes() {
 
 #[test]
 fn tilted_plane_matches_exact_ray_intersection() {
-    let cam = look_at([40.0, -30.0, -500.0], [5.0, 3.0, 0.0], 220.0, 64, 48)
-        .with_crop(crop_affine(32.0, 24.0, 40.0, 30.0, 80, 60), 80, 60);
+    let cam = look_at([40.0, -30.0, -500.0], [5.0, 3.0, 0.0], 220.0, 64, 48).with_crop(
+        crop_affine(32.0, 24.0, 40.0, 30.0, 80, 60),
+        80,
+        60,
+    );
     // A quad tilted about two axes, ~300 mm wide, facing the camera.
     let c = [0.0f64, 0.0, 0.0];
     let (a, b) = ([150.0, 20.0, 60.0], [-25.0, 140.0, 45.0]);
@@ -213,7 +216,10 @@ fn tilted_plane_matches_exact_ray_intersection() {
             checked += 1;
         }
     }
-    assert!(checked > 1000, "plane should fill most of the crop: {checked}");
+    assert!(
+        checked > 1000,
+        "plane should fill most of the crop: {checked}"
+    );
 }
 
 #[test]
@@ -263,8 +269,14 @@ fn sphere_depth_matches_plane_of_hit_and_true_sphere() {
             }
             // The inscribed mesh is behind the true sphere by at most sag / cos
             // (plus 1e-4 mm for f32 rounding).
-            assert!(d >= t - 1e-4, "({i},{j}) mesh in front of sphere: {d} < {t}");
-            assert!(d - t <= sag / cos + 1e-4, "({i},{j}): {d} vs {t}, sag {sag}");
+            assert!(
+                d >= t - 1e-4,
+                "({i},{j}) mesh in front of sphere: {d} < {t}"
+            );
+            assert!(
+                d - t <= sag / cos + 1e-4,
+                "({i},{j}): {d} vs {t}, sag {sag}"
+            );
             checked += 1;
         }
     }
@@ -342,7 +354,10 @@ fn analytic_gradient_matches_central_differences() {
     let config = RasterConfig::default();
     let npix = 32 * 30;
     let r: Vec<f64> = (0..2 * npix).map(|_| rng.uniform(-1.0, 1.0)).collect();
-    let base: Vec<Fragments> = cams.iter().map(|c| rasterize(&v, &faces, c, &config)).collect();
+    let base: Vec<Fragments> = cams
+        .iter()
+        .map(|c| rasterize(&v, &faces, c, &config))
+        .collect();
     let mut compared = 0;
     for vi in (0..v.len()).step_by(7) {
         for d in 0..3 {
@@ -397,7 +412,10 @@ fn burn_op_forward_and_gradient_equal_host_analytic() {
     let mut rng = Rng(5);
     let (v0, faces, cams) = bumpy_scene(&mut rng);
     // Batch 2: the second mesh shifted and with its own cameras order.
-    let v1: Vec<[f32; 3]> = v0.iter().map(|p| [p[0] + 4.0, p[1] - 3.0, p[2] + 2.0]).collect();
+    let v1: Vec<[f32; 3]> = v0
+        .iter()
+        .map(|p| [p[0] + 4.0, p[1] - 3.0, p[2] + 2.0])
+        .collect();
     let verts: Vec<[f32; 3]> = v0.iter().chain(v1.iter()).copied().collect();
     let cameras = vec![cams.clone(), vec![cams[1].clone(), cams[0].clone()]];
     let config = RasterConfig::default();
@@ -408,9 +426,14 @@ fn burn_op_forward_and_gradient_equal_host_analytic() {
     let frags = rasterize_batch(&verts, &faces, &cameras, &config);
     let host_depth: Vec<f32> = frags.iter().flat_map(|f| f.depth.iter().copied()).collect();
     let out_host: Vec<f32> = out.clone().into_data().try_into_vec_as::<f32>().unwrap();
-    assert_eq!(out_host, host_depth, "forward must equal the host depth exactly");
+    assert_eq!(
+        out_host, host_depth,
+        "forward must equal the host depth exactly"
+    );
 
-    let r: Vec<f32> = (0..host_depth.len()).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let r: Vec<f32> = (0..host_depth.len())
+        .map(|_| rng.uniform(-1.0, 1.0) as f32)
+        .collect();
     let r_t = Tensor::<4>::from_data(TensorData::new(r.clone(), [2, 2, 30, 32]), &device);
     let grads = (out * r_t).sum().backward();
     let g = x.grad(&grads).expect("verts gradient");
@@ -422,7 +445,11 @@ fn burn_op_forward_and_gradient_equal_host_analytic() {
         for d in 0..3 {
             // Tolerance: f32 accumulation, 1e-5 of the largest entry.
             let got = g[i * 3 + d] as f64;
-            assert!((got - w[d]).abs() < 1e-5 * scale + 1e-6, "v{i}.{d}: {got} vs {}", w[d]);
+            assert!(
+                (got - w[d]).abs() < 1e-5 * scale + 1e-6,
+                "v{i}.{d}: {got} vs {}",
+                w[d]
+            );
         }
     }
 }
@@ -432,16 +459,29 @@ fn burn_op_without_autodiff_and_empty_views() {
     let (v, faces) = sphere_mesh(2, 30.0, [0.0, 0.0, 0.0]);
     let cam = look_at([0.0, 0.0, -200.0], [0.0; 3], 60.0, 16, 12);
     let device = Device::flex();
-    let out = render_depth(to_tensor(&v, 1, &device), &faces, &[vec![cam.clone()]], &RasterConfig::default());
+    let out = render_depth(
+        to_tensor(&v, 1, &device),
+        &faces,
+        &[vec![cam.clone()]],
+        &RasterConfig::default(),
+    );
     let host = rasterize(&v, &faces, &cam, &RasterConfig::default());
-    assert_eq!(out.into_data().try_into_vec_as::<f32>().unwrap(), host.depth);
+    assert_eq!(
+        out.into_data().try_into_vec_as::<f32>().unwrap(),
+        host.depth
+    );
     // Mesh behind the camera: nothing covered, gradient exactly zero.
     let ad = Device::flex().autodiff();
     let behind: Vec<[f32; 3]> = v.iter().map(|p| [p[0], p[1], p[2] - 400.0]).collect();
     let x = to_tensor(&behind, 1, &ad).require_grad();
     let out = render_depth(x.clone(), &faces, &[vec![cam]], &RasterConfig::default());
     let grads = out.sum().backward();
-    let g: Vec<f32> = x.grad(&grads).unwrap().into_data().try_into_vec_as::<f32>().unwrap();
+    let g: Vec<f32> = x
+        .grad(&grads)
+        .unwrap()
+        .into_data()
+        .try_into_vec_as::<f32>()
+        .unwrap();
     assert!(g.iter().all(|&x| x == 0.0));
 }
 
@@ -570,8 +610,15 @@ fn shading_and_png_output() {
     save_depth_png(&depth_path, &dm).unwrap();
     let gray = image::open(&depth_path).unwrap().to_luma8();
     assert_eq!(gray.get_pixel(0, 0).0[0], 0, "background black");
-    assert_eq!(gray.as_raw().iter().copied().max(), Some(255), "nearest is white");
-    assert!(!dir.join("depth.png.tmp").exists(), "temporary renamed away");
+    assert_eq!(
+        gray.as_raw().iter().copied().max(),
+        Some(255),
+        "nearest is white"
+    );
+    assert!(
+        !dir.join("depth.png.tmp").exists(),
+        "temporary renamed away"
+    );
     std::fs::remove_dir_all(&dir).unwrap();
 }
 

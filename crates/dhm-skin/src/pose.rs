@@ -64,6 +64,16 @@ impl PosedHand {
     pub fn rest_joints(&self) -> Tensor<3> {
         self.rest.positions()
     }
+
+    /// The refined rest mesh in the rest pose, `LBS(0, S*, M*)`, in model
+    /// space: what the penetration loss measures sphere radii against. Not
+    /// `rest_vertices`: the skeleton corrective moves the skin too.
+    ///
+    /// # Shapes
+    /// - returns: `[B, V, 3]`
+    pub fn rest_pose_vertices(&self, rig: &Rig) -> Tensor<3> {
+        linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone())
+    }
 }
 
 /// Poses a hand: refined skeleton, root placement, forward kinematics, LBS.
@@ -358,6 +368,27 @@ mod tests {
                     assert!((g[k] - fd).abs() < tol, "{mode:?} input {which} entry {k}: autodiff {} vs fd {fd}", g[k]);
                 }
             }
+        }
+    }
+
+    #[test]
+    fn rest_pose_vertices_are_the_zero_pose_of_the_refined_model() {
+        let device = Device::flex();
+        let data = random_reference_rig(13, 60);
+        let rig = Rig::new(&data, &device, DType::F64).unwrap();
+        let mut rng = SplitMix64::new(8);
+        let c = random_case(&mut rng, &data);
+        let (e, d, o) = (t3(&c.euler, 1, &device), t3(&c.ds, 1, &device), t3(&c.offset, 1, &device));
+        let out = pose_hand(&rig, PoseInput { euler: e, skeleton_corrective: Some(d), vertex_offset: Some(o), root: RootMode::Aligned { target_joints: t3(&c.target, 1, &device), joint_weights: None } });
+        let zero = vec![[0.0; 3]; 22];
+        let reference = pose_hand_f64(&data, &zero, &c.ds, Some(&c.offset), &RootF64::Rest);
+        let got = host(out.rest_pose_vertices(&rig));
+        for (a, b) in got.iter().zip(reference.vertices.iter().flatten()) {
+            assert!((a - b).abs() < 1e-9, "LBS(0, S*, M*): {a} vs {b}");
+        }
+        let rest_j = host(out.rest_joints());
+        for (a, b) in rest_j.iter().zip(reference.joints.iter().flatten()) {
+            assert!((a - b).abs() < 1e-9, "rest joints: {a} vs {b}");
         }
     }
 

@@ -5,6 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result, bail};
 use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_losses::{DeepHandMeshLoss, LossConfig, PoseTarget};
 use dhm_model::{HandModel, write_obj_mm};
 use dhm_skin::{NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, euler_from_theta, pose_hand};
 use serde::{Deserialize, Serialize};
@@ -127,12 +128,45 @@ pub fn pose_request(model: &HandModel, req: &PoseRequest, device: &Device, dtype
     )
 }
 
+/// The non-image losses of a posed hand with the reference definitions:
+/// `penetration_rigid`, `penetration_nonrigid`, `penetration` (= rigid + 5
+/// nonrigid), `laplacian` (mean squared uniform Laplacian of the posed mesh)
+/// and, when `target_joints` are given, `pose` (masked L1, mean over 22 x 3).
+pub fn pose_losses(
+    model: &HandModel,
+    req: &PoseRequest,
+    posed: &PosedHand,
+    device: &Device,
+    dtype: DType,
+) -> Result<serde_json::Map<String, serde_json::Value>> {
+    let loss = DeepHandMeshLoss::new(model.parents(), model.segmentation(), model.faces(), &LossConfig::default())?;
+    let rig = model.rig(device, dtype);
+    let target = req.target_joints.as_ref().map(|t| PoseTarget {
+        joints: rows_tensor(t, device, dtype),
+        valid: Tensor::from_data(
+            TensorData::new(req.joint_valid.clone().unwrap_or_else(|| vec![1.0; NUM_JOINTS]), [1, NUM_JOINTS]),
+            (device, dtype),
+        ),
+    });
+    let v = loss.non_image_terms(&posed.joints, &posed.vertices, &posed.rest_joints(), &posed.rest_pose_vertices(&rig), target.as_ref());
+    let mut map = serde_json::Map::new();
+    map.insert("penetration_rigid".into(), v.penetration_rigid.into());
+    map.insert("penetration_nonrigid".into(), v.penetration_non_rigid.into());
+    map.insert("penetration".into(), v.penetration.into());
+    map.insert("laplacian".into(), v.laplacian.into());
+    if let Some(p) = v.pose {
+        map.insert("pose".into(), p.into());
+    }
+    Ok(map)
+}
+
 /// The whole command: read, pose, write `output` (and `obj`), atomically.
 pub fn run_pose(hand_model: &Path, input: &Path, output: &Path, obj: Option<&Path>, device: &Device, dtype: DType) -> Result<()> {
     let model = HandModel::load(hand_model)?;
     let req = PoseRequest::read(input, model.num_vertices())?;
     let posed = pose_request(&model, &req, device, dtype);
-    let response = PoseResponse { joints: to_rows(posed.joints), vertices: to_rows(posed.vertices), losses: serde_json::Map::new() };
+    let losses = pose_losses(&model, &req, &posed, device, dtype)?;
+    let response = PoseResponse { joints: to_rows(posed.joints), vertices: to_rows(posed.vertices), losses };
     if let Some(obj) = obj {
         write_obj_mm(obj, &response.vertices, model.faces())?;
     }
