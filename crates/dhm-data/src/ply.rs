@@ -638,7 +638,8 @@ property uchar flag\nelement edge 1\nproperty int vertex1\nproperty int vertex2\
     #[test]
     fn binary_golden_with_doubles_and_normals() {
         let mut b = b"ply\nformat binary_little_endian 1.0\nelement vertex 3\nproperty double x\nproperty double y\n\
-property double z\nproperty short s\nproperty list uchar int junk\nelement face 1\nproperty uchar pre\n\
+property double z\nproperty short s\nproperty list uchar int junk\nelement material 2\n\
+property float shininess\nproperty list uchar uchar tag\nelement face 1\nproperty uchar pre\n\
 property list uchar int vertex_indices\nend_header\n"
             .to_vec();
         for (i, v) in [[1.5, -2.0, 3.25], [0.0, 0.0, 1.0], [7.0, 8.0, 9.0]]
@@ -653,6 +654,11 @@ property list uchar int vertex_indices\nend_header\n"
             for _ in 0..i {
                 b.extend(99i32.to_le_bytes());
             }
+        }
+        for m in 0..2u8 {
+            b.extend(0.5f32.to_le_bytes());
+            b.push(m + 1); // tag list of m + 1 bytes
+            b.extend(std::iter::repeat_n(7u8, m as usize + 1));
         }
         b.push(42);
         b.push(3);

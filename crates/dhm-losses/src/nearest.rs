@@ -182,6 +182,35 @@ impl PointBvh {
         Self { points, bvh }
     }
 
+    /// Moves the points to new positions keeping the tree topology: leaf
+    /// boxes are recomputed and the inner boxes refitted (`obvhs`
+    /// `refit_all`). Much cheaper than a rebuild; queries stay exact (boxes
+    /// always bound their points), only slower if the points moved far.
+    ///
+    /// # Panics
+    /// If `points.len()` differs from the tree's point count.
+    pub fn refit(&mut self, points: &[[f64; 3]]) {
+        assert_eq!(points.len(), self.points.len(), "PointBvh::refit: point count");
+        for (dst, src) in self.points.iter_mut().zip(points) {
+            *dst = DVec3::from_array(*src);
+        }
+        for node in &mut self.bvh.nodes {
+            if node.is_leaf() {
+                let first = node.first_index as usize;
+                let ids = &self.bvh.primitive_indices[first..first + node.prim_count as usize];
+                let mut lo = DVec3::INFINITY;
+                let mut hi = DVec3::NEG_INFINITY;
+                for &i in ids {
+                    let p = self.points[i as usize];
+                    lo = lo.min(p);
+                    hi = hi.max(p);
+                }
+                node.set_aabb(outward_aabb(lo, hi));
+            }
+        }
+        self.bvh.refit_all();
+    }
+
     /// Number of points.
     pub fn len(&self) -> usize {
         self.points.len()
@@ -472,6 +501,28 @@ mod tests {
                 // Exact agreement (index and bit-identical distance).
                 assert_eq!(fast, slow, "n = {n}, query = {query:?}");
             }
+        }
+    }
+
+    #[test]
+    fn refitted_bvh_matches_brute_force() {
+        let mut rng = Rng::new(17);
+        let points: Vec<[f64; 3]> = (0..2000).map(|_| rng.point(-50.0, 50.0)).collect();
+        let mut bvh = PointBvh::new(&points);
+        // Move every point (small offsets and a few large jumps).
+        let moved: Vec<[f64; 3]> = points
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let s = if i % 97 == 0 { 60.0 } else { 2.0 };
+                let o = rng.point(-s, s);
+                [p[0] + o[0], p[1] + o[1], p[2] + o[2]]
+            })
+            .collect();
+        bvh.refit(&moved);
+        for _ in 0..300 {
+            let q = rng.point(-120.0, 120.0);
+            assert_eq!(bvh.nearest(q), nearest_point_brute_force(&moved, q));
         }
     }
 

@@ -428,15 +428,20 @@ impl PenetrationLoss {
             })
             .collect();
         let j = self.num_joints;
+        let skin_points: Vec<Vec<DVec3>> = skin_rows
+            .iter()
+            .map(|rows| {
+                (0..batch)
+                    .flat_map(|b| rows.iter().map(move |&r| (b, r)))
+                    .map(|(b, r)| palm[b * p + r])
+                    .collect()
+            })
+            .collect();
         let per_skin: Vec<Vec<FingertipContact>> = (0..self.palm_skins.len())
-            .flat_map(|skin| (0..batch).map(move |b| (skin, b)))
-            .collect::<Vec<_>>()
-            .par_iter()
-            .map(|&(skin, b)| {
-                let rows = &skin_rows[skin];
-                let points: Vec<[f64; 3]> =
-                    rows.iter().map(|&r| palm[b * p + r].to_array()).collect();
-                let bvh = PointBvh::new(&points);
+            .flat_map(|skin| {
+                let n = skin_rows[skin].len();
+                let points = &skin_points[skin];
+                batch_nearest(batch, |b| &points[b * n..(b + 1) * n], |b, bvh| {
                 let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
                 self.fingertip_bones
                     .iter()
@@ -466,7 +471,8 @@ impl PenetrationLoss {
                             distance,
                         }
                     })
-                    .collect()
+                    .collect::<Vec<_>>()
+                })
             })
             .collect();
         per_skin.into_iter().flatten().collect()
@@ -597,18 +603,33 @@ fn to_points(flat: &[f64]) -> Vec<DVec3> {
 
 /// Runs `query(b, bvh)` for every sample in parallel, with `bvh` over
 /// `points(b)`.
+///
+/// The tree is built once from sample 0 and *refitted* to the other samples
+/// (same vertex count; per-sample meshes differ by correctives and pose, so
+/// the topology stays good). Results are exact either way.
 fn batch_nearest<'a, T: Send>(
     batch: usize,
     points: impl Fn(usize) -> &'a [DVec3] + Sync,
     query: impl Fn(usize, &PointBvh) -> T + Sync,
 ) -> Vec<T> {
+    let cloud = |b: usize| -> Vec<[f64; 3]> { points(b).iter().map(|p| p.to_array()).collect() };
+    if batch == 0 {
+        return Vec::new();
+    }
+    let template = PointBvh::new(&cloud(0));
     (0..batch)
         .into_par_iter()
-        .map(|b| {
-            let cloud: Vec<[f64; 3]> = points(b).iter().map(|p| p.to_array()).collect();
-            let bvh = PointBvh::new(&cloud);
-            query(b, &bvh)
-        })
+        .map_init(
+            || template.clone(),
+            |bvh, b| {
+                if b != 0 {
+                    bvh.refit(&cloud(b));
+                } else {
+                    *bvh = template.clone();
+                }
+                query(b, bvh)
+            },
+        )
         .collect()
 }
 
