@@ -10,7 +10,10 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::nearest::{PointBvh, nearest_point_brute_force};
 use dhm_losses::skeleton::dhm_parents;
-use dhm_losses::{LaplacianLayout, LaplacianNorm, PenetrationLoss, PenetrationLossConfig, UniformLaplacian, laplacian_loss};
+use dhm_losses::{
+    LaplacianLayout, LaplacianNorm, PenetrationLoss, PenetrationLossConfig, UniformLaplacian,
+    laplacian_loss,
+};
 use glam::DVec3;
 
 fn main() {
@@ -36,7 +39,11 @@ fn hand() -> Hand {
         let theta = std::f64::consts::PI * i as f64 / (N_LAT + 1) as f64;
         for j in 0..N_LON {
             let phi = 2.0 * std::f64::consts::PI * j as f64 / N_LON as f64;
-            verts.push([a * theta.sin() * phi.cos(), b * theta.cos(), c * theta.sin() * phi.sin()]);
+            verts.push([
+                a * theta.sin() * phi.cos(),
+                b * theta.cos(),
+                c * theta.sin() * phi.sin(),
+            ]);
         }
     }
     verts.push([0.0, -b, 0.0]);
@@ -63,9 +70,15 @@ fn hand() -> Hand {
             rest_joints[tip + k] = [x, y, 0.0];
         }
     }
-    for (k, p) in [[-44.0, 22.0], [-42.0, 12.0], [-38.0, 0.0], [-30.0, -15.0], [-20.0, -30.0]]
-        .into_iter()
-        .enumerate()
+    for (k, p) in [
+        [-44.0, 22.0],
+        [-42.0, 12.0],
+        [-38.0, 0.0],
+        [-30.0, -15.0],
+        [-20.0, -30.0],
+    ]
+    .into_iter()
+    .enumerate()
     {
         rest_joints[k] = [p[0], p[1], 0.0];
     }
@@ -122,7 +135,12 @@ fn batched(points: &[[f64; 3]], device: &Device) -> Tensor<3> {
 fn penetration_forward_backward(bencher: divan::Bencher) {
     let h = hand();
     let dev = device();
-    let loss = PenetrationLoss::new(&dhm_parents(), &h.segmentation, &PenetrationLossConfig::default()).unwrap();
+    let loss = PenetrationLoss::new(
+        &dhm_parents(),
+        &h.segmentation,
+        &PenetrationLossConfig::default(),
+    )
+    .unwrap();
     let rest_j = batched(&h.rest_joints, &dev);
     let rest_v = batched(&h.verts, &dev);
     bencher.bench_local(|| {
@@ -140,7 +158,12 @@ fn penetration_forward_backward(bencher: divan::Bencher) {
 fn penetration_rigid_only_forward_backward(bencher: divan::Bencher) {
     let h = hand();
     let dev = device();
-    let loss = PenetrationLoss::new(&dhm_parents(), &h.segmentation, &PenetrationLossConfig::default()).unwrap();
+    let loss = PenetrationLoss::new(
+        &dhm_parents(),
+        &h.segmentation,
+        &PenetrationLossConfig::default(),
+    )
+    .unwrap();
     let rest_j = batched(&h.rest_joints, &dev);
     let rest_v = batched(&h.verts, &dev);
     let radii = loss.sphere_radii(&rest_j, &rest_v);
@@ -156,7 +179,12 @@ fn penetration_rigid_only_forward_backward(bencher: divan::Bencher) {
 fn sphere_radii_batch(bencher: divan::Bencher) {
     let h = hand();
     let dev = device();
-    let loss = PenetrationLoss::new(&dhm_parents(), &h.segmentation, &PenetrationLossConfig::default()).unwrap();
+    let loss = PenetrationLoss::new(
+        &dhm_parents(),
+        &h.segmentation,
+        &PenetrationLossConfig::default(),
+    )
+    .unwrap();
     let rest_j = batched(&h.rest_joints, &dev);
     let rest_v = batched(&h.verts, &dev);
     bencher.bench_local(|| divan::black_box(loss.sphere_radii(&rest_j, &rest_v)));
@@ -212,7 +240,10 @@ fn radii_queries_one_sample(bencher: divan::Bencher) {
     let centres = sphere_centres(&h.rest_joints);
     bencher.bench_local(|| {
         let bvh = PointBvh::new(&h.verts);
-        let s: f64 = centres.iter().map(|c| bvh.nearest(*c).unwrap().distance_squared).sum();
+        let s: f64 = centres
+            .iter()
+            .map(|c| bvh.nearest(*c).unwrap().distance_squared)
+            .sum();
         divan::black_box(s)
     });
 }
@@ -224,7 +255,10 @@ fn radii_queries_one_sample_prebuilt(bencher: divan::Bencher) {
     let centres = sphere_centres(&h.rest_joints);
     let bvh = PointBvh::new(&h.verts);
     bencher.bench_local(|| {
-        let s: f64 = centres.iter().map(|c| bvh.nearest(*c).unwrap().distance_squared).sum();
+        let s: f64 = centres
+            .iter()
+            .map(|c| bvh.nearest(*c).unwrap().distance_squared)
+            .sum();
         divan::black_box(s)
     });
 }
@@ -237,7 +271,11 @@ fn radii_brute_force_one_sample(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         let s: f64 = centres
             .iter()
-            .map(|c| nearest_point_brute_force(&h.verts, *c).unwrap().distance_squared)
+            .map(|c| {
+                nearest_point_brute_force(&h.verts, *c)
+                    .unwrap()
+                    .distance_squared
+            })
             .sum();
         divan::black_box(s)
     });
@@ -269,7 +307,10 @@ fn palm_queries_one_sample(bencher: divan::Bencher) {
         let mut s = 0.0;
         for skin in &skins {
             let bvh = PointBvh::new(skin);
-            s += distal.iter().map(|c| bvh.nearest(*c).unwrap().distance_squared).sum::<f64>();
+            s += distal
+                .iter()
+                .map(|c| bvh.nearest(*c).unwrap().distance_squared)
+                .sum::<f64>();
         }
         divan::black_box(s)
     });
@@ -289,7 +330,6 @@ fn sphere_centres(joints: &[[f64; 3]]) -> Vec<[f64; 3]> {
     out
 }
 
-
 /// The padded layout on the same mesh without the two pole fans (max degree
 /// 6, as on a regular hand mesh).
 #[divan::bench(sample_count = 10)]
@@ -305,5 +345,27 @@ fn laplacian_forward_backward_padded_no_poles(bencher: divan::Bencher) {
         let l = laplacian_loss(&lap, x.clone(), LaplacianNorm::Squared);
         let grads = l.backward();
         divan::black_box(x.grad(&grads).unwrap().sum().into_scalar::<f32>())
+    });
+}
+
+/// One sample as the loss runs it after sample 0: refit the template tree to
+/// this sample's vertices, then the 210 queries.
+#[divan::bench(sample_count = 50)]
+fn radii_queries_one_sample_refit(bencher: divan::Bencher) {
+    let h = hand();
+    let centres = sphere_centres(&h.rest_joints);
+    let mut bvh = PointBvh::new(&h.verts);
+    let moved: Vec<[f64; 3]> = h
+        .verts
+        .iter()
+        .map(|p| [p[0] + 0.3, p[1] - 0.2, p[2] * 1.01])
+        .collect();
+    bencher.bench_local(|| {
+        bvh.refit(&moved);
+        let s: f64 = centres
+            .iter()
+            .map(|c| bvh.nearest(*c).unwrap().distance_squared)
+            .sum();
+        divan::black_box(s)
     });
 }

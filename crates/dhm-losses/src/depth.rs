@@ -33,7 +33,10 @@ pub fn depth_loss(
         rendered.dims(),
         target.dims()
     );
-    assert!(beta_mm > 0.0, "depth_loss: beta_mm must be > 0, got {beta_mm}");
+    assert!(
+        beta_mm > 0.0,
+        "depth_loss: beta_mm must be > 0, got {beta_mm}"
+    );
     let mask = rendered
         .clone()
         .not_equal_elem(0.0)
@@ -71,10 +74,20 @@ mod tests {
         let rendered = tensor(&[500.5, 503.0, 500.0, 0.0, 498.0, 0.0], [1, 2, 1, 3]);
         let target = tensor(&[500.0, 500.0, 0.0, 500.0, 500.0, 0.0], [1, 2, 1, 3]);
         let sum = 0.125 + 2.5 + 1.5;
-        let r = scalar(depth_loss(rendered.clone(), target.clone(), 1.0, DepthReduction::Reference));
+        let r = scalar(depth_loss(
+            rendered.clone(),
+            target.clone(),
+            1.0,
+            DepthReduction::Reference,
+        ));
         // Reference: mean over views then over B*H*W = sum / 6.
         assert!((r - sum / 6.0).abs() < 1e-12, "{r}");
-        let m = scalar(depth_loss(rendered, target, 1.0, DepthReduction::MaskedMean));
+        let m = scalar(depth_loss(
+            rendered,
+            target,
+            1.0,
+            DepthReduction::MaskedMean,
+        ));
         assert!((m - sum / 3.0).abs() < 1e-12, "{m}");
     }
 
@@ -83,7 +96,10 @@ mod tests {
         let zeros = tensor(&[0.0; 4], [1, 1, 2, 2]);
         let other = tensor(&[1.0; 4], [1, 1, 2, 2]);
         for reduction in [DepthReduction::Reference, DepthReduction::MaskedMean] {
-            assert_eq!(scalar(depth_loss(zeros.clone(), other.clone(), 1.0, reduction)), 0.0);
+            assert_eq!(
+                scalar(depth_loss(zeros.clone(), other.clone(), 1.0, reduction)),
+                0.0
+            );
         }
     }
 
@@ -93,14 +109,28 @@ mod tests {
         let n = 2 * 2 * 3 * 3;
         // Differences away from the kink at |x| = beta and from 0 depth.
         let target: Vec<f64> = (0..n)
-            .map(|i| if i % 5 == 0 { 0.0 } else { rng.uniform(400.0, 600.0) })
+            .map(|i| {
+                if i % 5 == 0 {
+                    0.0
+                } else {
+                    rng.uniform(400.0, 600.0)
+                }
+            })
             .collect();
         let rendered: Vec<f64> = target
             .iter()
             .enumerate()
             .map(|(i, t)| {
-                let offset = if i % 2 == 0 { rng.uniform(0.1, 0.8) } else { rng.uniform(1.5, 4.0) };
-                if *t == 0.0 { 550.0 } else { t + offset * if i % 3 == 0 { -1.0 } else { 1.0 } }
+                let offset = if i % 2 == 0 {
+                    rng.uniform(0.1, 0.8)
+                } else {
+                    rng.uniform(1.5, 4.0)
+                };
+                if *t == 0.0 {
+                    550.0
+                } else {
+                    t + offset * if i % 3 == 0 { -1.0 } else { 1.0 }
+                }
             })
             .collect();
         for reduction in [DepthReduction::Reference, DepthReduction::MaskedMean] {

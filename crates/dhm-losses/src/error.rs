@@ -7,7 +7,9 @@
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum LossError {
     /// `parents[joint]` names a joint that does not exist.
-    #[error("skeleton: parents[{joint}] = {parent} is out of range (skeleton has {num_joints} joints)")]
+    #[error(
+        "skeleton: parents[{joint}] = {parent} is out of range (skeleton has {num_joints} joints)"
+    )]
     ParentOutOfRange {
         /// Joint whose parent entry is bad.
         joint: usize,
@@ -26,7 +28,9 @@ pub enum LossError {
     #[error("skeleton: no joint has a parent, so there are no bones")]
     NoBones,
     /// A segmentation entry names a joint that does not exist.
-    #[error("segmentation: vertex {vertex} has joint id {joint} (skeleton has {num_joints} joints)")]
+    #[error(
+        "segmentation: vertex {vertex} has joint id {joint} (skeleton has {num_joints} joints)"
+    )]
     SegmentationOutOfRange {
         /// Vertex with the bad label.
         vertex: usize,
@@ -52,7 +56,9 @@ pub enum LossError {
         num_joints: usize,
     },
     /// A fingertip bone of the config is not a (parent, child) pair of the skeleton.
-    #[error("penetration config: fingertip_bones entry [{parent}, {child}] is not a bone (parent of {child} is {actual:?})")]
+    #[error(
+        "penetration config: fingertip_bones entry [{parent}, {child}] is not a bone (parent of {child} is {actual:?})"
+    )]
     NotABone {
         /// Claimed parent.
         parent: usize,

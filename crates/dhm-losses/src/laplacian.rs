@@ -16,11 +16,11 @@ use crate::ops::{float_like, index_like, safe_norm_last};
 /// neighbour gets `(Lx)_i = 0`. (The reference divides by `deg + 1e-8`;
 /// that factor `deg / (deg + 1e-8)` differs from 1 by < 1e-8 and is dropped.)
 ///
-/// Stored sparsely as padded neighbour lists: `D = max degree` slots per
-/// vertex, unused slots pointing at the vertex itself with weight 0 (an
-/// isolated vertex has one slot on itself with weight 1). Applying
-/// it is one gather of `V*D` rows, a weighted sum over the slots and a
-/// subtraction; never a dense `V x V` matrix.
+/// Stored sparsely, never as a dense `V x V` matrix: padded neighbour lists
+/// (`D = max degree` slots per vertex, unused slots on the vertex itself with
+/// weight 0, an isolated vertex one slot on itself with weight 1) and CSR
+/// edge lists; [`LaplacianLayout`] says which one `apply` uses (chosen at
+/// construction from the degree distribution).
 #[derive(Debug, Clone)]
 pub struct UniformLaplacian {
     num_vertices: usize,
@@ -225,7 +225,11 @@ impl UniformLaplacian {
 
     /// Slow obvious reference of [`Self::apply`] on host data (tests).
     pub fn apply_reference(&self, verts: &[[f64; 3]]) -> Vec<[f64; 3]> {
-        assert_eq!(verts.len(), self.num_vertices, "apply_reference: verts length");
+        assert_eq!(
+            verts.len(),
+            self.num_vertices,
+            "apply_reference: verts length"
+        );
         (0..self.num_vertices)
             .map(|i| {
                 let n = self.neighbours(i);
@@ -314,7 +318,11 @@ mod tests {
             for j in 1..4 {
                 let k = i * 5 + j;
                 for c in 0..3 {
-                    assert!(lx[3 * k + c].abs() < 1e-12, "vertex {k}: {:?}", &lx[3 * k..3 * k + 3]);
+                    assert!(
+                        lx[3 * k + c].abs() < 1e-12,
+                        "vertex {k}: {:?}",
+                        &lx[3 * k..3 * k + 3]
+                    );
                 }
             }
         }
@@ -334,9 +342,16 @@ mod tests {
         // 7 hand-computed ones plus the flat boundary vertices' own terms,
         // which we take from the reference implementation.
         let reference = lap.apply_reference(&verts);
-        let expected_sq: f64 =
-            reference.iter().map(|r| r[0] * r[0] + r[1] * r[1] + r[2] * r[2]).sum::<f64>() / v as f64;
-        let loss = scalar(laplacian_loss(&lap, tensor(&flat(&verts), [1, v, 3]), LaplacianNorm::Squared));
+        let expected_sq: f64 = reference
+            .iter()
+            .map(|r| r[0] * r[0] + r[1] * r[1] + r[2] * r[2])
+            .sum::<f64>()
+            / v as f64;
+        let loss = scalar(laplacian_loss(
+            &lap,
+            tensor(&flat(&verts), [1, v, 3]),
+            LaplacianNorm::Squared,
+        ));
         assert!((loss - expected_sq).abs() < 1e-12);
         // The bump's own contribution: 4 + 6 * (1/3)^2 = 4.666..., all of it
         // when only the z components are considered.
@@ -361,23 +376,27 @@ mod tests {
         let b = 3;
         let x = rng.vec(b * (v + 2) * 3, -5.0, 5.0);
         for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
-        let lap = lap.clone().with_layout(layout);
-        let got = values(lap.apply(tensor(&x, [b, v + 2, 3])));
-        for s in 0..b {
-            let verts: Vec<[f64; 3]> = (0..v + 2)
-                .map(|i| {
-                    let o = (s * (v + 2) + i) * 3;
-                    [x[o], x[o + 1], x[o + 2]]
-                })
-                .collect();
-            let want = lap.apply_reference(&verts);
-            for i in 0..v + 2 {
-                for k in 0..3 {
-                    let g = got[(s * (v + 2) + i) * 3 + k];
-                    assert!((g - want[i][k]).abs() < 1e-12, "{layout:?} sample {s} vertex {i}: {g} vs {}", want[i][k]);
+            let lap = lap.clone().with_layout(layout);
+            let got = values(lap.apply(tensor(&x, [b, v + 2, 3])));
+            for s in 0..b {
+                let verts: Vec<[f64; 3]> = (0..v + 2)
+                    .map(|i| {
+                        let o = (s * (v + 2) + i) * 3;
+                        [x[o], x[o + 1], x[o + 2]]
+                    })
+                    .collect();
+                let want = lap.apply_reference(&verts);
+                for i in 0..v + 2 {
+                    for k in 0..3 {
+                        let g = got[(s * (v + 2) + i) * 3 + k];
+                        assert!(
+                            (g - want[i][k]).abs() < 1e-12,
+                            "{layout:?} sample {s} vertex {i}: {g} vs {}",
+                            want[i][k]
+                        );
+                    }
                 }
             }
-        }
         }
     }
 
@@ -388,22 +407,25 @@ mod tests {
         let lap = UniformLaplacian::new(v, &faces).unwrap();
         assert_eq!(lap.layout(), LaplacianLayout::Padded);
         for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
-        let lap = lap.clone().with_layout(layout);
-        let mut rng = Rng::new(6);
-        let b = 2;
-        let x: Vec<f64> = (0..b).flat_map(|_| flat(&verts)).map(|c| c + rng.uniform(-0.3, 0.3)).collect();
-        // The operator itself, reduced with a seeded random upstream gradient.
-        let r = rng.vec(b * v * 3, -1.0, 1.0);
-        check_gradient(
-            &x,
-            [b, v, 3],
-            |x| (lap.apply(x) * tensor(&r, [b, v, 3])).sum(),
-            1e-6,
-            1e-7,
-        );
-        for norm in [LaplacianNorm::Squared, LaplacianNorm::L2] {
-            check_gradient(&x, [b, v, 3], |x| laplacian_loss(&lap, x, norm), 1e-6, 1e-6);
-        }
+            let lap = lap.clone().with_layout(layout);
+            let mut rng = Rng::new(6);
+            let b = 2;
+            let x: Vec<f64> = (0..b)
+                .flat_map(|_| flat(&verts))
+                .map(|c| c + rng.uniform(-0.3, 0.3))
+                .collect();
+            // The operator itself, reduced with a seeded random upstream gradient.
+            let r = rng.vec(b * v * 3, -1.0, 1.0);
+            check_gradient(
+                &x,
+                [b, v, 3],
+                |x| (lap.apply(x) * tensor(&r, [b, v, 3])).sum(),
+                1e-6,
+                1e-7,
+            );
+            for norm in [LaplacianNorm::Squared, LaplacianNorm::L2] {
+                check_gradient(&x, [b, v, 3], |x| laplacian_loss(&lap, x, norm), 1e-6, 1e-6);
+            }
         }
     }
 

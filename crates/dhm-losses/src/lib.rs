@@ -42,7 +42,9 @@ pub use config::{
 pub use depth::depth_loss;
 pub use error::LossError;
 pub use laplacian::{LaplacianLayout, UniformLaplacian, laplacian_loss};
-pub use penetration::{FingertipContact, PenetrationLoss, PenetrationTerms, SphereRadii, SphereSet};
+pub use penetration::{
+    FingertipContact, PenetrationLoss, PenetrationTerms, SphereRadii, SphereSet,
+};
 pub use pose::pose_loss;
 pub use total::{
     DeepHandMeshLoss, DepthTarget, LossInputs, LossTerms, LossValues, NonImageLossValues,

@@ -190,7 +190,11 @@ impl PointBvh {
     /// # Panics
     /// If `points.len()` differs from the tree's point count.
     pub fn refit(&mut self, points: &[[f64; 3]]) {
-        assert_eq!(points.len(), self.points.len(), "PointBvh::refit: point count");
+        assert_eq!(
+            points.len(),
+            self.points.len(),
+            "PointBvh::refit: point count"
+        );
         for (dst, src) in self.points.iter_mut().zip(points) {
             *dst = DVec3::from_array(*src);
         }
@@ -601,7 +605,11 @@ mod tests {
     fn closest_point_on_triangle_beats_dense_sampling() {
         let mut rng = Rng::new(11);
         for _ in 0..50 {
-            let [a, b, c] = [rng.point(-1.0, 1.0), rng.point(-1.0, 1.0), rng.point(-1.0, 1.0)];
+            let [a, b, c] = [
+                rng.point(-1.0, 1.0),
+                rng.point(-1.0, 1.0),
+                rng.point(-1.0, 1.0),
+            ];
             let p = rng.point(-2.0, 2.0);
             let exact = closest_point_on_triangle(p, a, b, c);
             let d_exact = distance_squared(DVec3::from_array(p), DVec3::from_array(exact));
@@ -645,7 +653,8 @@ mod tests {
                     _ => rng.point(-1.0e5, -1.0e4),
                 };
                 let fast = bvh.nearest(query).unwrap();
-                let slow = nearest_triangle_point_brute_force(&vertices, &triangles, query).unwrap();
+                let slow =
+                    nearest_triangle_point_brute_force(&vertices, &triangles, query).unwrap();
                 assert_eq!(fast, slow, "n = {n}, query = {query:?}");
             }
         }

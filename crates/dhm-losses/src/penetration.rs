@@ -38,7 +38,10 @@ impl SphereSet {
     /// [`SpherePlacement::Reference`], `k / (K - 1)` for
     /// [`SpherePlacement::Paper`] (requires `K >= 2`; `K = 1` gives `t = 0`).
     pub fn new(bones: &[Bone], spheres_per_bone: usize, placement: SpherePlacement) -> Self {
-        assert!(spheres_per_bone >= 1, "SphereSet: spheres_per_bone must be >= 1");
+        assert!(
+            spheres_per_bone >= 1,
+            "SphereSet: spheres_per_bone must be >= 1"
+        );
         let k = spheres_per_bone;
         let mut start = Vec::with_capacity(bones.len() * k);
         let mut end = Vec::with_capacity(bones.len() * k);
@@ -95,12 +98,30 @@ impl SphereSet {
     /// - output: `[B, S, 3]`
     pub fn centres(&self, joints: Tensor<3>) -> Tensor<3> {
         let [_, j, c] = joints.dims();
-        assert_eq!(c, 3, "SphereSet::centres: joints must be [B, J, 3], got {:?}", joints.dims());
-        let max_joint = self.start.iter().chain(&self.end).copied().max().unwrap_or(0);
-        assert!(max_joint < j, "SphereSet::centres: joints has J = {j}, bones use joint {max_joint}");
+        assert_eq!(
+            c,
+            3,
+            "SphereSet::centres: joints must be [B, J, 3], got {:?}",
+            joints.dims()
+        );
+        let max_joint = self
+            .start
+            .iter()
+            .chain(&self.end)
+            .copied()
+            .max()
+            .unwrap_or(0);
+        assert!(
+            max_joint < j,
+            "SphereSet::centres: joints has J = {j}, bones use joint {max_joint}"
+        );
         let s = self.len();
-        let start = joints.clone().select(1, index_like(to_i64(&self.start), &joints));
-        let end = joints.clone().select(1, index_like(to_i64(&self.end), &joints));
+        let start = joints
+            .clone()
+            .select(1, index_like(to_i64(&self.start), &joints));
+        let end = joints
+            .clone()
+            .select(1, index_like(to_i64(&self.end), &joints));
         let t = float_like(self.t.clone(), [1, s, 1], &joints);
         start.clone() + (end - start) * t
     }
@@ -268,7 +289,11 @@ impl PenetrationLoss {
                 let mut all: Vec<usize> = per_joint.into_iter().flatten().collect();
                 all.sort_unstable();
                 all.dedup();
-                if all.is_empty() { Vec::new() } else { vec![all] }
+                if all.is_empty() {
+                    Vec::new()
+                } else {
+                    vec![all]
+                }
             }
         };
 
@@ -338,13 +363,20 @@ impl PenetrationLoss {
         let joints = to_points(&host_f64(rest_joints));
         let verts = to_points(&host_f64(rest_verts));
         let (j, v) = (self.num_joints, self.num_vertices);
-        let values = batch_nearest(batch, |b| &verts[b * v..(b + 1) * v], |b, bvh| {
-            let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
-            centres
-                .iter()
-                .map(|c| bvh.nearest(c.to_array()).map_or(0.0, |n| n.distance_squared.sqrt()))
-                .collect::<Vec<f64>>()
-        })
+        let values = batch_nearest(
+            batch,
+            |b| &verts[b * v..(b + 1) * v],
+            |b, bvh| {
+                let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
+                centres
+                    .iter()
+                    .map(|c| {
+                        bvh.nearest(c.to_array())
+                            .map_or(0.0, |n| n.distance_squared.sqrt())
+                    })
+                    .collect::<Vec<f64>>()
+            },
+        )
         .concat();
         SphereRadii { batch, values }
     }
@@ -361,7 +393,11 @@ impl PenetrationLoss {
         let batch = self.check_joints("posed_joints", &posed_joints);
         let s = self.spheres.len();
         assert_eq!(radii.batch, batch, "PenetrationLoss::rigid: radii batch");
-        assert_eq!(radii.values.len(), batch * s, "PenetrationLoss::rigid: radii length");
+        assert_eq!(
+            radii.values.len(),
+            batch * s,
+            "PenetrationLoss::rigid: radii length"
+        );
         let n = self.pair_spheres_a.len();
         if n == 0 {
             return posed_joints.sum().mul_scalar(0.0);
@@ -405,7 +441,11 @@ impl PenetrationLoss {
         self.check_verts("posed_verts", posed_verts, batch);
         let s = self.spheres.len();
         let k = self.spheres.spheres_per_bone();
-        assert_eq!(radii.values.len(), batch * s, "fingertip_contacts: radii length");
+        assert_eq!(
+            radii.values.len(),
+            batch * s,
+            "fingertip_contacts: radii length"
+        );
         let joints = to_points(&host_f64(posed_joints));
         // Read back only the palm vertices (union of all skins).
         let mut palm_ids: Vec<usize> = self.palm_skins.iter().flatten().copied().collect();
@@ -441,38 +481,44 @@ impl PenetrationLoss {
             .flat_map(|skin| {
                 let n = skin_rows[skin].len();
                 let points = &skin_points[skin];
-                batch_nearest(batch, |b| &points[b * n..(b + 1) * n], |b, bvh| {
-                let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
-                self.fingertip_bones
-                    .iter()
-                    .enumerate()
-                    .map(|(fingertip, &bone)| {
-                        let mut closest_vertex = Vec::with_capacity(k);
-                        let mut distance = Vec::with_capacity(k);
-                        let mut first_penetrating = None;
-                        for i in 0..k {
-                            let sphere = bone * k + i;
-                            let hit = bvh
-                                .nearest(centres[sphere].to_array())
-                                .expect("palm skins are non-empty");
-                            let d = hit.distance_squared.sqrt();
-                            if first_penetrating.is_none() && d < radii.values[b * s + sphere] {
-                                first_penetrating = Some(i);
-                            }
-                            closest_vertex.push(self.palm_skins[skin][hit.index]);
-                            distance.push(d);
-                        }
-                        FingertipContact {
-                            sample: b,
-                            skin,
-                            fingertip,
-                            first_penetrating,
-                            closest_vertex,
-                            distance,
-                        }
-                    })
-                    .collect::<Vec<_>>()
-                })
+                batch_nearest(
+                    batch,
+                    |b| &points[b * n..(b + 1) * n],
+                    |b, bvh| {
+                        let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
+                        self.fingertip_bones
+                            .iter()
+                            .enumerate()
+                            .map(|(fingertip, &bone)| {
+                                let mut closest_vertex = Vec::with_capacity(k);
+                                let mut distance = Vec::with_capacity(k);
+                                let mut first_penetrating = None;
+                                for i in 0..k {
+                                    let sphere = bone * k + i;
+                                    let hit = bvh
+                                        .nearest(centres[sphere].to_array())
+                                        .expect("palm skins are non-empty");
+                                    let d = hit.distance_squared.sqrt();
+                                    if first_penetrating.is_none()
+                                        && d < radii.values[b * s + sphere]
+                                    {
+                                        first_penetrating = Some(i);
+                                    }
+                                    closest_vertex.push(self.palm_skins[skin][hit.index]);
+                                    distance.push(d);
+                                }
+                                FingertipContact {
+                                    sample: b,
+                                    skin,
+                                    fingertip,
+                                    first_penetrating,
+                                    closest_vertex,
+                                    distance,
+                                }
+                            })
+                            .collect::<Vec<_>>()
+                    },
+                )
             })
             .collect();
         per_skin.into_iter().flatten().collect()
@@ -553,12 +599,16 @@ impl PenetrationLoss {
             }
         }
         let joints_flat = posed_joints.reshape([batch * j, 3]);
-        let a = joints_flat.clone().select(0, index_like(start, &joints_flat));
+        let a = joints_flat
+            .clone()
+            .select(0, index_like(start, &joints_flat));
         let b = joints_flat.clone().select(0, index_like(end, &joints_flat));
         let t = float_like(t, [n, 1], &joints_flat);
         let centres = a.clone() + (b - a) * t;
         let verts_flat = posed_verts.reshape([batch * v, 3]);
-        let closest = verts_flat.clone().select(0, index_like(vertex, &verts_flat));
+        let closest = verts_flat
+            .clone()
+            .select(0, index_like(vertex, &verts_flat));
         let d = safe_norm_last(centres - closest).reshape([active.len(), k]);
         let radius = float_like(radius, [active.len(), k], &d);
         let weight = float_like(weight, [active.len(), k], &d);
@@ -653,7 +703,10 @@ mod tests {
 
     #[test]
     fn sphere_placements() {
-        let bones = [Bone { parent: 0, child: 1 }];
+        let bones = [Bone {
+            parent: 0,
+            child: 1,
+        }];
         let r = SphereSet::new(&bones, 10, SpherePlacement::Reference);
         let p = SphereSet::new(&bones, 10, SpherePlacement::Paper);
         for k in 0..10 {
@@ -684,14 +737,24 @@ mod tests {
         cfg.fingertip_bones = vec![];
         let loss = PenetrationLoss::new(&parents, &segmentation, &cfg).unwrap();
         assert_eq!(loss.bone_pairs(), &[(0, 1)]);
-        let rest_joints = [[0.0, 0.0, 0.0], [0.0, 0.0, 8.0], [10.0, 0.0, 0.0], [10.0, 0.0, 8.0]];
+        let rest_joints = [
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 8.0],
+            [10.0, 0.0, 0.0],
+            [10.0, 0.0, 8.0],
+        ];
         let rest_verts = [[0.0, 3.0, 0.0], [10.0, 4.0, 0.0]];
         let radii = loss.sphere_radii(
             &tensor(&flat(&rest_joints), [1, 4, 3]),
             &tensor(&flat(&rest_verts), [1, 2, 3]),
         );
         assert_eq!(radii.values, vec![3.0, 4.0]);
-        let posed = [[0.0, 0.0, 0.0], [0.0, 0.0, 8.0], [5.0, 0.0, 0.0], [5.0, 0.0, 8.0]];
+        let posed = [
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 8.0],
+            [5.0, 0.0, 0.0],
+            [5.0, 0.0, 8.0],
+        ];
         let x = tensor(&flat(&posed), [1, 4, 3]).require_grad();
         let rigid = loss.rigid(x.clone(), &radii);
         assert!((scalar(rigid.clone()) - 2.0).abs() < 1e-12);
@@ -702,8 +765,16 @@ mod tests {
             assert!((a - b).abs() < 1e-12, "{g:?}");
         }
         // Apart by 8 > 7: no penetration.
-        let apart = [[0.0, 0.0, 0.0], [0.0, 0.0, 8.0], [8.0, 0.0, 0.0], [8.0, 0.0, 8.0]];
-        assert_eq!(scalar(loss.rigid(tensor(&flat(&apart), [1, 4, 3]), &radii)), 0.0);
+        let apart = [
+            [0.0, 0.0, 0.0],
+            [0.0, 0.0, 8.0],
+            [8.0, 0.0, 0.0],
+            [8.0, 0.0, 8.0],
+        ];
+        assert_eq!(
+            scalar(loss.rigid(tensor(&flat(&apart), [1, 4, 3]), &radii)),
+            0.0
+        );
     }
 
     /// A 3-joint finger (wrist 0 -> joint 1 -> tip 2) above a flat palm patch
@@ -724,7 +795,12 @@ mod tests {
         }
         for step in 0..=8 {
             let x = 2.5 * step as f64;
-            for o in [[0.0, 2.0, 0.0], [0.0, -2.0, 0.0], [0.0, 0.0, 2.0], [0.0, 0.0, -2.0]] {
+            for o in [
+                [0.0, 2.0, 0.0],
+                [0.0, -2.0, 0.0],
+                [0.0, 0.0, 2.0],
+                [0.0, 0.0, -2.0],
+            ] {
                 verts.push([x, o[1], 10.0 + o[2]]);
                 segmentation.push(if x < 10.0 { 1 } else { 2 });
             }
@@ -755,7 +831,11 @@ mod tests {
             let rest_j = tensor(&flat(&rest_joints), [1, 3, 3]);
             let rest_v = tensor(&flat(&verts), [1, v, 3]);
             let radii = loss.sphere_radii(&rest_j, &rest_v);
-            assert!(radii.values.iter().all(|r| (r - 2.0).abs() < 1e-12), "{:?}", radii.values);
+            assert!(
+                radii.values.iter().all(|r| (r - 2.0).abs() < 1e-12),
+                "{:?}",
+                radii.values
+            );
             // Posed: the distal bone points down through the palm.
             let posed = [[0.0, 0.0, 10.0], [10.0, 0.0, 5.5], [10.0, 0.0, -6.0]];
             let pj = tensor(&flat(&posed), [1, 3, 3]);
@@ -786,13 +866,20 @@ mod tests {
         for reduction in [NonRigidReduction::AbsMean, NonRigidReduction::SumAbs] {
             let (loss, rest_joints, verts) = finger_over_palm(4, reduction);
             let v = verts.len();
-            let rest_j = tensor(&[flat(&rest_joints), flat(&rest_joints)].concat(), [2, 3, 3]);
+            let rest_j = tensor(
+                &[flat(&rest_joints), flat(&rest_joints)].concat(),
+                [2, 3, 3],
+            );
             let rest_v = tensor(&[flat(&verts), flat(&verts)].concat(), [2, v, 3]);
             let radii = loss.sphere_radii(&rest_j, &rest_v);
             // Sample 0 penetrates (off-grid, no ties), sample 1 does not.
             let posed = [
-                [0.0, 0.0, 10.0], [10.2, 0.3, 5.5], [9.7, -0.2, -6.0],
-                [0.0, 0.0, 10.0], [10.0, 0.0, 10.0], [20.0, 0.0, 10.0],
+                [0.0, 0.0, 10.0],
+                [10.2, 0.3, 5.5],
+                [9.7, -0.2, -6.0],
+                [0.0, 0.0, 10.0],
+                [10.0, 0.0, 10.0],
+                [20.0, 0.0, 10.0],
             ];
             let palm_noise: Vec<f64> = {
                 let mut rng = Rng::new(12);
@@ -833,8 +920,12 @@ mod tests {
         let parents = [None, Some(0), Some(1), None, Some(3), Some(4)];
         let mut rng = Rng::new(21);
         let rest_joints: Vec<[f64; 3]> = vec![
-            [0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [20.0, 0.0, 0.0],
-            [0.0, 6.0, 0.0], [10.0, 6.0, 0.0], [20.0, 6.0, 0.0],
+            [0.0, 0.0, 0.0],
+            [10.0, 0.0, 0.0],
+            [20.0, 0.0, 0.0],
+            [0.0, 6.0, 0.0],
+            [10.0, 6.0, 0.0],
+            [20.0, 6.0, 0.0],
         ];
         // Skin: rings of radius 3.5 around both chains at every 2.5 mm.
         let mut verts: Vec<[f64; 3]> = Vec::new();
@@ -862,7 +953,14 @@ mod tests {
             let posed: Vec<f64> = flat(&rest_joints)
                 .iter()
                 .enumerate()
-                .map(|(i, c)| c + rng.uniform(-1.0, 1.0) - if i == 10 || i == 13 || i == 16 { 3.0 } else { 0.0 })
+                .map(|(i, c)| {
+                    c + rng.uniform(-1.0, 1.0)
+                        - if i == 10 || i == 13 || i == 16 {
+                            3.0
+                        } else {
+                            0.0
+                        }
+                })
                 .collect();
             let value = scalar(loss.rigid(tensor(&posed, [1, 6, 3]), &radii));
             assert!(value > 0.0, "test must exercise overlaps");
@@ -911,12 +1009,20 @@ mod tests {
         let bad: Vec<usize> = vec![0, 22];
         assert!(matches!(
             PenetrationLoss::new(&parents, &bad, &cfg).err(),
-            Some(LossError::SegmentationOutOfRange { vertex: 1, joint: 22, .. })
+            Some(LossError::SegmentationOutOfRange {
+                vertex: 1,
+                joint: 22,
+                ..
+            })
         ));
         cfg.fingertip_bones = vec![[5, 6]];
         assert_eq!(
             PenetrationLoss::new(&parents, &seg, &cfg).err(),
-            Some(LossError::NotABone { parent: 5, child: 6, actual: Some(7) })
+            Some(LossError::NotABone {
+                parent: 5,
+                child: 6,
+                actual: Some(7)
+            })
         );
         cfg.fingertip_bones = vec![];
         cfg.palm_joints = vec![40];

@@ -29,14 +29,24 @@ pub fn pose_loss(
     reduction: PoseReduction,
 ) -> Tensor<1> {
     let [b, j, c] = joints.dims();
-    assert_eq!(c, 3, "pose_loss: joints must be [B, J, 3], got {:?}", joints.dims());
+    assert_eq!(
+        c,
+        3,
+        "pose_loss: joints must be [B, J, 3], got {:?}",
+        joints.dims()
+    );
     assert_eq!(
         target.dims(),
         [b, j, 3],
         "pose_loss: target must match joints [B, J, 3] = {:?}",
         [b, j, 3]
     );
-    assert_eq!(valid.dims(), [b, j], "pose_loss: valid must be [B, J] = {:?}", [b, j]);
+    assert_eq!(
+        valid.dims(),
+        [b, j],
+        "pose_loss: valid must be [B, J] = {:?}",
+        [b, j]
+    );
     let abs = (joints - target).abs();
     let valid = valid.unsqueeze_dim::<3>(2);
     match reduction {
@@ -57,7 +67,12 @@ mod tests {
         let target = tensor(&[0.0; 6], [1, 2, 3]);
         let valid = tensor(&[1.0, 0.0], [1, 2]);
         // Reference: (1 + 2 + 3) / 6 = 1.
-        let r = scalar(pose_loss(joints.clone(), target.clone(), valid.clone(), PoseReduction::Reference));
+        let r = scalar(pose_loss(
+            joints.clone(),
+            target.clone(),
+            valid.clone(),
+            PoseReduction::Reference,
+        ));
         assert!((r - 1.0).abs() < 1e-12, "{r}");
         // Paper: (1 + 2 + 3) / J = 3.
         let p = scalar(pose_loss(joints, target, valid, PoseReduction::Paper));
@@ -86,6 +101,11 @@ mod tests {
     #[should_panic(expected = "valid must be [B, J]")]
     fn wrong_valid_shape_panics() {
         let x = tensor(&[0.0; 6], [1, 2, 3]);
-        pose_loss(x.clone(), x, tensor(&[1.0; 3], [1, 3]), PoseReduction::Reference);
+        pose_loss(
+            x.clone(),
+            x,
+            tensor(&[1.0; 3], [1, 3]),
+            PoseReduction::Reference,
+        );
     }
 }

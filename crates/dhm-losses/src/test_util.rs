@@ -86,7 +86,8 @@ pub(crate) fn check_gradient<const D: usize>(
         plus[i] += step;
         let mut minus = x.to_vec();
         minus[i] -= step;
-        let fd = (scalar(f(tensor(&plus, shape))) - scalar(f(tensor(&minus, shape)))) / (2.0 * step);
+        let fd =
+            (scalar(f(tensor(&plus, shape))) - scalar(f(tensor(&minus, shape)))) / (2.0 * step);
         let err = (analytic[i] - fd).abs() / (1.0 + fd.abs());
         worst = worst.max(err);
         assert!(

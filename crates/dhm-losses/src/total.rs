@@ -4,13 +4,13 @@
 use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
+use crate::LossError;
 use crate::config::LossConfig;
 use crate::depth::depth_loss;
 use crate::laplacian::{UniformLaplacian, laplacian_loss};
 use crate::ops::host_f64;
 use crate::penetration::{PenetrationLoss, PenetrationTerms};
 use crate::pose::pose_loss;
-use crate::LossError;
 
 /// Ground-truth joints for the pose loss.
 #[derive(Debug, Clone)]
@@ -292,7 +292,17 @@ mod tests {
             segmentation.extend([1, 2]);
         }
         let v = segmentation.len();
-        let faces = [[0, 1, 4], [0, 4, 3], [1, 2, 5], [1, 5, 4], [3, 4, 7], [3, 7, 6], [4, 5, 8], [4, 8, 7], [9, 10, 11]];
+        let faces = [
+            [0, 1, 4],
+            [0, 4, 3],
+            [1, 2, 5],
+            [1, 5, 4],
+            [3, 4, 7],
+            [3, 7, 6],
+            [4, 5, 8],
+            [4, 8, 7],
+            [9, 10, 11],
+        ];
         let config = LossConfig {
             penetration: PenetrationLossConfig {
                 spheres_per_bone: 4,
@@ -347,9 +357,16 @@ mod tests {
             + 5.0 * v.laplacian.unwrap();
         assert!((v.total - expected).abs() < 1e-12, "{v:?}");
         assert!(v.penetration_non_rigid.unwrap() > 0.0 && v.laplacian.unwrap() > 0.0);
-        assert!((v.penetration.unwrap() - (v.penetration_rigid.unwrap() + 5.0 * v.penetration_non_rigid.unwrap())).abs() < 1e-12);
+        assert!(
+            (v.penetration.unwrap()
+                - (v.penetration_rigid.unwrap() + 5.0 * v.penetration_non_rigid.unwrap()))
+            .abs()
+                < 1e-12
+        );
         // Host summary agrees with the tensor terms.
-        let pose = inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true).pose.unwrap();
+        let pose = inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true)
+            .pose
+            .unwrap();
         let n = t.loss.non_image_terms(
             &tensor(&t.posed_joints, [1, 3, 3]),
             &tensor(&t.verts, [1, t.v, 3]),
@@ -418,7 +435,10 @@ mod tests {
         assert_eq!(b.total.dtype(), DType::F32);
         let (a, b) = (a.values(), b.values());
         // f32 rounding: relative tolerance 1e-5.
-        assert!((a.total - b.total).abs() <= 1e-5 * a.total.abs(), "{a:?} vs {b:?}");
+        assert!(
+            (a.total - b.total).abs() <= 1e-5 * a.total.abs(),
+            "{a:?} vs {b:?}"
+        );
     }
 
     #[test]
@@ -432,7 +452,12 @@ mod tests {
                 1e-6,
                 1e-6,
             );
-            let total = scalar(t.loss.forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true)).unwrap().total);
+            let total = scalar(
+                t.loss
+                    .forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), true))
+                    .unwrap()
+                    .total,
+            );
             assert!(total.is_finite() && total > 0.0);
         }
     }

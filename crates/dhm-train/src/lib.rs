@@ -4,5 +4,6 @@
 
 pub mod backend;
 pub mod pose_cmd;
+pub mod render_cmd;
 
 pub use backend::BackendKind;

@@ -39,6 +39,35 @@ enum Command {
         #[arg(long)]
         obj: Option<PathBuf>,
     },
+    /// Render the posed hand (same input JSON as `pose`; with `target_joints`
+    /// the mesh sits in world space) from every colour camera of a reference
+    /// `KRT_512` file, writing `depthmap<camera>.pkl` (pickled 2-D float32
+    /// numpy array [height, width], camera z in mm, 0 = background) and a
+    /// `depth<camera>.png` preview per camera.
+    ///
+    /// Pixel (i, j) (column i, row j) is sampled at image coordinates
+    /// (u, v) = (i, j): integer pixel centres, the OpenCV convention of the
+    /// reference calibrations and crops.
+    Render {
+        /// Directory in the reference hand-model format.
+        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
+        hand_model: PathBuf,
+        /// Input JSON (as for `dhm pose`).
+        #[arg(long)]
+        input: PathBuf,
+        /// Camera file in the reference `KRT_512` format.
+        #[arg(long)]
+        cameras: PathBuf,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Image width (pixels).
+        #[arg(long, default_value_t = 334)]
+        width: u32,
+        /// Image height (pixels).
+        #[arg(long, default_value_t = 512)]
+        height: u32,
+    },
 }
 
 fn main() -> Result<()> {
@@ -47,6 +76,17 @@ fn main() -> Result<()> {
     match cli.command {
         Command::Pose { hand_model, input, output, obj } => {
             dhm_train::pose_cmd::run_pose(&hand_model, &input, &output, obj.as_deref(), &device, cli.backend.precise_dtype())
+        }
+        Command::Render { hand_model, input, cameras, out, width, height } => {
+            let views = dhm_train::render_cmd::run_render(&hand_model, &input, &cameras, &out, (width, height), &device, cli.backend.precise_dtype())?;
+            for v in &views {
+                match v.depth_range {
+                    Some((lo, hi)) => println!("camera {}: {} pixels, depth {lo:.1}..{hi:.1} mm", v.camera, v.covered_pixels),
+                    None => println!("camera {}: hand not visible", v.camera),
+                }
+            }
+            println!("wrote {} depth maps to {}", views.len(), out.display());
+            Ok(())
         }
     }
 }
