@@ -49,28 +49,53 @@ fn dependencies_point_down_only() {
         ("dhm-losses", &[]),
         ("dhm-model", &["dhm-skin"]),
         ("dhm-data", &["dhm-skin", "dhm-model", "dhm-raster"]),
-        ("dhm-train", &["dhm-skin", "dhm-model", "dhm-raster", "dhm-losses", "dhm-data"]),
+        (
+            "dhm-train",
+            &[
+                "dhm-skin",
+                "dhm-model",
+                "dhm-raster",
+                "dhm-losses",
+                "dhm-data",
+            ],
+        ),
     ];
     for (krate, ok) in allowed {
         for dep in dhm_dependencies(krate) {
-            assert!(ok.contains(&dep.as_str()), "{krate} must not depend on {dep} (see ARCHITECTURE.md invariants)");
+            assert!(
+                ok.contains(&dep.as_str()),
+                "{krate} must not depend on {dep} (see ARCHITECTURE.md invariants)"
+            );
         }
     }
 }
 
 #[test]
 fn library_crates_pick_no_backend() {
-    for krate in ["dhm-skin", "dhm-model", "dhm-raster", "dhm-losses", "dhm-data"] {
+    for krate in [
+        "dhm-skin",
+        "dhm-model",
+        "dhm-raster",
+        "dhm-losses",
+        "dhm-data",
+    ] {
         let text = manifest(krate);
         let deps = text.split("[dev-dependencies]").next().unwrap();
         for backend in ["\"flex\"", "\"wgpu\"", "\"ndarray\"", "\"cpu\"", "\"cuda\""] {
-            assert!(!deps.contains(backend), "{krate} enables backend {backend} outside dev-dependencies");
+            assert!(
+                !deps.contains(backend),
+                "{krate} enables backend {backend} outside dev-dependencies"
+            );
         }
         let mut files = Vec::new();
         rust_files(&root().join("crates").join(krate).join("src"), &mut files);
         for f in files {
             let src = std::fs::read_to_string(&f).unwrap();
-            assert!(!src.contains("feature = \"wgpu\""), "{}: backend cfg in a library crate", f.display());
+            assert!(
+                !src.contains("feature = \"wgpu\""),
+                "{}: backend cfg in a library crate",
+                f.display()
+            );
         }
     }
 }
@@ -78,17 +103,40 @@ fn library_crates_pick_no_backend() {
 #[test]
 fn every_crate_opens_with_a_doc_paragraph_and_has_no_stubs() {
     let mut files = Vec::new();
-    for krate in ["dhm-skin", "dhm-model", "dhm-raster", "dhm-losses", "dhm-data", "dhm-train"] {
+    for krate in [
+        "dhm-skin",
+        "dhm-model",
+        "dhm-raster",
+        "dhm-losses",
+        "dhm-data",
+        "dhm-train",
+    ] {
         let lib = root().join("crates").join(krate).join("src/lib.rs");
         let src = std::fs::read_to_string(&lib).unwrap();
-        assert!(src.trim_start().starts_with("//!"), "{} must open with a //! paragraph", lib.display());
+        assert!(
+            src.trim_start().starts_with("//!"),
+            "{} must open with a //! paragraph",
+            lib.display()
+        );
         rust_files(&root().join("crates").join(krate).join("src"), &mut files);
     }
     rust_files(&root().join("xtask/src"), &mut files);
     for f in files {
         let src = std::fs::read_to_string(&f).unwrap();
         for stub in [concat!("todo", "!("), concat!("unimplemented", "!(")] {
-            assert!(!src.contains(stub), "{}: contains a stub ({stub})", f.display());
+            assert!(
+                !src.contains(stub),
+                "{}: contains a stub ({stub})",
+                f.display()
+            );
         }
     }
+}
+
+/// dhm-losses keeps its own copy of the reference hierarchy (it must not
+/// depend on dhm-skin); the copies must agree.
+#[test]
+fn the_skeleton_copies_agree() {
+    assert_eq!(dhm_losses::skeleton::dhm_parents(), dhm_skin::skeleton::REFERENCE_PARENTS);
+    assert_eq!(dhm_model::files::REFERENCE_PARENTS, dhm_skin::skeleton::REFERENCE_PARENTS);
 }

@@ -1,21 +1,40 @@
 //! Hand crop geometry: crop box, image-to-crop affine, bilinear warps.
 //!
-//! **Pixel convention.** Continuous image coordinates `(x, y)`: x to the
-//! right, y down, in pixels; pixel `(i, j)` (column `i`, row `j`) covers
-//! `[i, i+1) x [j, j+1)` and has its centre at `(i + 0.5, j + 0.5)`. The
-//! projected joints of [`crate::krt::CameraCalibration::project`] and the
-//! renderer use the same convention. All affines here map continuous
-//! coordinates to continuous coordinates, so an output pixel `(i, j)` samples
-//! the source at `source_from_crop * (i + 0.5, j + 0.5)`.
+//! **Pixel convention (integer centres, OpenCV).** Continuous image
+//! coordinates `(x, y)`: x to the right, y down, in pixels; pixel `(i, j)`
+//! (column `i`, row `j`) has its centre at the integer point `(i, j)` and
+//! covers `[i - 0.5, i + 0.5) x [j - 0.5, j + 0.5)`. This is the convention
+//! of `cv2.warpAffine`, which the reference code crops with, of the `KRT_512`
+//! calibrations ([`crate::krt::CameraCalibration::project`]) and of the
+//! renderer (`dhm-raster`'s `PIXEL_CENTER = PixelCenter::Integer`), so a
+//! depth crop made here with a [`crop_affine`] lines up pixel for pixel with
+//! a render made with the same matrix (`Camera::with_crop(affine, 256, 256)`).
 //!
-//! (The reference code clips the box to `[0, W-1]` and warps with OpenCV,
-//! whose pixel centres are at integers; that is a sub-pixel difference from
-//! ours, which clips to `[0, W] x [0, H]`.)
+//! - An output pixel `(i, j)` samples the source at
+//!   `source_from_crop * (i, j)` (no half-pixel offset).
+//! - Bilinear: a source point `x` has the taps `floor(x)` and `floor(x) + 1`
+//!   with weights `1 - t` and `t`, `t = x - floor(x)` (same for `y`). A tap of
+//!   weight exactly 0 is not used, so a point on the pixel grid reads that
+//!   pixel alone; the point is inside a `W`-wide image iff all its used taps
+//!   are in `[0, W - 1]`, i.e. `0 <= x <= W - 1`.
+//! - Nearest: the pixel `floor(x + 0.5)` (`round(x)` with ties up); the point
+//!   is inside iff `-0.5 <= x < W - 0.5`.
+//! - The crop box is clipped to `[0, W - 1] x [0, H - 1]`, the range of the
+//!   pixel centres, as in the reference.
+//! - [`crop_affine`] is the reference's: the box centre goes to the crop
+//!   centre `(out_w / 2, out_h / 2)` and the box width (height) is scaled to
+//!   `out_w` (`out_h`); it is the same matrix as `dhm-raster`'s
+//!   `crop_affine(center_u, center_v, box_w, box_h, out_w, out_h)`.
 //!
 //! **Depth maps stored at another resolution** (`w' x h'` instead of the
-//! `334 x 512` of `KRT_512`): the crop box is scaled proportionally,
-//! `x' = x w'/w`, `y' = y h'/h` ([`scale_crop_box`]), and the crop affine of
-//! the scaled box is used for that map.
+//! `334 x 512` of `KRT_512`): as in the reference, the crop box is scaled
+//! proportionally, `x' = s x` with `s = w'/w` (`y' = y h'/h`)
+//! ([`scale_crop_box`]), and the crop affine of the scaled box is used for
+//! that map. With integer centres this maps pixel centre `i` to `s i`, i.e.
+//! the two grids share pixel 0's centre; the exact map of the image extents
+//! would be `x' = s (x + 0.5) - 0.5`, which differs by `(s - 1) / 2` pixels
+//! of the new map (a quarter pixel at half resolution). We keep the
+//! reference's choice so that the depth crops match the reference's.
 
 use serde::{Deserialize, Serialize};
 
@@ -57,6 +76,13 @@ impl CropBox {
     pub fn height(&self) -> f64 {
         self.y_max - self.y_min
     }
+    /// `[(x_min + x_max) / 2, (y_min + y_max) / 2]`.
+    pub fn center(&self) -> [f64; 2] {
+        [
+            0.5 * (self.x_min + self.x_max),
+            0.5 * (self.y_min + self.y_max),
+        ]
+    }
 }
 
 /// Crop parameters.
@@ -96,7 +122,8 @@ pub fn project_valid_joints(
 
 /// The hand crop box: the 2-D bounding box of `points` (projected valid
 /// joints), width and height each scaled by `box_scale` about its centre,
-/// clipped to `[0, width] x [0, height]`. `None` when there are no points or
+/// clipped to `[0, width - 1] x [0, height - 1]` (the pixel centres, as in the
+/// reference). `None` when there are no points or
 /// the clipped box has no area (e.g. one joint, or all outside the image).
 pub fn hand_crop_box(points: &[[f64; 2]], image: ImageSize, box_scale: f64) -> Option<CropBox> {
     let first = points.first()?;
@@ -112,8 +139,8 @@ pub fn hand_crop_box(points: &[[f64; 2]], image: ImageSize, box_scale: f64) -> O
     let b = CropBox {
         x_min: (cx - hw).max(0.0),
         y_min: (cy - hh).max(0.0),
-        x_max: (cx + hw).min(image.width as f64),
-        y_max: (cy + hh).min(image.height as f64),
+        x_max: (cx + hw).min(image.width as f64 - 1.0),
+        y_max: (cy + hh).min(image.height as f64 - 1.0),
     };
     (b.width() > 0.0 && b.height() > 0.0 && b.width().is_finite() && b.height().is_finite())
         .then_some(b)
@@ -139,7 +166,11 @@ pub fn view_crop(
     Some((b, crop_affine(&b, config.output)))
 }
 
-/// The same box in an image of another resolution (proportional scaling).
+/// The same box in an image of another resolution: coordinates scaled by
+/// `s = to / from` per axis, as the reference does. With integer pixel
+/// centres this maps pixel centre `i` of `from` to `s i` of `to` (see the
+/// module docs for the `(s - 1) / 2`-pixel difference from the exact extent
+/// map).
 pub fn scale_crop_box(b: &CropBox, from: ImageSize, to: ImageSize) -> CropBox {
     let sx = to.width as f64 / from.width as f64;
     let sy = to.height as f64 / from.height as f64;
@@ -151,12 +182,21 @@ pub fn scale_crop_box(b: &CropBox, from: ImageSize, to: ImageSize) -> CropBox {
     }
 }
 
-/// `crop_from_image`: maps the box onto `[0, out.width] x [0, out.height]`
-/// (continuous to continuous; the box corners go to the crop corners).
+/// `crop_from_image`, the reference's crop affine: the box centre `(c_x, c_y)`
+/// goes to the crop centre `(out.width / 2, out.height / 2)` and the box is
+/// scaled by `s_x = out.width / box_w`, `s_y = out.height / box_h`:
+/// `[[s_x, 0, out.width / 2 - s_x c_x], [0, s_y, out.height / 2 - s_y c_y]]`,
+/// the same matrix (same operations) as `dhm-raster`'s `crop_affine`. The box
+/// corner `(x_min, y_min)` goes to `(0, 0)`, the centre of output pixel
+/// `(0, 0)` (integer centres).
 pub fn crop_affine(b: &CropBox, out: ImageSize) -> Affine2 {
+    let [cx, cy] = b.center();
     let sx = out.width as f64 / b.width();
     let sy = out.height as f64 / b.height();
-    [[sx, 0.0, -b.x_min * sx], [0.0, sy, -b.y_min * sy]]
+    [
+        [sx, 0.0, 0.5 * out.width as f64 - sx * cx],
+        [0.0, sy, 0.5 * out.height as f64 - sy * cy],
+    ]
 }
 
 /// Inverse of an invertible affine (`None` if singular).
@@ -180,15 +220,22 @@ pub fn apply_affine(a: &Affine2, p: [f64; 2]) -> [f64; 2] {
     ]
 }
 
-/// Bilinear taps of continuous point `(x, y)`: top-left pixel index and weights.
+/// Bilinear taps of continuous point `(x, y)` (integer pixel centres): the
+/// top-left tap `(floor(x), floor(y))` and the weights `x - floor(x)`,
+/// `y - floor(y)` of the right and bottom taps.
 fn bilinear_taps(x: f64, y: f64) -> (i64, i64, f64, f64) {
-    let (sx, sy) = (x - 0.5, y - 0.5);
-    let (fx, fy) = (sx.floor(), sy.floor());
-    (fx as i64, fy as i64, sx - fx, sy - fy)
+    let (fx, fy) = (x.floor(), y.floor());
+    (fx as i64, fy as i64, x - fx, y - fy)
 }
 
-/// Bilinear sample of an RGB image at continuous `(x, y)`; taps outside the
-/// image count as black (OpenCV's constant border). Values in `0..=255`.
+/// The nearest pixel index of coordinate `x` (integer centres):
+/// `floor(x + 0.5)`, so that `[-0.5, W - 0.5)` maps onto `0..W`.
+fn nearest_index(x: f64) -> i64 {
+    (x + 0.5).floor() as i64
+}
+
+/// Bilinear sample of an RGB image at continuous `(x, y)` (integer pixel
+/// centres, see the module docs); taps outside the image count as black (OpenCV's constant border). Values in `0..=255`.
 pub fn sample_rgb_bilinear(image: &image::RgbImage, x: f64, y: f64) -> [f32; 3] {
     let (w, h) = (image.width() as i64, image.height() as i64);
     let (i0, j0, ax, ay) = bilinear_taps(x, y);
@@ -229,7 +276,7 @@ pub fn warp_rgb_f32(
     let mut pixels = Vec::with_capacity((out.width * out.height) as usize);
     for j in 0..out.height {
         for i in 0..out.width {
-            let [x, y] = apply_affine(&image_from_crop, [i as f64 + 0.5, j as f64 + 0.5]);
+            let [x, y] = apply_affine(&image_from_crop, [i as f64, j as f64]);
             pixels.push(sample_rgb_bilinear(image, x, y));
         }
     }
@@ -251,12 +298,13 @@ pub fn warp_rgb(
 /// How depth is resampled (depth 0 = no depth).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum DepthInterpolation {
-    /// Bilinear where all four taps are inside the map and non-zero;
-    /// otherwise the depth of the pixel containing the point (0 outside the
-    /// map). Never blends a surface with the background. Default.
+    /// Bilinear where all used taps (those of non-zero weight) are inside
+    /// the map and non-zero; otherwise [`DepthInterpolation::Nearest`]. Never
+    /// blends a surface with the background. Default.
     #[default]
     BilinearIfAllValid,
-    /// The depth of the pixel containing the point.
+    /// The depth of the nearest pixel, `(floor(x + 0.5), floor(y + 0.5))`;
+    /// 0 outside `[-0.5, W - 0.5) x [-0.5, H - 0.5)`.
     Nearest,
     /// Plain bilinear with zeros outside, as the reference (`cv2.warpAffine`
     /// `INTER_LINEAR`): blends depth with the 0 background at silhouettes,
@@ -264,13 +312,14 @@ pub enum DepthInterpolation {
     BilinearBlendingZeros,
 }
 
-/// Samples a depth map at continuous `(x, y)`.
+/// Samples a depth map at continuous `(x, y)` (integer pixel centres, see
+/// the module docs).
 pub fn sample_depth(depth: &DepthMap, x: f64, y: f64, mode: DepthInterpolation) -> f32 {
     let (w, h) = (depth.width as i64, depth.height as i64);
     let tap = |i: i64, j: i64| -> Option<f32> {
         (i >= 0 && j >= 0 && i < w && j < h).then(|| depth.depth_mm[(j * w + i) as usize])
     };
-    let nearest = || tap(x.floor() as i64, y.floor() as i64).unwrap_or(0.0);
+    let nearest = || tap(nearest_index(x), nearest_index(y)).unwrap_or(0.0);
     if mode == DepthInterpolation::Nearest {
         return nearest();
     }
@@ -283,7 +332,10 @@ pub fn sample_depth(depth: &DepthMap, x: f64, y: f64, mode: DepthInterpolation) 
     ];
     match mode {
         DepthInterpolation::BilinearIfAllValid => {
-            if taps.iter().all(|(d, _)| matches!(d, Some(v) if *v > 0.0)) {
+            if taps
+                .iter()
+                .all(|(d, wgt)| *wgt == 0.0 || matches!(d, Some(v) if *v > 0.0))
+            {
                 taps.iter()
                     .map(|(d, wgt)| d.unwrap_or(0.0) as f64 * wgt)
                     .sum::<f64>() as f32
@@ -316,7 +368,7 @@ pub fn warp_depth(
     let mut values = Vec::with_capacity((out.width * out.height) as usize);
     for j in 0..out.height {
         for i in 0..out.width {
-            let [x, y] = apply_affine(&depth_from_crop, [i as f64 + 0.5, j as f64 + 0.5]);
+            let [x, y] = apply_affine(&depth_from_crop, [i as f64, j as f64]);
             values.push(sample_depth(depth, x, y, mode));
         }
     }
@@ -349,7 +401,9 @@ mod tests {
                 y_max: 70.0
             }
         );
-        // clipped on the left / bottom
+        // clipped on the left / bottom: bbox [2,12]x[500,510], centre
+        // (7,505), half sizes 1.5*5 = 7.5 -> [-0.5,14.5]x[497.5,512.5];
+        // clip to [0, 333] x [0, 511] (pixel centres of 334 x 512)
         let b = hand_crop_box(&[[2.0, 500.0], [12.0, 510.0]], IMAGE, 1.5).unwrap();
         assert_eq!(
             b,
@@ -357,9 +411,23 @@ mod tests {
                 x_min: 0.0,
                 y_min: 497.5,
                 x_max: 14.5,
-                y_max: 512.0
+                y_max: 511.0
             }
         );
+        // clipped on the right / top: bbox [326,332]x[2,12], centre (329,7),
+        // half sizes 4.5, 7.5 -> [324.5,333.5]x[-0.5,14.5] -> x_max 333 = W-1
+        let b = hand_crop_box(&[[326.0, 2.0], [332.0, 12.0]], IMAGE, 1.5).unwrap();
+        assert_eq!(
+            b,
+            CropBox {
+                x_min: 324.5,
+                y_min: 0.0,
+                x_max: 333.0,
+                y_max: 14.5
+            }
+        );
+        // entirely right of the last pixel centre: [333.5, 337] -> no area
+        assert!(hand_crop_box(&[[334.0, 5.0], [336.0, 9.0]], IMAGE, 1.5).is_none());
         assert!(hand_crop_box(&[], IMAGE, 1.5).is_none());
         assert!(hand_crop_box(&[[5.0, 5.0]], IMAGE, 1.5).is_none());
         assert!(hand_crop_box(&[[-50.0, 5.0], [-10.0, 9.0]], IMAGE, 1.5).is_none());
@@ -380,10 +448,30 @@ mod tests {
                 height: 256,
             },
         );
-        // exact: 256/30, 256/60
-        assert_eq!(a[0][0], 256.0 / 30.0);
-        assert_eq!(a[1][1], 256.0 / 60.0);
+        // By hand (reference / dhm-raster `crop_affine(20, 40, 30, 60, 256,
+        // 256)`): centre (20, 40), s_x = 256/30 = 128/15, s_y = 256/60 =
+        // 64/15; t_x = 128 - (128/15) 20 = 128 - 512/3 = -128/3,
+        // t_y = 128 - (64/15) 40 = 128 - 512/3 = -128/3.
+        let expected: Affine2 = [
+            [128.0 / 15.0, 0.0, -128.0 / 3.0],
+            [0.0, 64.0 / 15.0, -128.0 / 3.0],
+        ];
         let tol = 1e-12;
+        for r in 0..2 {
+            for c in 0..3 {
+                assert!(
+                    (a[r][c] - expected[r][c]).abs() < tol,
+                    "[{r}][{c}]: {} vs {}",
+                    a[r][c],
+                    expected[r][c]
+                );
+            }
+        }
+        // the same operations as dhm-raster's crop_affine: bit-identical
+        assert_eq!(a[0][2], 0.5 * 256.0 - (256.0 / 30.0) * 20.0);
+        assert_eq!(a[1][2], 0.5 * 256.0 - (256.0 / 60.0) * 40.0);
+        // box corners -> (0, 0) (centre of output pixel 0) and (256, 256);
+        // box centre -> (128, 128)
         let c = apply_affine(&a, [5.0, 10.0]);
         assert!(c[0].abs() < tol && c[1].abs() < tol);
         let c = apply_affine(&a, [35.0, 70.0]);
@@ -393,7 +481,8 @@ mod tests {
         let inv = invert_affine(&a).unwrap();
         let back = apply_affine(&inv, apply_affine(&a, [17.0, -3.0]));
         assert!((back[0] - 17.0).abs() < tol && (back[1] + 3.0).abs() < tol);
-        // depth at half resolution: box scales proportionally
+        // depth at half resolution: coordinates scale by s = 167/334 =
+        // 256/512 = 1/2 (reference), so centre x = 5 -> 2.5 etc.
         let s = scale_crop_box(
             &b,
             IMAGE,
@@ -423,19 +512,22 @@ mod tests {
     #[test]
     fn rgb_warp_identity_and_zoom() {
         let img = ramp();
+        let size = ImageSize {
+            width: 4,
+            height: 4,
+        };
+        // Box [0,4]^2 into 4x4: centre (2,2), s = 4/4 = 1, t = 2 - 1*2 = 0:
+        // the identity, so out (i,j) samples (i,j) = pixel (i,j) alone.
         let full = CropBox {
             x_min: 0.0,
             y_min: 0.0,
             x_max: 4.0,
             y_max: 4.0,
         };
-        let size = ImageSize {
-            width: 4,
-            height: 4,
-        };
         assert_eq!(warp_rgb(&img, &crop_affine(&full, size), size), img);
-        // 2x zoom on [1,3]^2: out (0,0) centre (0.5,0.5) -> src (1.25,1.25):
-        // bilinear of a linear ramp is exact: 40*0.75 + 8*0.75 = 36
+        // 2x zoom on [1,3]^2: centre (2,2), s = 4/2 = 2, t = 2 - 2*2 = -2,
+        // crop x = 2 x - 2, so out i samples src x = (i + 2) / 2.
+        // Bilinear of a linear ramp is exact while the used taps are inside.
         let zoom = warp_rgb_f32(
             &img,
             &crop_affine(
@@ -449,11 +541,15 @@ mod tests {
             ),
             size,
         );
-        assert!((zoom[0][0] - 36.0).abs() < 1e-4, "{:?}", zoom[0]);
-        assert!((zoom[0][1] - 219.0).abs() < 1e-4);
-        // out (3,2) centre (3.5,2.5) -> src (2.75, 2.25): 40*2.25 + 8*1.75 = 104
-        assert!((zoom[2 * 4 + 3][0] - 104.0).abs() < 1e-4, "{:?}", zoom[11]);
-        // outside the image: black border blended: src (-0.25.., ) -> half weight outside
+        let tol = 1e-4;
+        // out (0,0) -> src (1, 1): pixel (1,1): red 40 + 8 = 48, green 207
+        assert!((zoom[0][0] - 48.0).abs() < tol, "{:?}", zoom[0]);
+        assert!((zoom[0][1] - 207.0).abs() < tol, "{:?}", zoom[0]);
+        // out (1,0) -> src (1.5, 1): red 40*1.5 + 8 = 68
+        assert!((zoom[1][0] - 68.0).abs() < tol, "{:?}", zoom[1]);
+        // out (3,2) -> src (2.5, 2): red 40*2.5 + 8*2 = 116
+        assert!((zoom[2 * 4 + 3][0] - 116.0).abs() < tol, "{:?}", zoom[11]);
+        // Box [-1,3]x[0,4]: centre (1,2), s = 1, t_x = 2 - 1 = 1: src x = i - 1.
         let shifted = warp_rgb_f32(
             &img,
             &crop_affine(
@@ -467,10 +563,30 @@ mod tests {
             ),
             size,
         );
-        // out (0,0) -> src (-0.5, 0.5): both taps in column -1 -> black
+        // out (0,0) -> src (-1, 0): its only used tap is column -1 -> black
         assert_eq!(shifted[0], [0.0, 0.0, 0.0]);
-        // out (1,0) -> src (0.5, 0.5): pixel (0,0) exactly
+        // out (1,0) -> src (0, 0): pixel (0,0) exactly
         assert_eq!(shifted[1], [0.0, 255.0, 7.0]);
+        // Box [-1.5,2.5]x[0,4]: centre (0.5,2), t_x = 2 - 0.5 = 1.5:
+        // src x = i - 1.5; out (1,0) -> src (-0.5, 0): taps column -1
+        // (weight 0.5, black) and column 0 (weight 0.5): half of pixel (0,0)
+        let half = warp_rgb_f32(
+            &img,
+            &crop_affine(
+                &CropBox {
+                    x_min: -1.5,
+                    y_min: 0.0,
+                    x_max: 2.5,
+                    y_max: 4.0,
+                },
+                size,
+            ),
+            size,
+        );
+        let expected = [0.0, 127.5, 3.5];
+        for c in 0..3 {
+            assert!((half[1][c] - expected[c]).abs() < tol, "{:?}", half[1]);
+        }
     }
 
     fn depth(values: [f32; 4]) -> DepthMap {
@@ -483,43 +599,65 @@ mod tests {
 
     #[test]
     fn depth_sampling_does_not_blend_background() {
+        // pixel centres: (0,0)=100 (1,0)=0 (0,1)=100 (1,1)=100
         let d = depth([100.0, 0.0, 100.0, 100.0]);
-        // (0.9, 0.6): sx 0.4, sy 0.1 over taps (0,0)=100 (1,0)=0 (0,1)=100 (1,1)=100
+        // (0.4, 0.1): taps x 0,1 (t 0.4), y 0,1 (t 0.1), weights
+        // (0,0) 0.54, (1,0) 0.36, (0,1) 0.06, (1,1) 0.04; tap (1,0) is
+        // background -> nearest (floor(0.9), floor(0.6)) = (0,0) = 100
         assert_eq!(
-            sample_depth(&d, 0.9, 0.6, DepthInterpolation::BilinearIfAllValid),
+            sample_depth(&d, 0.4, 0.1, DepthInterpolation::BilinearIfAllValid),
             100.0
         );
+        // (0.6, 0.1): same taps, nearest (floor(1.1), floor(0.6)) = (1,0) = 0
         assert_eq!(
-            sample_depth(&d, 1.1, 0.6, DepthInterpolation::BilinearIfAllValid),
+            sample_depth(&d, 0.6, 0.1, DepthInterpolation::BilinearIfAllValid),
             0.0
         );
         assert_eq!(
-            sample_depth(&d, 0.9, 0.6, DepthInterpolation::Nearest),
+            sample_depth(&d, 0.4, 0.1, DepthInterpolation::Nearest),
             100.0
         );
         // 0.54*100 + 0.36*0 + 0.06*100 + 0.04*100 = 64
-        let blended = sample_depth(&d, 0.9, 0.6, DepthInterpolation::BilinearBlendingZeros);
+        let blended = sample_depth(&d, 0.4, 0.1, DepthInterpolation::BilinearBlendingZeros);
         assert!((blended - 64.0).abs() < 1e-4, "{blended}");
         let d = depth([100.0, 200.0, 300.0, 400.0]);
+        // (0.5, 0.5): all four taps weight 0.25: (100+200+300+400)/4 = 250
         assert!(
-            (sample_depth(&d, 1.0, 1.0, DepthInterpolation::BilinearIfAllValid) - 250.0).abs()
+            (sample_depth(&d, 0.5, 0.5, DepthInterpolation::BilinearIfAllValid) - 250.0).abs()
                 < 1e-4
         );
-        // at the border a tap is outside: nearest
+        // (1, 0.5): t_x = 0, so the column-2 taps (outside) have weight 0 and
+        // are not used: 0.5*200 + 0.5*400 = 300 (a fallback to nearest would
+        // give pixel (1,1) = 400)
+        assert!(
+            (sample_depth(&d, 1.0, 0.5, DepthInterpolation::BilinearIfAllValid) - 300.0).abs()
+                < 1e-4
+        );
+        // (-0.3, -0.3): taps at -1 are used (weight 0.3) and outside ->
+        // nearest (floor(0.2), floor(0.2)) = (0,0) = 100
         assert_eq!(
-            sample_depth(&d, 0.2, 0.2, DepthInterpolation::BilinearIfAllValid),
+            sample_depth(&d, -0.3, -0.3, DepthInterpolation::BilinearIfAllValid),
             100.0
         );
+        // (-0.7, -0.3): nearest column floor(-0.2) = -1: outside -> 0
         assert_eq!(
-            sample_depth(&d, -0.2, 0.2, DepthInterpolation::BilinearIfAllValid),
+            sample_depth(&d, -0.7, -0.3, DepthInterpolation::BilinearIfAllValid),
             0.0
         );
+        // nearest is inside on [-0.5, W - 0.5) = [-0.5, 1.5)
+        let near = |x, y| sample_depth(&d, x, y, DepthInterpolation::Nearest);
+        assert_eq!(near(-0.5, 0.0), 100.0); // floor(0) = 0
+        assert_eq!(near(-0.51, 0.0), 0.0); // floor(-0.01) = -1
+        assert_eq!(near(1.49, 0.0), 200.0); // floor(1.99) = 1
+        assert_eq!(near(1.5, 0.0), 0.0); // floor(2) = 2 = W
+        assert_eq!(near(0.5, 0.5), 400.0); // ties go up: (1, 1)
     }
 
     #[test]
     fn depth_warp_through_affine() {
         let d = depth([100.0, 200.0, 300.0, 400.0]);
-        // 1x1 crop of box [0.5,1.5]^2: its centre (1,1) samples all four taps
+        // 1x1 crop of box [0.5,1.5]^2: centre (1,1), s = 1, t = 0.5 - 1 =
+        // -0.5, so out (0,0) samples src (0.5, 0.5): all four taps, 250
         let b = CropBox {
             x_min: 0.5,
             y_min: 0.5,
@@ -542,21 +680,39 @@ mod tests {
             width: 2,
             height: 2,
         };
+        // box [0,2]^2 into 2x2: centre (1,1), s = 1, t = 1 - 1 = 0: identity;
+        // out (i,j) samples (i,j), whose only used tap is pixel (i,j)
         let full = CropBox {
             x_min: 0.0,
             y_min: 0.0,
             x_max: 2.0,
             y_max: 2.0,
         };
-        assert_eq!(
-            warp_depth(
-                &d,
-                &crop_affine(&full, two),
-                two,
-                DepthInterpolation::BilinearIfAllValid
-            ),
-            d
+        for mode in [
+            DepthInterpolation::BilinearIfAllValid,
+            DepthInterpolation::Nearest,
+            DepthInterpolation::BilinearBlendingZeros,
+        ] {
+            assert_eq!(warp_depth(&d, &crop_affine(&full, two), two, mode), d);
+        }
+        // box [0,1]x[0,2] into 2x2: centre (0.5,1), s_x = 2, t_x = 1 - 1 = 0:
+        // out i samples src x = i/2; row j = 0: x 0 -> 100, x 0.5 -> 150;
+        // row 1 (y = 1): 300, 350
+        let half = CropBox {
+            x_min: 0.0,
+            y_min: 0.0,
+            x_max: 1.0,
+            y_max: 2.0,
+        };
+        let w = warp_depth(
+            &d,
+            &crop_affine(&half, two),
+            two,
+            DepthInterpolation::BilinearIfAllValid,
         );
+        for (got, want) in w.depth_mm.iter().zip([100.0, 150.0, 300.0, 350.0]) {
+            assert!((got - want).abs() < 1e-4, "{:?}", w.depth_mm);
+        }
     }
 
     #[test]

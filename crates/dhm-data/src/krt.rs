@@ -22,7 +22,8 @@ pub const COLOUR_CAMERA_PREFIX: &str = "40";
 /// `p_cam = rotation (p_world - position)`, `u = fx x/z + cx`,
 /// `v = fy y/z + cy`; world and camera units are millimetres, `u, v` are
 /// continuous image coordinates of a `width x height` image in which pixel
-/// `(i, j)` (column, row) has its centre at `(i + 0.5, j + 0.5)`.
+/// `(i, j)` (column, row) has its centre at the integer point `(i, j)` (the
+/// OpenCV convention the reference crops with; see [`crate::crop`]).
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct CameraCalibration {
     /// Camera name as written in the file (e.g. `400002`).

@@ -9,7 +9,8 @@
 //!   (`depthmap<cam>.pkl`) and a writer of the same format;
 //! - [`ply`]: reconstruction meshes (`3D_scans_decimated/%06d.ply`);
 //! - [`crop`]: hand crop box, image-to-crop affine, bilinear warps of RGB
-//!   images and depth maps;
+//!   images and depth maps, with pixel centres at integer coordinates (the
+//!   OpenCV / reference convention, the same as `dhm-raster`'s renders);
 //! - [`layout`]: the dataset directory layout, sample enumeration, split and
 //!   skip report.
 //!

@@ -941,8 +941,8 @@ fn validate_mesh(
 }
 
 // Matrix and hierarchy helpers: the kinematics crate's f64 reference ones.
-use dhm_skin::reference::{mul4 as mat_mul, topological_order as parents_first_order};
 use dhm_skin::reference::IDENTITY4 as IDENTITY;
+use dhm_skin::reference::{mul4 as mat_mul, topological_order as parents_first_order};
 use dhm_skin::synthetic::rigid_inverse;
 
 /// `[Rz(z) Ry(y) Rx(x) | t]`.
@@ -1708,7 +1708,8 @@ fn format_pose(model: &HandModelFiles, pose: &[Mat4], what: &str) -> String {
 /// Write `contents` to `dir/name` atomically (see [`crate::io::write_atomic`]).
 fn write_atomic(dir: &Path, name: &str, contents: &str) -> Result<(), HandModelError> {
     let target = dir.join(name);
-    crate::io::write_atomic(&target, contents.as_bytes()).map_err(|e| HandModelError::io(&target, e))
+    crate::io::write_atomic(&target, contents.as_bytes())
+        .map_err(|e| HandModelError::io(&target, e))
 }
 
 #[cfg(test)]

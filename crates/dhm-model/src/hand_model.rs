@@ -54,7 +54,12 @@ impl HandModel {
             skinning_weights: files.dense_weights(),
         };
         let segmentation = files.segmentation();
-        Ok(Self { files, rig, segmentation, source: None })
+        Ok(Self {
+            files,
+            rig,
+            segmentation,
+            source: None,
+        })
     }
 
     /// The files as read.
@@ -104,15 +109,27 @@ impl HandModel {
 /// # Shapes
 /// - vertices: `[V][3]` mm
 /// - faces: `[F][3]` 0-based
-pub fn write_obj_mm(path: &Path, vertices: &[[f64; 3]], faces: &[[u32; 3]]) -> Result<(), HandModelError> {
+pub fn write_obj_mm(
+    path: &Path,
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+) -> Result<(), HandModelError> {
     use std::fmt::Write;
     let mut s = String::with_capacity(vertices.len() * 40 + faces.len() * 24);
-    let _ = writeln!(s, "# DeepHandMesh-rs mesh, millimetres, {} vertices, {} faces", vertices.len(), faces.len());
+    let _ = writeln!(
+        s,
+        "# DeepHandMesh-rs mesh, millimetres, {} vertices, {} faces",
+        vertices.len(),
+        faces.len()
+    );
     for v in vertices {
         let _ = writeln!(s, "v {:.6} {:.6} {:.6}", v[0], v[1], v[2]);
     }
     for f in faces {
         let _ = writeln!(s, "f {} {} {}", f[0] + 1, f[1] + 1, f[2] + 1);
     }
-    write_atomic(path, s.as_bytes()).map_err(|source| HandModelError::Io { path: path.to_path_buf(), source })
+    write_atomic(path, s.as_bytes()).map_err(|source| HandModelError::Io {
+        path: path.to_path_buf(),
+        source,
+    })
 }

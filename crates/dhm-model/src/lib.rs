@@ -10,4 +10,6 @@ pub mod hand_model;
 pub mod io;
 
 pub use error::HandModelError;
-pub use hand_model::{HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm};
+pub use hand_model::{
+    HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
+};

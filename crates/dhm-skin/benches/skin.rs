@@ -17,7 +17,8 @@ fn main() {
 
 fn inputs(b: usize, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
     let mut rng = SplitMix64::new(1);
-    let mut rand = |n: usize, s: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform(-s, s) as f32).collect() };
+    let mut rand =
+        |n: usize, s: f64| -> Vec<f32> { (0..n).map(|_| rng.uniform(-s, s) as f32).collect() };
     let euler = Tensor::from_data(TensorData::new(rand(b * 66, 0.8), [b, 22, 3]), device);
     let ds = Tensor::from_data(TensorData::new(rand(b * 66, 2.0), [b, 22, 3]), device);
     let off = Tensor::from_data(TensorData::new(rand(b * V * 3, 1.0), [b, V, 3]), device);
@@ -25,7 +26,16 @@ fn inputs(b: usize, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
 }
 
 fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> {
-    pose_hand(rig, PoseInput { euler, skeleton_corrective: Some(ds), vertex_offset: Some(off), root: RootMode::Rest }).vertices
+    pose_hand(
+        rig,
+        PoseInput {
+            euler,
+            skeleton_corrective: Some(ds),
+            vertex_offset: Some(off),
+            root: RootMode::Rest,
+        },
+    )
+    .vertices
 }
 
 #[divan::bench(args = [1, 32], sample_count = 20)]
@@ -46,7 +56,11 @@ fn fk_lbs_forward_backward(bencher: divan::Bencher, b: usize) {
     let (e, d, o) = inputs(b, &device);
     let up = Tensor::<3>::ones([b, V, 3], &device);
     bencher.bench_local(|| {
-        let (e, d, o) = (e.clone().require_grad(), d.clone().require_grad(), o.clone().require_grad());
+        let (e, d, o) = (
+            e.clone().require_grad(),
+            d.clone().require_grad(),
+            o.clone().require_grad(),
+        );
         let v = run(&rig, e.clone(), d.clone(), o.clone());
         let grads = (v * up.clone()).sum().backward();
         let _ = divan::black_box(o.grad(&grads).unwrap().into_data());
@@ -58,10 +72,14 @@ fn fk_lbs_forward_backward(bencher: divan::Bencher, b: usize) {
 fn sparse(rig: &RigData) -> Vec<Vec<(usize, f32)>> {
     let nj = rig.parents.len();
     (0..rig.template_vertices.len())
-        .map(|v| (0..nj).filter_map(|j| {
-            let w = rig.skinning_weights[v * nj + j];
-            (w != 0.0).then_some((j, w as f32))
-        }).collect())
+        .map(|v| {
+            (0..nj)
+                .filter_map(|j| {
+                    let w = rig.skinning_weights[v * nj + j];
+                    (w != 0.0).then_some((j, w as f32))
+                })
+                .collect()
+        })
         .collect()
 }
 
@@ -72,29 +90,55 @@ fn plain_rust_f32_forward(bencher: divan::Bencher, b: usize) {
     let weights = sparse(&data);
     let order = topological_order(&data.parents);
     let mut rng = SplitMix64::new(1);
-    let euler: Vec<[f64; 3]> = (0..b * 22).map(|_| [rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8), rng.uniform(-0.8, 0.8)]).collect();
-    let verts: Vec<[f32; 3]> = (0..b * V).map(|k| {
-        let t = data.template_vertices[k % V];
-        [t[0] as f32, t[1] as f32, t[2] as f32]
-    }).collect();
+    let euler: Vec<[f64; 3]> = (0..b * 22)
+        .map(|_| {
+            [
+                rng.uniform(-0.8, 0.8),
+                rng.uniform(-0.8, 0.8),
+                rng.uniform(-0.8, 0.8),
+            ]
+        })
+        .collect();
+    let verts: Vec<[f32; 3]> = (0..b * V)
+        .map(|k| {
+            let t = data.template_vertices[k % V];
+            [t[0] as f32, t[1] as f32, t[2] as f32]
+        })
+        .collect();
     let mut out = vec![[0.0f32; 3]; b * V];
     bencher.bench_local(|| {
         for s in 0..b {
             let mut g: Vec<Mat4> = vec![[[0.0; 4]; 4]; 22];
             for &j in &order {
-                let l = mul4(&data.local_pose[j], &rigid4(&rotation_from_euler_f64(euler[s * 22 + j]), [0.0; 3]));
-                g[j] = match data.parents[j] { None => mul4(&data.global_pose[j], &l), Some(p) => mul4(&g[p], &l) };
+                let l = mul4(
+                    &data.local_pose[j],
+                    &rigid4(&rotation_from_euler_f64(euler[s * 22 + j]), [0.0; 3]),
+                );
+                g[j] = match data.parents[j] {
+                    None => mul4(&data.global_pose[j], &l),
+                    Some(p) => mul4(&g[p], &l),
+                };
             }
-            let t: Vec<[f32; 12]> = (0..22).map(|j| {
-                let m = mul4(&g[j], &data.global_pose_inv[j]);
-                let mut r = [0.0f32; 12];
-                for i in 0..3 { for k in 0..4 { r[i * 4 + k] = m[i][k] as f32; } }
-                r
-            }).collect();
+            let t: Vec<[f32; 12]> = (0..22)
+                .map(|j| {
+                    let m = mul4(&g[j], &data.global_pose_inv[j]);
+                    let mut r = [0.0f32; 12];
+                    for i in 0..3 {
+                        for k in 0..4 {
+                            r[i * 4 + k] = m[i][k] as f32;
+                        }
+                    }
+                    r
+                })
+                .collect();
             for v in 0..V {
                 let x = verts[s * V + v];
                 let mut m = [0.0f32; 12];
-                for &(j, w) in &weights[v] { for k in 0..12 { m[k] += w * t[j][k]; } }
+                for &(j, w) in &weights[v] {
+                    for k in 0..12 {
+                        m[k] += w * t[j][k];
+                    }
+                }
                 out[s * V + v] = [
                     m[0] * x[0] + m[1] * x[1] + m[2] * x[2] + m[3],
                     m[4] * x[0] + m[5] * x[1] + m[6] * x[2] + m[7],

@@ -74,7 +74,10 @@ mod tests {
         let device = Device::flex();
         let angles = [[0.3f64, -0.7, 1.1], [0.0, 0.0, std::f64::consts::FRAC_PI_2]];
         let flat: Vec<f32> = angles.iter().flatten().map(|&v| v as f32).collect();
-        let r = rotation_from_euler(Tensor::<3>::from_data(TensorData::new(flat, [1, 2, 3]), &device));
+        let r = rotation_from_euler(Tensor::<3>::from_data(
+            TensorData::new(flat, [1, 2, 3]),
+            &device,
+        ));
         let r = r.try_into_vec_as::<f32>().unwrap();
         for (i, a) in angles.iter().enumerate() {
             let expected = rotation_from_euler_f64(*a);

@@ -65,7 +65,14 @@ fn quaternion_to_rotation_matrix() -> Vec<f64> {
     };
     let (w, x, y, z) = (0, 1, 2, 3);
     // Diagonal: w^2 + x^2 - y^2 - z^2, etc.
-    for (i, signs) in [[1.0, 1.0, -1.0, -1.0], [1.0, -1.0, 1.0, -1.0], [1.0, -1.0, -1.0, 1.0]].iter().enumerate() {
+    for (i, signs) in [
+        [1.0, 1.0, -1.0, -1.0],
+        [1.0, -1.0, 1.0, -1.0],
+        [1.0, -1.0, -1.0, 1.0],
+    ]
+    .iter()
+    .enumerate()
+    {
         for (k, &s) in signs.iter().enumerate() {
             add(k, k, i, i, s);
         }
@@ -99,7 +106,11 @@ pub(crate) fn symmetric_eigen4(a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
         row[i] = 1.0;
     }
     for _sweep in 0..100 {
-        let off: f64 = (0..4).flat_map(|i| (0..4).map(move |j| (i, j))).filter(|(i, j)| i != j).map(|(i, j)| a[i][j] * a[i][j]).sum();
+        let off: f64 = (0..4)
+            .flat_map(|i| (0..4).map(move |j| (i, j)))
+            .filter(|(i, j)| i != j)
+            .map(|(i, j)| a[i][j] * a[i][j])
+            .sum();
         let scale: f64 = (0..4).map(|i| a[i][i] * a[i][i]).sum::<f64>() + off;
         if off <= 1e-30 * scale.max(1e-300) {
             break;
@@ -155,7 +166,11 @@ pub(crate) fn symmetric_eigen4(a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
 /// - target: `[B, N, 3]`
 /// - weights: `[B, N]` (non-negative, at least 3 non-collinear points weighted)
 /// - returns: rotation `[B, 3, 3]`, translation `[B, 3]`
-pub fn kabsch_align(source: Tensor<3>, target: Tensor<3>, weights: Option<Tensor<2>>) -> (Tensor<3>, Tensor<2>) {
+pub fn kabsch_align(
+    source: Tensor<3>,
+    target: Tensor<3>,
+    weights: Option<Tensor<2>>,
+) -> (Tensor<3>, Tensor<2>) {
     assert_shape("source", &source, [None, None, Some(3)]);
     let [b, n, _] = source.dims();
     let like = source.clone();
@@ -174,10 +189,17 @@ pub fn kabsch_align(source: Tensor<3>, target: Tensor<3>, weights: Option<Tensor
     let bb = target - target_centroid.clone();
     // H[a][b] = sum_i w_i A_ia B_ib
     let h = (a * w).swap_dims(1, 2).matmul(bb); // [B,3,3]
-    let n_mat = h.reshape([b, 9]).matmul(constant_like(horn_matrix(), [9, 16], &like)).reshape([b, 4, 4]);
+    let n_mat = h
+        .reshape([b, 9])
+        .matmul(constant_like(horn_matrix(), [9, 16], &like))
+        .reshape([b, 4, 4]);
 
     // Host: top eigenvector and the pseudo-inverse of (l0 I - N) on its complement.
-    let n_host: Vec<f64> = n_mat.clone().detach().try_into_vec_as::<f64>().expect("N to host");
+    let n_host: Vec<f64> = n_mat
+        .clone()
+        .detach()
+        .try_into_vec_as::<f64>()
+        .expect("N to host");
     let mut q_star = Vec::with_capacity(b * 4);
     let mut p_mat = Vec::with_capacity(b * 16);
     for k in 0..b {
@@ -211,9 +233,18 @@ pub fn kabsch_align(source: Tensor<3>, target: Tensor<3>, weights: Option<Tensor
     let dn = n_mat.clone() - n_mat.detach();
     let q = q_star.clone() + p_mat.matmul(dn.matmul(q_star)); // [B,4,1]
     let qq = q.clone().matmul(q.swap_dims(1, 2)).reshape([b, 16]);
-    let rotation = qq.matmul(constant_like(quaternion_to_rotation_matrix(), [16, 9], &like)).reshape([b, 3, 3]);
+    let rotation = qq
+        .matmul(constant_like(
+            quaternion_to_rotation_matrix(),
+            [16, 9],
+            &like,
+        ))
+        .reshape([b, 3, 3]);
     let translation = target_centroid.reshape([b, 3])
-        - rotation.clone().matmul(source_centroid.reshape([b, 3, 1])).reshape([b, 3]);
+        - rotation
+            .clone()
+            .matmul(source_centroid.reshape([b, 3, 1]))
+            .reshape([b, 3]);
     (rotation, translation)
 }
 
@@ -225,7 +256,13 @@ mod tests {
     use burn::tensor::{DType, Device, TensorData};
 
     fn points(v: &[[f64; 3]], device: &Device) -> Tensor<3> {
-        Tensor::from_data(TensorData::new(v.iter().flatten().copied().collect::<Vec<_>>(), [1, v.len(), 3]), (device, DType::F64))
+        Tensor::from_data(
+            TensorData::new(
+                v.iter().flatten().copied().collect::<Vec<_>>(),
+                [1, v.len(), 3],
+            ),
+            (device, DType::F64),
+        )
     }
 
     #[test]
@@ -233,15 +270,35 @@ mod tests {
         let device = Device::flex();
         let mut rng = SplitMix64::new(1);
         for trial in 0..20 {
-            let a: Vec<[f64; 3]> = (0..5).map(|_| [rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0), rng.uniform(-10.0, 10.0)]).collect();
-            let r = rotation_from_euler_f64([rng.uniform(-3.0, 3.0), rng.uniform(-1.5, 1.5), rng.uniform(-3.0, 3.0)]);
-            let t = [rng.uniform(-500.0, 500.0), rng.uniform(-500.0, 500.0), rng.uniform(-500.0, 500.0)];
+            let a: Vec<[f64; 3]> = (0..5)
+                .map(|_| {
+                    [
+                        rng.uniform(-50.0, 50.0),
+                        rng.uniform(-50.0, 50.0),
+                        rng.uniform(-10.0, 10.0),
+                    ]
+                })
+                .collect();
+            let r = rotation_from_euler_f64([
+                rng.uniform(-3.0, 3.0),
+                rng.uniform(-1.5, 1.5),
+                rng.uniform(-3.0, 3.0),
+            ]);
+            let t = [
+                rng.uniform(-500.0, 500.0),
+                rng.uniform(-500.0, 500.0),
+                rng.uniform(-500.0, 500.0),
+            ];
             let noise = if trial % 2 == 0 { 0.0 } else { 5.0 };
             let b: Vec<[f64; 3]> = a
                 .iter()
                 .map(|p| {
                     let q = mat3_vec(&r, *p);
-                    [q[0] + t[0] + rng.uniform(-noise, noise), q[1] + t[1] + rng.uniform(-noise, noise), q[2] + t[2] + rng.uniform(-noise, noise)]
+                    [
+                        q[0] + t[0] + rng.uniform(-noise, noise),
+                        q[1] + t[1] + rng.uniform(-noise, noise),
+                        q[2] + t[2] + rng.uniform(-noise, noise),
+                    ]
                 })
                 .collect();
             let (rt, tt) = kabsch_align(points(&a, &device), points(&b, &device), None);
@@ -251,9 +308,15 @@ mod tests {
             for i in 0..3 {
                 assert!((tt[i] - tr[i]).abs() < 1e-8, "translation vs SVD Kabsch");
                 for j in 0..3 {
-                    assert!((rt[i * 3 + j] - rr[i][j]).abs() < 1e-10, "rotation vs SVD Kabsch");
+                    assert!(
+                        (rt[i * 3 + j] - rr[i][j]).abs() < 1e-10,
+                        "rotation vs SVD Kabsch"
+                    );
                     if noise == 0.0 {
-                        assert!((rt[i * 3 + j] - r[i][j]).abs() < 1e-10, "known rotation recovered");
+                        assert!(
+                            (rt[i * 3 + j] - r[i][j]).abs() < 1e-10,
+                            "known rotation recovered"
+                        );
                     }
                 }
             }
@@ -264,8 +327,24 @@ mod tests {
     fn alignment_gradient_matches_finite_differences() {
         let device = Device::flex().autodiff();
         let mut rng = SplitMix64::new(4);
-        let a: Vec<[f64; 3]> = (0..5).map(|_| [rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0), rng.uniform(-20.0, 20.0)]).collect();
-        let b: Vec<[f64; 3]> = (0..5).map(|_| [rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0), rng.uniform(-20.0, 20.0)]).collect();
+        let a: Vec<[f64; 3]> = (0..5)
+            .map(|_| {
+                [
+                    rng.uniform(-50.0, 50.0),
+                    rng.uniform(-50.0, 50.0),
+                    rng.uniform(-20.0, 20.0),
+                ]
+            })
+            .collect();
+        let b: Vec<[f64; 3]> = (0..5)
+            .map(|_| {
+                [
+                    rng.uniform(-50.0, 50.0),
+                    rng.uniform(-50.0, 50.0),
+                    rng.uniform(-20.0, 20.0),
+                ]
+            })
+            .collect();
         let r_up: Vec<f64> = (0..12).map(|_| rng.uniform(-1.0, 1.0)).collect();
         let objective = |a: &[[f64; 3]], b: &[[f64; 3]]| {
             let (r, t) = kabsch_svd_f64(a, b);
@@ -275,11 +354,21 @@ mod tests {
         let at = points(&a, &device).require_grad();
         let bt = points(&b, &device).require_grad();
         let (r, t) = kabsch_align(at.clone(), bt.clone(), None);
-        let up_r = Tensor::<3>::from_data(TensorData::new(r_up[..9].to_vec(), [1, 3, 3]), (&device, DType::F64));
-        let up_t = Tensor::<2>::from_data(TensorData::new(r_up[9..].to_vec(), [1, 3]), (&device, DType::F64));
+        let up_r = Tensor::<3>::from_data(
+            TensorData::new(r_up[..9].to_vec(), [1, 3, 3]),
+            (&device, DType::F64),
+        );
+        let up_t = Tensor::<2>::from_data(
+            TensorData::new(r_up[9..].to_vec(), [1, 3]),
+            (&device, DType::F64),
+        );
         let grads = ((r * up_r).sum() + (t * up_t).sum()).backward();
         for (which, tensor) in [&at, &bt].iter().enumerate() {
-            let g: Vec<f64> = tensor.grad(&grads).unwrap().try_into_vec_as::<f64>().unwrap();
+            let g: Vec<f64> = tensor
+                .grad(&grads)
+                .unwrap()
+                .try_into_vec_as::<f64>()
+                .unwrap();
             for k in 0..15 {
                 let h = 1e-6;
                 let bump = |d: f64| {
@@ -289,7 +378,11 @@ mod tests {
                     objective(&a2, &b2)
                 };
                 let fd = (bump(h) - bump(-h)) / (2.0 * h);
-                assert!((g[k] - fd).abs() < 1e-6 * (1.0 + fd.abs()), "set {which} entry {k}: {} vs {fd}", g[k]);
+                assert!(
+                    (g[k] - fd).abs() < 1e-6 * (1.0 + fd.abs()),
+                    "set {which} entry {k}: {} vs {fd}",
+                    g[k]
+                );
             }
         }
     }

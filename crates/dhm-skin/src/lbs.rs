@@ -22,10 +22,21 @@ pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tenso
     let (nj, nv) = (rig.num_joints(), rig.num_vertices());
     assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
     let [b, _, _] = vertices.dims();
-    assert_shape("posed.rotation", &posed.rotation, [Some(b), Some(nj), Some(3), Some(3)]);
-    assert_shape("posed.translation", &posed.translation, [Some(b), Some(nj), Some(3)]);
+    assert_shape(
+        "posed.rotation",
+        &posed.rotation,
+        [Some(b), Some(nj), Some(3), Some(3)],
+    );
+    assert_shape(
+        "posed.translation",
+        &posed.translation,
+        [Some(b), Some(nj), Some(3)],
+    );
     // 1. Skinning transforms T_j = G_j * inverse_bind_j.
-    let skin_rot = posed.rotation.clone().matmul(rig.inverse_bind_rotation.clone().unsqueeze_dim::<4>(0));
+    let skin_rot = posed
+        .rotation
+        .clone()
+        .matmul(rig.inverse_bind_rotation.clone().unsqueeze_dim::<4>(0));
     let skin_tr = posed
         .rotation
         .clone()
@@ -33,8 +44,14 @@ pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tenso
         .reshape([b, nj, 3])
         + posed.translation.clone();
     // 2. Blend the [R | t] rows: [1, V, J] x [B, J, 12] -> [B, V, 3, 4].
-    let per_joint = Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12]);
-    let blended = rig.skinning_weights.clone().unsqueeze_dim::<3>(0).matmul(per_joint).reshape([b, nv, 3, 4]);
+    let per_joint =
+        Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12]);
+    let blended = rig
+        .skinning_weights
+        .clone()
+        .unsqueeze_dim::<3>(0)
+        .matmul(per_joint)
+        .reshape([b, nv, 3, 4]);
     // 3. Apply each vertex's blended matrix to [x; 1].
     let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
     let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);

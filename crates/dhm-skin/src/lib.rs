@@ -24,5 +24,7 @@ pub use kabsch::kabsch_align;
 pub use lbs::linear_blend_skinning;
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
 pub use rig::{Rig, RigData};
-pub use skeleton::{ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint};
+pub use skeleton::{
+    ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint,
+};
 pub use transforms::{RigidTransforms, RootTransform, forward_kinematics};

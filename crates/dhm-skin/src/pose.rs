@@ -87,15 +87,28 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
     let [b, _, _] = input.euler.dims();
     let (device, dtype) = (rig.device(), rig.dtype());
     // 1. The refined skeleton S* = S + dS and its rest pose G*.
-    let skeleton_corrective = input.skeleton_corrective.unwrap_or_else(|| Tensor::zeros([b, nj, 3], (&device, dtype)));
-    assert_shape("skeleton_corrective", &skeleton_corrective, [Some(b), Some(nj), Some(3)]);
+    let skeleton_corrective = input
+        .skeleton_corrective
+        .unwrap_or_else(|| Tensor::zeros([b, nj, 3], (&device, dtype)));
+    assert_shape(
+        "skeleton_corrective",
+        &skeleton_corrective,
+        [Some(b), Some(nj), Some(3)],
+    );
     let rest = forward_kinematics(rig, skeleton_corrective.clone(), None, &RootTransform::Rest);
     // 2. The root: identity, rest, or the Kabsch alignment onto the targets.
     let root = match input.root {
         RootMode::Identity => RootTransform::Identity,
         RootMode::Rest => RootTransform::Rest,
-        RootMode::Aligned { target_joints, joint_weights } => {
-            assert_shape("target_joints", &target_joints, [Some(b), Some(nj), Some(3)]);
+        RootMode::Aligned {
+            target_joints,
+            joint_weights,
+        } => {
+            assert_shape(
+                "target_joints",
+                &target_joints,
+                [Some(b), Some(nj), Some(3)],
+            );
             let idx = indices_like(&ALIGNMENT_JOINTS, &input.euler);
             let source = rest.positions().select(1, idx.clone());
             let target = target_joints.select(1, idx.clone());
@@ -104,7 +117,10 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
                 w.select(1, idx)
             });
             let (rotation, translation) = kabsch_align(source, target, weights);
-            RootTransform::Rigid { rotation, translation }
+            RootTransform::Rigid {
+                rotation,
+                translation,
+            }
         }
     };
     // 3. Posed forward kinematics.
@@ -119,7 +135,13 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
         None => template.expand([b, nv, 3]),
     };
     let vertices = linear_blend_skinning(rig, &posed, rest_vertices.clone());
-    PosedHand { joints: posed.positions(), vertices, rest_vertices, rest, posed }
+    PosedHand {
+        joints: posed.positions(),
+        vertices,
+        rest_vertices,
+        rest,
+        posed,
+    }
 }
 
 #[cfg(test)]
@@ -137,7 +159,10 @@ mod tests {
 
     fn t3(v: &[[f64; 3]], b: usize, device: &Device) -> Tensor<3> {
         let n = v.len() / b;
-        Tensor::from_data(TensorData::new(v.iter().flatten().copied().collect::<Vec<_>>(), [b, n, 3]), (device, DType::F64))
+        Tensor::from_data(
+            TensorData::new(v.iter().flatten().copied().collect::<Vec<_>>(), [b, n, 3]),
+            (device, DType::F64),
+        )
     }
 
     fn host(t: Tensor<3>) -> Vec<f64> {
@@ -147,9 +172,21 @@ mod tests {
     /// Root at the origin, joint 1 at (10,0,0), joint 2 at (20,0,0); identity frames.
     fn chain_rig() -> RigData {
         let parents = vec![None, Some(0), Some(1)];
-        let local = vec![IDENTITY4, rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0]), rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0])];
-        let global = vec![IDENTITY4, rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0]), rigid4(&rotation_from_euler_f64([0.0; 3]), [20.0, 0.0, 0.0])];
-        let inv = vec![IDENTITY4, rigid4(&rotation_from_euler_f64([0.0; 3]), [-10.0, 0.0, 0.0]), rigid4(&rotation_from_euler_f64([0.0; 3]), [-20.0, 0.0, 0.0])];
+        let local = vec![
+            IDENTITY4,
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0]),
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0]),
+        ];
+        let global = vec![
+            IDENTITY4,
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [10.0, 0.0, 0.0]),
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [20.0, 0.0, 0.0]),
+        ];
+        let inv = vec![
+            IDENTITY4,
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [-10.0, 0.0, 0.0]),
+            rigid4(&rotation_from_euler_f64([0.0; 3]), [-20.0, 0.0, 0.0]),
+        ];
         RigData {
             parents,
             local_pose: local,
@@ -166,8 +203,20 @@ mod tests {
         let device = Device::flex();
         let rig = Rig::new(&chain_rig(), &device, DType::F64).unwrap();
         // Joint 1 bends 90 degrees about z.
-        let euler = t3(&[[0.0; 3], [0.0, 0.0, std::f64::consts::FRAC_PI_2], [0.0; 3]], 1, &device);
-        let out = pose_hand(&rig, PoseInput { euler, skeleton_corrective: None, vertex_offset: None, root: RootMode::Rest });
+        let euler = t3(
+            &[[0.0; 3], [0.0, 0.0, std::f64::consts::FRAC_PI_2], [0.0; 3]],
+            1,
+            &device,
+        );
+        let out = pose_hand(
+            &rig,
+            PoseInput {
+                euler,
+                skeleton_corrective: None,
+                vertex_offset: None,
+                root: RootMode::Rest,
+            },
+        );
         let j = host(out.joints);
         let expect_j = [0.0, 0.0, 0.0, 10.0, 0.0, 0.0, 10.0, 10.0, 0.0];
         let v = host(out.vertices);
@@ -181,11 +230,26 @@ mod tests {
             assert!((a - b).abs() < 1e-12, "vertices {v:?}");
         }
         // A skeleton corrective lengthens bone 1 -> 2 by 5 mm along x (local, before rotation).
-        let euler = t3(&[[0.0; 3], [0.0, 0.0, std::f64::consts::FRAC_PI_2], [0.0; 3]], 1, &device);
+        let euler = t3(
+            &[[0.0; 3], [0.0, 0.0, std::f64::consts::FRAC_PI_2], [0.0; 3]],
+            1,
+            &device,
+        );
         let ds = t3(&[[0.0; 3], [0.0; 3], [5.0, 0.0, 0.0]], 1, &device);
-        let out = pose_hand(&rig, PoseInput { euler, skeleton_corrective: Some(ds), vertex_offset: None, root: RootMode::Rest });
+        let out = pose_hand(
+            &rig,
+            PoseInput {
+                euler,
+                skeleton_corrective: Some(ds),
+                vertex_offset: None,
+                root: RootMode::Rest,
+            },
+        );
         let j = host(out.joints);
-        assert!((j[7] - 15.0).abs() < 1e-12 && j[6].abs() - 10.0 < 1e-12, "joint 2 at (10,15,0): {j:?}");
+        assert!(
+            (j[7] - 15.0).abs() < 1e-12 && j[6].abs() - 10.0 < 1e-12,
+            "joint 2 at (10,15,0): {j:?}"
+        );
     }
 
     #[test]
@@ -195,8 +259,22 @@ mod tests {
         let rig = Rig::new(&data, &device, DType::F64).unwrap();
         let zeros = t3(&vec![[0.0; 3]; 22], 1, &device);
         let rest_joints = t3(&data.rest_joint_positions(), 1, &device);
-        for root in [RootMode::Rest, RootMode::Aligned { target_joints: rest_joints, joint_weights: None }] {
-            let out = pose_hand(&rig, PoseInput { euler: zeros.clone(), skeleton_corrective: None, vertex_offset: None, root });
+        for root in [
+            RootMode::Rest,
+            RootMode::Aligned {
+                target_joints: rest_joints,
+                joint_weights: None,
+            },
+        ] {
+            let out = pose_hand(
+                &rig,
+                PoseInput {
+                    euler: zeros.clone(),
+                    skeleton_corrective: None,
+                    vertex_offset: None,
+                    root,
+                },
+            );
             let v = host(out.vertices);
             for (a, b) in v.iter().zip(data.template_vertices.iter().flatten()) {
                 assert!((a - b).abs() < 1e-9, "template not reproduced: {a} vs {b}");
@@ -230,10 +308,19 @@ mod tests {
             .map(|p| {
                 let q = crate::reference::mat3_vec(&rot, *p);
                 let n = r3(3.0);
-                [q[0] + shift[0] + n[0], q[1] + shift[1] + n[1], q[2] + shift[2] + n[2]]
+                [
+                    q[0] + shift[0] + n[0],
+                    q[1] + shift[1] + n[1],
+                    q[2] + shift[2] + n[2],
+                ]
             })
             .collect();
-        Case { euler, ds, offset, target }
+        Case {
+            euler,
+            ds,
+            offset,
+            target,
+        }
     }
 
     #[derive(Clone, Copy, Debug)]
@@ -243,13 +330,26 @@ mod tests {
         Aligned,
     }
 
-    fn run_tensor(rig: &Rig, c: &Case, mode: Mode, device: &Device) -> (Tensor<3>, Tensor<3>, [Tensor<3>; 4]) {
-        let inputs = [t3(&c.euler, 1, device), t3(&c.ds, 1, device), t3(&c.offset, 1, device), t3(&c.target, 1, device)]
-            .map(|t| t.require_grad());
+    fn run_tensor(
+        rig: &Rig,
+        c: &Case,
+        mode: Mode,
+        device: &Device,
+    ) -> (Tensor<3>, Tensor<3>, [Tensor<3>; 4]) {
+        let inputs = [
+            t3(&c.euler, 1, device),
+            t3(&c.ds, 1, device),
+            t3(&c.offset, 1, device),
+            t3(&c.target, 1, device),
+        ]
+        .map(|t| t.require_grad());
         let root = match mode {
             Mode::Identity => RootMode::Identity,
             Mode::Rest => RootMode::Rest,
-            Mode::Aligned => RootMode::Aligned { target_joints: inputs[3].clone(), joint_weights: None },
+            Mode::Aligned => RootMode::Aligned {
+                target_joints: inputs[3].clone(),
+                joint_weights: None,
+            },
         };
         let out = pose_hand(
             rig,
@@ -270,7 +370,10 @@ mod tests {
             Mode::Aligned => RootF64::Aligned(c.target.clone()),
         };
         let out = pose_hand_f64(data, &c.euler, &c.ds, Some(&c.offset), &root);
-        (out.joints.iter().flatten().copied().collect(), out.vertices.iter().flatten().copied().collect())
+        (
+            out.joints.iter().flatten().copied().collect(),
+            out.vertices.iter().flatten().copied().collect(),
+        )
     }
 
     #[test]
@@ -301,14 +404,19 @@ mod tests {
         let rig = Rig::new(&data, &device, DType::F64).unwrap();
         let mut rng = SplitMix64::new(9);
         let cases = [random_case(&mut rng, &data), random_case(&mut rng, &data)];
-        let cat = |f: &dyn Fn(&Case) -> Vec<[f64; 3]>| t3(&[f(&cases[0]), f(&cases[1])].concat(), 2, &device);
+        let cat = |f: &dyn Fn(&Case) -> Vec<[f64; 3]>| {
+            t3(&[f(&cases[0]), f(&cases[1])].concat(), 2, &device)
+        };
         let out = pose_hand(
             &rig,
             PoseInput {
                 euler: cat(&|c| c.euler.clone()),
                 skeleton_corrective: Some(cat(&|c| c.ds.clone())),
                 vertex_offset: Some(cat(&|c| c.offset.clone())),
-                root: RootMode::Aligned { target_joints: cat(&|c| c.target.clone()), joint_weights: None },
+                root: RootMode::Aligned {
+                    target_joints: cat(&|c| c.target.clone()),
+                    joint_weights: None,
+                },
             },
         );
         let v = host(out.vertices);
@@ -335,11 +443,20 @@ mod tests {
             let rv: Vec<f64> = vr0.iter().map(|_| rng.uniform(-1.0, 1.0)).collect();
             let objective = |c: &Case| {
                 let (j, v) = run_reference(&data, c, mode);
-                j.iter().zip(&rj).map(|(a, b)| a * b).sum::<f64>() + v.iter().zip(&rv).map(|(a, b)| a * b).sum::<f64>()
+                j.iter().zip(&rj).map(|(a, b)| a * b).sum::<f64>()
+                    + v.iter().zip(&rv).map(|(a, b)| a * b).sum::<f64>()
             };
             let (j, v, inputs) = run_tensor(&rig, &c, mode, &device);
-            let rj_t = t3(&rj.chunks(3).map(|x| [x[0], x[1], x[2]]).collect::<Vec<_>>(), 1, &device);
-            let rv_t = t3(&rv.chunks(3).map(|x| [x[0], x[1], x[2]]).collect::<Vec<_>>(), 1, &device);
+            let rj_t = t3(
+                &rj.chunks(3).map(|x| [x[0], x[1], x[2]]).collect::<Vec<_>>(),
+                1,
+                &device,
+            );
+            let rv_t = t3(
+                &rv.chunks(3).map(|x| [x[0], x[1], x[2]]).collect::<Vec<_>>(),
+                1,
+                &device,
+            );
             let loss = (j * rj_t).sum() + (v * rv_t).sum();
             let grads = loss.backward();
             let h = 1e-6;
@@ -347,13 +464,22 @@ mod tests {
                 if which == 3 && !matches!(mode, Mode::Aligned) {
                     continue;
                 }
-                let g = input.grad(&grads).expect("gradient").try_into_vec_as::<f64>().unwrap();
+                let g = input
+                    .grad(&grads)
+                    .expect("gradient")
+                    .try_into_vec_as::<f64>()
+                    .unwrap();
                 let len = g.len();
                 // Check every entry for small inputs, a spread sample for the vertex offsets.
                 let step = if len > 200 { 7 } else { 1 };
                 for k in (0..len).step_by(step) {
                     let bump = |delta: f64| {
-                        let mut c2 = Case { euler: c.euler.clone(), ds: c.ds.clone(), offset: c.offset.clone(), target: c.target.clone() };
+                        let mut c2 = Case {
+                            euler: c.euler.clone(),
+                            ds: c.ds.clone(),
+                            offset: c.offset.clone(),
+                            target: c.target.clone(),
+                        };
                         let arr = match which {
                             0 => &mut c2.euler,
                             1 => &mut c2.ds,
@@ -365,7 +491,11 @@ mod tests {
                     };
                     let fd = (bump(h) - bump(-h)) / (2.0 * h);
                     let tol = 1e-5 * (1.0 + fd.abs());
-                    assert!((g[k] - fd).abs() < tol, "{mode:?} input {which} entry {k}: autodiff {} vs fd {fd}", g[k]);
+                    assert!(
+                        (g[k] - fd).abs() < tol,
+                        "{mode:?} input {which} entry {k}: autodiff {} vs fd {fd}",
+                        g[k]
+                    );
                 }
             }
         }
@@ -378,8 +508,23 @@ mod tests {
         let rig = Rig::new(&data, &device, DType::F64).unwrap();
         let mut rng = SplitMix64::new(8);
         let c = random_case(&mut rng, &data);
-        let (e, d, o) = (t3(&c.euler, 1, &device), t3(&c.ds, 1, &device), t3(&c.offset, 1, &device));
-        let out = pose_hand(&rig, PoseInput { euler: e, skeleton_corrective: Some(d), vertex_offset: Some(o), root: RootMode::Aligned { target_joints: t3(&c.target, 1, &device), joint_weights: None } });
+        let (e, d, o) = (
+            t3(&c.euler, 1, &device),
+            t3(&c.ds, 1, &device),
+            t3(&c.offset, 1, &device),
+        );
+        let out = pose_hand(
+            &rig,
+            PoseInput {
+                euler: e,
+                skeleton_corrective: Some(d),
+                vertex_offset: Some(o),
+                root: RootMode::Aligned {
+                    target_joints: t3(&c.target, 1, &device),
+                    joint_weights: None,
+                },
+            },
+        );
         let zero = vec![[0.0; 3]; 22];
         let reference = pose_hand_f64(&data, &zero, &c.ds, Some(&c.offset), &RootF64::Rest);
         let got = host(out.rest_pose_vertices(&rig));
@@ -397,12 +542,27 @@ mod tests {
         let device = device();
         let data = random_reference_rig(2, 30);
         let rig = Rig::new(&data, &device, DType::F64).unwrap();
-        let theta = Tensor::<2>::from_data(TensorData::new(vec![0.1f64; 28], [1, 28]), (&device, DType::F64)).require_grad();
-        let out = pose_hand(&rig, PoseInput { euler: euler_from_theta(theta.clone()), skeleton_corrective: None, vertex_offset: None, root: RootMode::Identity });
+        let theta = Tensor::<2>::from_data(
+            TensorData::new(vec![0.1f64; 28], [1, 28]),
+            (&device, DType::F64),
+        )
+        .require_grad();
+        let out = pose_hand(
+            &rig,
+            PoseInput {
+                euler: euler_from_theta(theta.clone()),
+                skeleton_corrective: None,
+                vertex_offset: None,
+                root: RootMode::Identity,
+            },
+        );
         let g = out.vertices.sum().backward();
         let gt = theta.grad(&g).unwrap().try_into_vec_as::<f64>().unwrap();
         assert_eq!(gt.len(), 28);
         assert!(gt.iter().all(|v| v.is_finite()));
-        assert!(gt.iter().filter(|v| v.abs() > 1e-9).count() > 20, "most DOFs move some vertex: {gt:?}");
+        assert!(
+            gt.iter().filter(|v| v.abs() > 1e-9).count() > 20,
+            "most DOFs move some vertex: {gt:?}"
+        );
     }
 }

@@ -54,7 +54,8 @@ pub fn transpose3(a: &Mat3) -> Mat3 {
 
 /// Determinant of a 3x3 matrix.
 pub fn det3(a: &Mat3) -> f64 {
-    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1]) - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+    a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+        - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
         + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
 }
 
@@ -137,7 +138,11 @@ pub fn pose_hand_f64(
 ) -> PosedF64 {
     let nj = rig.parents.len();
     assert_eq!(euler.len(), nj, "euler: expected one row per joint");
-    assert_eq!(skeleton_corrective.len(), nj, "skeleton_corrective: one row per joint");
+    assert_eq!(
+        skeleton_corrective.len(),
+        nj,
+        "skeleton_corrective: one row per joint"
+    );
     let order = topological_order(&rig.parents);
     // 1. refined local transforms L*_j = L_j + [0 | dS_j].
     let local: Vec<Mat4> = (0..nj)
@@ -150,7 +155,11 @@ pub fn pose_hand_f64(
         })
         .collect();
     // 2. refined rest pose G*.
-    let root_joint = rig.parents.iter().position(|p| p.is_none()).expect("one root");
+    let root_joint = rig
+        .parents
+        .iter()
+        .position(|p| p.is_none())
+        .expect("one root");
     let mut rest = vec![IDENTITY4; nj];
     for &j in &order {
         rest[j] = match rig.parents[j] {
@@ -162,8 +171,10 @@ pub fn pose_hand_f64(
     let alignment = match root {
         RootF64::Identity | RootF64::Rest => IDENTITY4,
         RootF64::Aligned(target) => {
-            let src: Vec<[f64; 3]> =
-                ALIGNMENT_JOINTS.iter().map(|&j| translation(&rest[j])).collect();
+            let src: Vec<[f64; 3]> = ALIGNMENT_JOINTS
+                .iter()
+                .map(|&j| translation(&rest[j]))
+                .collect();
             let dst: Vec<[f64; 3]> = ALIGNMENT_JOINTS.iter().map(|&j| target[j]).collect();
             let (r, t) = kabsch_svd_f64(&src, &dst);
             rigid4(&r, t)
@@ -182,7 +193,9 @@ pub fn pose_hand_f64(
         };
     }
     // 5. LBS with the inverse bind matrices of the file.
-    let skin: Vec<Mat4> = (0..nj).map(|j| mul4(&posed[j], &rig.global_pose_inv[j])).collect();
+    let skin: Vec<Mat4> = (0..nj)
+        .map(|j| mul4(&posed[j], &rig.global_pose_inv[j]))
+        .collect();
     let vertices = rig
         .template_vertices
         .iter()
@@ -208,7 +221,13 @@ pub fn pose_hand_f64(
         })
         .collect();
     let joints = posed.iter().map(translation).collect();
-    PosedF64 { rest, posed, joints, vertices, alignment }
+    PosedF64 {
+        rest,
+        posed,
+        joints,
+        vertices,
+        alignment,
+    }
 }
 
 /// Translation column of a 4x4 transform.
@@ -346,7 +365,11 @@ pub fn svd3(a: &Mat3) -> (Mat3, [f64; 3], Mat3) {
 
 /// Cross product.
 pub fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]]
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
 }
 
 #[cfg(test)]
@@ -375,7 +398,13 @@ mod tests {
     fn kabsch_recovers_a_known_motion() {
         let r = rotation_from_euler_f64([0.4, -1.2, 2.5]);
         let t = [10.0, -200.0, 35.0];
-        let a = [[0.0, 0.0, 0.0], [80.0, 5.0, 1.0], [75.0, 25.0, -3.0], [70.0, 45.0, 2.0], [60.0, 62.0, 0.0]];
+        let a = [
+            [0.0, 0.0, 0.0],
+            [80.0, 5.0, 1.0],
+            [75.0, 25.0, -3.0],
+            [70.0, 45.0, 2.0],
+            [60.0, 62.0, 0.0],
+        ];
         let b: Vec<[f64; 3]> = a
             .iter()
             .map(|p| {
@@ -395,7 +424,12 @@ mod tests {
     #[test]
     fn kabsch_never_returns_a_reflection() {
         // Mirror images: the best proper rotation, det +1.
-        let a = [[1.0, 0.0, 0.0], [0.0, 2.0, 0.0], [0.0, 0.0, 3.0], [1.0, 1.0, 1.0]];
+        let a = [
+            [1.0, 0.0, 0.0],
+            [0.0, 2.0, 0.0],
+            [0.0, 0.0, 3.0],
+            [1.0, 1.0, 1.0],
+        ];
         let b: Vec<[f64; 3]> = a.iter().map(|p| [-p[0], p[1], p[2]]).collect();
         let (r, _) = kabsch_svd_f64(&a, &b);
         assert!((det3(&r) - 1.0).abs() < 1e-12);

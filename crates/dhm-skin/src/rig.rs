@@ -54,7 +54,9 @@ pub struct Rig {
 }
 
 fn rotation_part(m: &Mat4) -> [f64; 9] {
-    [m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2]]
+    [
+        m[0][0], m[0][1], m[0][2], m[1][0], m[1][1], m[1][2], m[2][0], m[2][1], m[2][2],
+    ]
 }
 
 impl Rig {
@@ -70,8 +72,16 @@ impl Rig {
         let nv = data.template_vertices.len();
         assert_eq!(data.local_pose.len(), nj, "local_pose: one per joint");
         assert_eq!(data.global_pose.len(), nj, "global_pose: one per joint");
-        assert_eq!(data.global_pose_inv.len(), nj, "global_pose_inv: one per joint");
-        assert_eq!(data.skinning_weights.len(), nv * nj, "skinning_weights: [V * J]");
+        assert_eq!(
+            data.global_pose_inv.len(),
+            nj,
+            "global_pose_inv: one per joint"
+        );
+        assert_eq!(
+            data.skinning_weights.len(),
+            nv * nj,
+            "skinning_weights: [V * J]"
+        );
         let opts = (device, dtype);
         let float = |v: Vec<f64>, shape: Vec<usize>| TensorData::new(v, shape);
         let ints = |v: &[usize]| {
@@ -83,10 +93,19 @@ impl Rig {
         let mut level_order = Vec::new();
         for (l, joints) in skeleton.levels().iter().enumerate() {
             let n = joints.len();
-            let rot: Vec<f64> = joints.iter().flat_map(|&j| rotation_part(&data.local_pose[j])).collect();
-            let tr: Vec<f64> =
-                joints.iter().flat_map(|&j| (0..3).map(move |i| data.local_pose[j][i][3])).collect();
-            let slots = if l == 0 { vec![0] } else { skeleton.parent_slots()[l - 1].clone() };
+            let rot: Vec<f64> = joints
+                .iter()
+                .flat_map(|&j| rotation_part(&data.local_pose[j]))
+                .collect();
+            let tr: Vec<f64> = joints
+                .iter()
+                .flat_map(|&j| (0..3).map(move |i| data.local_pose[j][i][3]))
+                .collect();
+            let slots = if l == 0 {
+                vec![0]
+            } else {
+                skeleton.parent_slots()[l - 1].clone()
+            };
             levels.push(RigLevel {
                 joints: ints(joints),
                 parent_slots: ints(&slots),
@@ -101,14 +120,24 @@ impl Rig {
         }
         let root = skeleton.root();
         let g_root = &data.global_pose[root];
-        let inv_rot: Vec<f64> = data.global_pose_inv.iter().flat_map(rotation_part).collect();
-        let inv_tr: Vec<f64> =
-            data.global_pose_inv.iter().flat_map(|m| (0..3).map(move |i| m[i][3])).collect();
+        let inv_rot: Vec<f64> = data
+            .global_pose_inv
+            .iter()
+            .flat_map(rotation_part)
+            .collect();
+        let inv_tr: Vec<f64> = data
+            .global_pose_inv
+            .iter()
+            .flat_map(|m| (0..3).map(move |i| m[i][3]))
+            .collect();
         let verts: Vec<f64> = data.template_vertices.iter().flatten().copied().collect();
         Ok(Self {
             levels,
             joint_from_level_order: ints(&inverse),
-            root_rest_rotation: Tensor::from_data(float(rotation_part(g_root).to_vec(), vec![3, 3]), opts),
+            root_rest_rotation: Tensor::from_data(
+                float(rotation_part(g_root).to_vec(), vec![3, 3]),
+                opts,
+            ),
             root_rest_translation: Tensor::from_data(
                 float((0..3).map(|i| g_root[i][3]).collect(), vec![3]),
                 opts,
@@ -116,7 +145,10 @@ impl Rig {
             inverse_bind_rotation: Tensor::from_data(float(inv_rot, vec![nj, 3, 3]), opts),
             inverse_bind_translation: Tensor::from_data(float(inv_tr, vec![nj, 3]), opts),
             template_vertices: Tensor::from_data(float(verts, vec![nv, 3]), opts),
-            skinning_weights: Tensor::from_data(float(data.skinning_weights.clone(), vec![nv, nj]), opts),
+            skinning_weights: Tensor::from_data(
+                float(data.skinning_weights.clone(), vec![nv, nj]),
+                opts,
+            ),
             skeleton,
             num_vertices: nv,
         })
@@ -167,6 +199,9 @@ impl Rig {
 impl RigData {
     /// Rest joint positions (translation columns of `global_pose`). `[J][3]`
     pub fn rest_joint_positions(&self) -> Vec<[f64; 3]> {
-        self.global_pose.iter().map(|m| transform_point(m, [0.0; 3])).collect()
+        self.global_pose
+            .iter()
+            .map(|m| transform_point(m, [0.0; 3]))
+            .collect()
     }
 }

@@ -205,12 +205,20 @@ impl Skeleton {
                     .iter()
                     .map(|&j| {
                         let p = parents[j].expect("non-root");
-                        levels[l - 1].iter().position(|&q| q == p).expect("parent one level up")
+                        levels[l - 1]
+                            .iter()
+                            .position(|&q| q == p)
+                            .expect("parent one level up")
                     })
                     .collect()
             })
             .collect();
-        Ok(Self { parents, root: roots[0], levels, parent_slots })
+        Ok(Self {
+            parents,
+            root: roots[0],
+            levels,
+            parent_slots,
+        })
     }
 
     /// The reference 22-joint hand skeleton.
@@ -284,10 +292,16 @@ mod tests {
     #[test]
     fn invalid_skeletons_are_rejected() {
         assert_eq!(Skeleton::new(vec![]), Err(SkeletonError::Empty));
-        assert_eq!(Skeleton::new(vec![None, None]), Err(SkeletonError::RootCount(2)));
+        assert_eq!(
+            Skeleton::new(vec![None, None]),
+            Err(SkeletonError::RootCount(2))
+        );
         assert_eq!(
             Skeleton::new(vec![None, Some(5)]),
-            Err(SkeletonError::ParentOutOfRange { joint: 1, parent: 5 })
+            Err(SkeletonError::ParentOutOfRange {
+                joint: 1,
+                parent: 5
+            })
         );
         assert!(matches!(
             Skeleton::new(vec![None, Some(2), Some(1)]),

@@ -57,11 +57,23 @@ pub fn random_reference_rig(seed: u64, num_vertices: usize) -> RigData {
     let nj = parents.len();
     let mut local_pose = vec![IDENTITY4; nj];
     for (j, lp) in local_pose.iter_mut().enumerate() {
-        let e = [rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6), rng.uniform(-0.6, 0.6)];
+        let e = [
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+            rng.uniform(-0.6, 0.6),
+        ];
         let t = if parents[j].is_none() {
-            [rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0), rng.uniform(-50.0, 50.0)]
+            [
+                rng.uniform(-50.0, 50.0),
+                rng.uniform(-50.0, 50.0),
+                rng.uniform(-50.0, 50.0),
+            ]
         } else {
-            [rng.uniform(15.0, 40.0), rng.uniform(-5.0, 5.0), rng.uniform(-5.0, 5.0)]
+            [
+                rng.uniform(15.0, 40.0),
+                rng.uniform(-5.0, 5.0),
+                rng.uniform(-5.0, 5.0),
+            ]
         };
         *lp = rigid4(&rotation_from_euler_f64(e), t);
     }
@@ -88,5 +100,12 @@ pub fn random_reference_rig(seed: u64, num_vertices: usize) -> RigData {
         let other = parents[j].unwrap_or(j);
         skinning_weights[v * nj + other] += 1.0 - w;
     }
-    RigData { parents, local_pose, global_pose, global_pose_inv, template_vertices, skinning_weights }
+    RigData {
+        parents,
+        local_pose,
+        global_pose,
+        global_pose_inv,
+        template_vertices,
+        skinning_weights,
+    }
 }

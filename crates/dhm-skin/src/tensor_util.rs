@@ -20,8 +20,18 @@ pub(crate) fn indices_like<const L: usize>(values: &[usize], like: &Tensor<L>) -
 }
 
 /// Asserts a tensor's shape, naming the tensor. `None` entries are free.
-pub(crate) fn assert_shape<const D: usize>(name: &str, t: &Tensor<D>, expected: [Option<usize>; D]) {
+pub(crate) fn assert_shape<const D: usize>(
+    name: &str,
+    t: &Tensor<D>,
+    expected: [Option<usize>; D],
+) {
     let dims = t.dims();
-    let ok = dims.iter().zip(expected.iter()).all(|(d, e)| e.is_none_or(|e| *d == e));
-    assert!(ok, "{name}: expected shape {expected:?} (None = any), got {dims:?}");
+    let ok = dims
+        .iter()
+        .zip(expected.iter())
+        .all(|(d, e)| e.is_none_or(|e| *d == e));
+    assert!(
+        ok,
+        "{name}: expected shape {expected:?} (None = any), got {dims:?}"
+    );
 }

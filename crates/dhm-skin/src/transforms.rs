@@ -61,7 +61,11 @@ pub fn forward_kinematics(
     root: &RootTransform,
 ) -> RigidTransforms {
     let nj = rig.num_joints();
-    assert_shape("skeleton_corrective", &skeleton_corrective, [None, Some(nj), Some(3)]);
+    assert_shape(
+        "skeleton_corrective",
+        &skeleton_corrective,
+        [None, Some(nj), Some(3)],
+    );
     let [b, _, _] = skeleton_corrective.dims();
     let joint_rotation = euler.map(|e| {
         assert_shape("euler", &e, [Some(b), Some(nj), Some(3)]);
@@ -70,21 +74,44 @@ pub fn forward_kinematics(
 
     // 1. The root.
     let root_level = &rig.levels[0];
-    let root_rot_e = joint_rotation.as_ref().map(|r| r.clone().select(1, root_level.joints.clone()));
-    let rest_rot = rig.root_rest_rotation.clone().reshape([1, 1, 3, 3]).expand([b, 1, 3, 3]);
-    let rest_tr = rig.root_rest_translation.clone().reshape([1, 1, 3]).expand([b, 1, 3]);
+    let root_rot_e = joint_rotation
+        .as_ref()
+        .map(|r| r.clone().select(1, root_level.joints.clone()));
+    let rest_rot = rig
+        .root_rest_rotation
+        .clone()
+        .reshape([1, 1, 3, 3])
+        .expand([b, 1, 3, 3]);
+    let rest_tr = rig
+        .root_rest_translation
+        .clone()
+        .reshape([1, 1, 3])
+        .expand([b, 1, 3]);
     let (mut rot, mut tr): (Tensor<4>, Tensor<3>) = match root {
         RootTransform::Identity => {
-            let eye = Tensor::<2>::from_data(burn::tensor::TensorData::new(vec![1.0f64, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0], [3, 3]), (&rig.device(), rig.dtype()));
-            (eye.reshape([1, 1, 3, 3]).expand([b, 1, 3, 3]), Tensor::zeros([b, 1, 3], (&rig.device(), rig.dtype())))
+            let eye = Tensor::<2>::from_data(
+                burn::tensor::TensorData::new(
+                    vec![1.0f64, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+                    [3, 3],
+                ),
+                (&rig.device(), rig.dtype()),
+            );
+            (
+                eye.reshape([1, 1, 3, 3]).expand([b, 1, 3, 3]),
+                Tensor::zeros([b, 1, 3], (&rig.device(), rig.dtype())),
+            )
         }
         RootTransform::Rest => (rest_rot, rest_tr),
-        RootTransform::Rigid { rotation, translation } => {
+        RootTransform::Rigid {
+            rotation,
+            translation,
+        } => {
             assert_shape("root rotation", rotation, [Some(b), Some(3), Some(3)]);
             assert_shape("root translation", translation, [Some(b), Some(3)]);
             let x = rotation.clone().unsqueeze_dim::<4>(1);
             let r = x.clone().matmul(rest_rot);
-            let t = x.matmul(rest_tr.unsqueeze_dim::<4>(3)).reshape([b, 1, 3]) + translation.clone().reshape([b, 1, 3]);
+            let t = x.matmul(rest_tr.unsqueeze_dim::<4>(3)).reshape([b, 1, 3])
+                + translation.clone().reshape([b, 1, 3]);
             (r, t)
         }
     };
@@ -101,12 +128,19 @@ pub fn forward_kinematics(
         let parent_tr = tr.select(1, level.parent_slots.clone());
         let local_tr = level.local_translation.clone().unsqueeze_dim::<3>(0)
             + skeleton_corrective.clone().select(1, level.joints.clone());
-        let mut local_rot = level.local_rotation.clone().unsqueeze_dim::<4>(0).expand([b, n, 3, 3]);
+        let mut local_rot = level
+            .local_rotation
+            .clone()
+            .unsqueeze_dim::<4>(0)
+            .expand([b, n, 3, 3]);
         if let Some(r) = &joint_rotation {
             local_rot = local_rot.matmul(r.clone().select(1, level.joints.clone()));
         }
         rot = parent_rot.clone().matmul(local_rot);
-        tr = parent_rot.matmul(local_tr.unsqueeze_dim::<4>(3)).reshape([b, n, 3]) + parent_tr;
+        tr = parent_rot
+            .matmul(local_tr.unsqueeze_dim::<4>(3))
+            .reshape([b, n, 3])
+            + parent_tr;
         rotations.push(rot.clone());
         translations.push(tr.clone());
     }

@@ -40,11 +40,24 @@ pub struct PoseResponse {
     pub losses: serde_json::Map<String, serde_json::Value>,
 }
 
-fn check_rows<const N: usize>(file: &Path, field: &str, rows: &[[f64; N]], expected: usize) -> Result<()> {
+fn check_rows<const N: usize>(
+    file: &Path,
+    field: &str,
+    rows: &[[f64; N]],
+    expected: usize,
+) -> Result<()> {
     if rows.len() != expected {
-        bail!("{}: field `{field}` has {} rows, expected {expected}", file.display(), rows.len());
+        bail!(
+            "{}: field `{field}` has {} rows, expected {expected}",
+            file.display(),
+            rows.len()
+        );
     }
-    if let Some((i, _)) = rows.iter().enumerate().find(|(_, r)| r.iter().any(|v| !v.is_finite())) {
+    if let Some((i, _)) = rows
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.iter().any(|v| !v.is_finite()))
+    {
         bail!("{}: field `{field}` row {i} is not finite", file.display());
     }
     Ok(())
@@ -53,20 +66,28 @@ fn check_rows<const N: usize>(file: &Path, field: &str, rows: &[[f64; N]], expec
 impl PoseRequest {
     /// Parses and checks a request file against a model with `num_vertices`.
     pub fn read(path: &Path, num_vertices: usize) -> Result<Self> {
-        let text = std::fs::read_to_string(path).with_context(|| format!("{}: cannot read", path.display()))?;
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("{}: cannot read", path.display()))?;
         let req: PoseRequest = serde_json::from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
         match (&req.theta, &req.euler) {
             (Some(t), None) => {
                 if t.len() != NUM_DOF {
-                    bail!("{}: field `theta` has {} values, expected {NUM_DOF}", path.display(), t.len());
+                    bail!(
+                        "{}: field `theta` has {} values, expected {NUM_DOF}",
+                        path.display(),
+                        t.len()
+                    );
                 }
                 if let Some(i) = t.iter().position(|v| !v.is_finite()) {
                     bail!("{}: field `theta` entry {i} is not finite", path.display());
                 }
             }
             (None, Some(e)) => check_rows(path, "euler", e, NUM_JOINTS)?,
-            _ => bail!("{}: give exactly one of the fields `theta` or `euler`", path.display()),
+            _ => bail!(
+                "{}: give exactly one of the fields `theta` or `euler`",
+                path.display()
+            ),
         }
         if let Some(s) = &req.skeleton_corrective {
             check_rows(path, "skeleton_corrective", s, NUM_JOINTS)?;
@@ -79,10 +100,16 @@ impl PoseRequest {
         }
         if let Some(v) = &req.joint_valid {
             if req.target_joints.is_none() {
-                bail!("{}: field `joint_valid` needs `target_joints`", path.display());
+                bail!(
+                    "{}: field `joint_valid` needs `target_joints`",
+                    path.display()
+                );
             }
             if v.len() != NUM_JOINTS || v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
-                bail!("{}: field `joint_valid` must hold {NUM_JOINTS} non-negative numbers", path.display());
+                bail!(
+                    "{}: field `joint_valid` must hold {NUM_JOINTS} non-negative numbers",
+                    path.display()
+                );
             }
         }
         Ok(req)
@@ -100,20 +127,27 @@ fn to_rows(t: Tensor<3>) -> Vec<[f64; 3]> {
 }
 
 /// Poses `model` as `req` asks, on `device` in `dtype`.
-pub fn pose_request(model: &HandModel, req: &PoseRequest, device: &Device, dtype: DType) -> PosedHand {
+pub fn pose_request(
+    model: &HandModel,
+    req: &PoseRequest,
+    device: &Device,
+    dtype: DType,
+) -> PosedHand {
     let rig = model.rig(device, dtype);
     let euler = match (&req.theta, &req.euler) {
-        (Some(theta), _) => euler_from_theta(Tensor::from_data(TensorData::new(theta.clone(), [1, NUM_DOF]), (device, dtype))),
+        (Some(theta), _) => euler_from_theta(Tensor::from_data(
+            TensorData::new(theta.clone(), [1, NUM_DOF]),
+            (device, dtype),
+        )),
         (None, Some(e)) => rows_tensor(e, device, dtype),
         (None, None) => unreachable!("checked by PoseRequest::read"),
     };
     let root = match &req.target_joints {
         Some(t) => RootMode::Aligned {
             target_joints: rows_tensor(t, device, dtype),
-            joint_weights: req
-                .joint_valid
-                .as_ref()
-                .map(|v| Tensor::from_data(TensorData::new(v.clone(), [1, NUM_JOINTS]), (device, dtype))),
+            joint_weights: req.joint_valid.as_ref().map(|v| {
+                Tensor::from_data(TensorData::new(v.clone(), [1, NUM_JOINTS]), (device, dtype))
+            }),
         },
         None => RootMode::Identity,
     };
@@ -121,8 +155,14 @@ pub fn pose_request(model: &HandModel, req: &PoseRequest, device: &Device, dtype
         &rig,
         PoseInput {
             euler,
-            skeleton_corrective: req.skeleton_corrective.as_ref().map(|s| rows_tensor(s, device, dtype)),
-            vertex_offset: req.vertex_offset.as_ref().map(|o| rows_tensor(o, device, dtype)),
+            skeleton_corrective: req
+                .skeleton_corrective
+                .as_ref()
+                .map(|s| rows_tensor(s, device, dtype)),
+            vertex_offset: req
+                .vertex_offset
+                .as_ref()
+                .map(|o| rows_tensor(o, device, dtype)),
             root,
         },
     )
@@ -139,19 +179,38 @@ pub fn pose_losses(
     device: &Device,
     dtype: DType,
 ) -> Result<serde_json::Map<String, serde_json::Value>> {
-    let loss = DeepHandMeshLoss::new(model.parents(), model.segmentation(), model.faces(), &LossConfig::default())?;
+    let loss = DeepHandMeshLoss::new(
+        model.parents(),
+        model.segmentation(),
+        model.faces(),
+        &LossConfig::default(),
+    )?;
     let rig = model.rig(device, dtype);
     let target = req.target_joints.as_ref().map(|t| PoseTarget {
         joints: rows_tensor(t, device, dtype),
         valid: Tensor::from_data(
-            TensorData::new(req.joint_valid.clone().unwrap_or_else(|| vec![1.0; NUM_JOINTS]), [1, NUM_JOINTS]),
+            TensorData::new(
+                req.joint_valid
+                    .clone()
+                    .unwrap_or_else(|| vec![1.0; NUM_JOINTS]),
+                [1, NUM_JOINTS],
+            ),
             (device, dtype),
         ),
     });
-    let v = loss.non_image_terms(&posed.joints, &posed.vertices, &posed.rest_joints(), &posed.rest_pose_vertices(&rig), target.as_ref());
+    let v = loss.non_image_terms(
+        &posed.joints,
+        &posed.vertices,
+        &posed.rest_joints(),
+        &posed.rest_pose_vertices(&rig),
+        target.as_ref(),
+    );
     let mut map = serde_json::Map::new();
     map.insert("penetration_rigid".into(), v.penetration_rigid.into());
-    map.insert("penetration_nonrigid".into(), v.penetration_non_rigid.into());
+    map.insert(
+        "penetration_nonrigid".into(),
+        v.penetration_non_rigid.into(),
+    );
     map.insert("penetration".into(), v.penetration.into());
     map.insert("laplacian".into(), v.laplacian.into());
     if let Some(p) = v.pose {
@@ -161,16 +220,28 @@ pub fn pose_losses(
 }
 
 /// The whole command: read, pose, write `output` (and `obj`), atomically.
-pub fn run_pose(hand_model: &Path, input: &Path, output: &Path, obj: Option<&Path>, device: &Device, dtype: DType) -> Result<()> {
+pub fn run_pose(
+    hand_model: &Path,
+    input: &Path,
+    output: &Path,
+    obj: Option<&Path>,
+    device: &Device,
+    dtype: DType,
+) -> Result<()> {
     let model = HandModel::load(hand_model)?;
     let req = PoseRequest::read(input, model.num_vertices())?;
     let posed = pose_request(&model, &req, device, dtype);
     let losses = pose_losses(&model, &req, &posed, device, dtype)?;
-    let response = PoseResponse { joints: to_rows(posed.joints), vertices: to_rows(posed.vertices), losses };
+    let response = PoseResponse {
+        joints: to_rows(posed.joints),
+        vertices: to_rows(posed.vertices),
+        losses,
+    };
     if let Some(obj) = obj {
         write_obj_mm(obj, &response.vertices, model.faces())?;
     }
     let json = serde_json::to_vec_pretty(&response)?;
-    dhm_model::io::write_atomic(output, &json).with_context(|| format!("{}: cannot write", output.display()))?;
+    dhm_model::io::write_atomic(output, &json)
+        .with_context(|| format!("{}: cannot write", output.display()))?;
     Ok(())
 }

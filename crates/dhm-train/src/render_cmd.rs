@@ -15,7 +15,12 @@ use crate::pose_cmd::{PoseRequest, pose_request};
 /// A calibration of the dataset reader as a renderer camera (full image).
 pub fn camera_from_calibration(c: &CameraCalibration) -> Camera {
     Camera {
-        intrinsics: Intrinsics { fx: c.fx, fy: c.fy, cx: c.cx, cy: c.cy },
+        intrinsics: Intrinsics {
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+        },
         rotation: c.rotation,
         campos: c.position,
         image_affine: None,
@@ -49,16 +54,27 @@ pub fn run_render(
     let model = HandModel::load(hand_model)?;
     let req = PoseRequest::read(input, model.num_vertices())?;
     let posed = pose_request(&model, &req, device, dtype);
-    let verts: Vec<f32> = posed.vertices.try_into_vec_as::<f32>().context("read back vertices")?;
+    let verts: Vec<f32> = posed
+        .vertices
+        .try_into_vec_as::<f32>()
+        .context("read back vertices")?;
     let verts: Vec<[f32; 3]> = verts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
-    let config = KrtReadConfig { image_width: size.0, image_height: size.1, ..KrtReadConfig::default() };
+    let config = KrtReadConfig {
+        image_width: size.0,
+        image_height: size.1,
+        ..KrtReadConfig::default()
+    };
     let set = read_krt(cameras, &config)?;
     if set.dropped_non_colour > 0 {
-        eprintln!("dhm render: {} non-colour cameras (names not starting with 40) skipped", set.dropped_non_colour);
+        eprintln!(
+            "dhm render: {} non-colour cameras (names not starting with 40) skipped",
+            set.dropped_non_colour
+        );
     }
     let cams: Vec<Camera> = set.cameras.iter().map(camera_from_calibration).collect();
     for (cam, calib) in cams.iter().zip(&set.cameras) {
-        cam.validate().with_context(|| format!("{}: camera {}", cameras.display(), calib.name))?;
+        cam.validate()
+            .with_context(|| format!("{}: camera {}", cameras.display(), calib.name))?;
     }
     let faces = Faces::new(model.faces().to_vec(), model.num_vertices())?;
     let maps = render_depth_maps(&verts, &faces, &cams, &RasterConfig::default());
@@ -66,13 +82,25 @@ pub fn run_render(
     let mut views = Vec::new();
     for (map, calib) in maps.iter().zip(&set.cameras) {
         let pkl = out.join(format!("depthmap{}.pkl", calib.name));
-        let pickled = PickledDepth { width: map.width as usize, height: map.height as usize, depth_mm: map.depth.clone() };
+        let pickled = PickledDepth {
+            width: map.width as usize,
+            height: map.height as usize,
+            depth_mm: map.depth.clone(),
+        };
         write_depth_map(&pkl, &pickled, PickleProtocol::V2)?;
         save_depth_png(&out.join(format!("depth{}.png", calib.name)), map)?;
         let covered: Vec<f32> = map.depth.iter().copied().filter(|&d| d > 0.0).collect();
-        let depth_range = (!covered.is_empty())
-            .then(|| (covered.iter().copied().fold(f32::INFINITY, f32::min), covered.iter().copied().fold(0.0, f32::max)));
-        views.push(RenderedView { camera: calib.name.clone(), covered_pixels: covered.len(), depth_range });
+        let depth_range = (!covered.is_empty()).then(|| {
+            (
+                covered.iter().copied().fold(f32::INFINITY, f32::min),
+                covered.iter().copied().fold(0.0, f32::max),
+            )
+        });
+        views.push(RenderedView {
+            camera: calib.name.clone(),
+            covered_pixels: covered.len(),
+            depth_range,
+        });
     }
     Ok(views)
 }

@@ -74,14 +74,42 @@ fn main() -> Result<()> {
     let cli = Cli::parse();
     let device = cli.backend.device()?;
     match cli.command {
-        Command::Pose { hand_model, input, output, obj } => {
-            dhm_train::pose_cmd::run_pose(&hand_model, &input, &output, obj.as_deref(), &device, cli.backend.precise_dtype())
-        }
-        Command::Render { hand_model, input, cameras, out, width, height } => {
-            let views = dhm_train::render_cmd::run_render(&hand_model, &input, &cameras, &out, (width, height), &device, cli.backend.precise_dtype())?;
+        Command::Pose {
+            hand_model,
+            input,
+            output,
+            obj,
+        } => dhm_train::pose_cmd::run_pose(
+            &hand_model,
+            &input,
+            &output,
+            obj.as_deref(),
+            &device,
+            cli.backend.precise_dtype(),
+        ),
+        Command::Render {
+            hand_model,
+            input,
+            cameras,
+            out,
+            width,
+            height,
+        } => {
+            let views = dhm_train::render_cmd::run_render(
+                &hand_model,
+                &input,
+                &cameras,
+                &out,
+                (width, height),
+                &device,
+                cli.backend.precise_dtype(),
+            )?;
             for v in &views {
                 match v.depth_range {
-                    Some((lo, hi)) => println!("camera {}: {} pixels, depth {lo:.1}..{hi:.1} mm", v.camera, v.covered_pixels),
+                    Some((lo, hi)) => println!(
+                        "camera {}: {} pixels, depth {lo:.1}..{hi:.1} mm",
+                        v.camera, v.covered_pixels
+                    ),
                     None => println!("camera {}: hand not visible", v.camera),
                 }
             }
