@@ -137,6 +137,12 @@ fn every_crate_opens_with_a_doc_paragraph_and_has_no_stubs() {
 /// depend on dhm-skin); the copies must agree.
 #[test]
 fn the_skeleton_copies_agree() {
-    assert_eq!(dhm_losses::skeleton::dhm_parents(), dhm_skin::skeleton::REFERENCE_PARENTS);
-    assert_eq!(dhm_model::files::REFERENCE_PARENTS, dhm_skin::skeleton::REFERENCE_PARENTS);
+    assert_eq!(
+        dhm_losses::skeleton::dhm_parents(),
+        dhm_skin::skeleton::REFERENCE_PARENTS
+    );
+    assert_eq!(
+        dhm_model::files::REFERENCE_PARENTS,
+        dhm_skin::skeleton::REFERENCE_PARENTS
+    );
 }

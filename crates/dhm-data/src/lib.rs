@@ -14,10 +14,14 @@
 //! - [`layout`]: the dataset directory layout, sample enumeration, split and
 //!   skip report.
 //!
-//! What it is not (yet): the synthetic capture studio (it needs the
-//! renderer) and the batching threads. It does no tensor math: everything
-//! here is plain `f64`/`f32` arrays; the training crate turns them into
-//! tensors. Units are millimetres; errors are [`DataError`] naming the file,
+//! - [`synth`]: the synthetic capture studio (`dhm synth`): a ground-truth
+//!   subject deformed from the template, named poses and gestures, a camera
+//!   rig, written in exactly the reference layout through the writers above.
+//!
+//! What it is not (yet): the batching threads with prefetch, and
+//! `dhm data inspect`. Apart from posing the synthetic subject through
+//! `dhm-skin`'s f64 reference it does no tensor math: the training crate
+//! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`] naming the file,
 //! the 1-based line and the field; bad files never panic.
 
 pub mod crop;
@@ -27,6 +31,7 @@ pub mod krt;
 pub mod layout;
 pub mod pickle;
 pub mod ply;
+pub mod synth;
 
 pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
 pub use error::DataError;

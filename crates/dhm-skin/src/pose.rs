@@ -538,7 +538,7 @@ mod tests {
     }
 
     #[test]
-    fn theta_gradient_reaches_only_enabled_dofs() {
+    fn theta_gradients_are_finite_and_reach_the_dofs() {
         let device = device();
         let data = random_reference_rig(2, 30);
         let rig = Rig::new(&data, &device, DType::F64).unwrap();

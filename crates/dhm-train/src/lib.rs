@@ -5,5 +5,6 @@
 pub mod backend;
 pub mod pose_cmd;
 pub mod render_cmd;
+pub mod synth_cmd;
 
 pub use backend::BackendKind;

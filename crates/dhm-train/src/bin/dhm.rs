@@ -68,6 +68,30 @@ enum Command {
         #[arg(long, default_value_t = 512)]
         height: u32,
     },
+    /// Synthetic capture studio: render a random ground-truth subject
+    /// (bone lengths, skin thickness, palm width, pose-dependent bulge) in
+    /// the bundled poses and gestures from a sphere of colour cameras, into a
+    /// dataset in the reference layout (images, KRT_512, keypoints, depth
+    /// maps, PLY scans) plus `synth_subject_N.json`,
+    /// `synth_ground_truth_N.json` and `splits.json`. Deterministic for a
+    /// seed.
+    Synth {
+        /// Directory in the reference hand-model format.
+        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
+        hand_model: PathBuf,
+        /// Output dataset root.
+        #[arg(long)]
+        out: PathBuf,
+        /// Subject number N (`subject_N`).
+        #[arg(long, default_value_t = 1)]
+        subject: u32,
+        /// Seed of every random choice.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Size preset.
+        #[arg(long, value_enum, default_value = "default")]
+        preset: dhm_train::synth_cmd::SynthPresetArg,
+    },
 }
 
 fn main() -> Result<()> {
@@ -114,6 +138,25 @@ fn main() -> Result<()> {
                 }
             }
             println!("wrote {} depth maps to {}", views.len(), out.display());
+            Ok(())
+        }
+        Command::Synth {
+            hand_model,
+            out,
+            subject,
+            seed,
+            preset,
+        } => {
+            let s = dhm_train::synth_cmd::run_synth(&hand_model, &out, subject, seed, preset)?;
+            println!(
+                "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
+                s.frames,
+                s.cameras.len(),
+                s.images,
+                s.split.train_sequences,
+                s.split.test_sequences,
+                out.display()
+            );
             Ok(())
         }
     }
