@@ -103,23 +103,21 @@ fn config_error(field: impl Into<String>, message: impl Into<String>) -> SynthEr
 
 /// SplitMix64: a small, fast, fully deterministic generator.
 #[derive(Clone, Debug)]
-pub struct SynthRng(u64);
+pub struct SynthRng(dhm_skin::synthetic::SplitMix64);
 
 impl SynthRng {
     /// A generator for `(seed, stream)`.
     pub fn new(seed: u64, stream: u64) -> Self {
-        let mut r = SynthRng(seed ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03));
+        let mut r = SynthRng(dhm_skin::synthetic::SplitMix64::new(
+            seed ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03),
+        ));
         r.next_u64();
         r
     }
 
     /// Next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in `[0, 1)`.
@@ -749,7 +747,8 @@ pub fn camera_rig(config: &CameraRigConfig) -> Result<Vec<CameraCalibration>, Sy
         .collect()
 }
 
-fn render_camera(c: &CameraCalibration) -> Camera {
+/// A dataset calibration as a renderer camera (full image, no crop).
+pub fn camera_from_calibration(c: &CameraCalibration) -> Camera {
     Camera {
         intrinsics: Intrinsics {
             fx: c.fx,
@@ -931,7 +930,7 @@ pub fn synthesize(
 
     let calibrations = camera_rig(&config.cameras)?;
     write_krt(&layout.krt_path(), &calibrations)?;
-    let cameras: Vec<Camera> = calibrations.iter().map(render_camera).collect();
+    let cameras: Vec<Camera> = calibrations.iter().map(camera_from_calibration).collect();
     let background = gradient_background(
         config.cameras.width,
         config.cameras.height,

@@ -5,29 +5,14 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use burn::tensor::{DType, Device};
-use dhm_data::krt::{CameraCalibration, KrtReadConfig, read_krt};
+use dhm_data::krt::{KrtReadConfig, read_krt};
 use dhm_data::pickle::{DepthMap as PickledDepth, PickleProtocol, write_depth_map};
 use dhm_model::HandModel;
-use dhm_raster::{Camera, Faces, Intrinsics, RasterConfig, render_depth_maps, save_depth_png};
+use dhm_raster::{Camera, Faces, RasterConfig, render_depth_maps, save_depth_png};
 
 use crate::pose_cmd::{PoseRequest, pose_request};
 
-/// A calibration of the dataset reader as a renderer camera (full image).
-pub fn camera_from_calibration(c: &CameraCalibration) -> Camera {
-    Camera {
-        intrinsics: Intrinsics {
-            fx: c.fx,
-            fy: c.fy,
-            cx: c.cx,
-            cy: c.cy,
-        },
-        rotation: c.rotation,
-        campos: c.position,
-        image_affine: None,
-        width: c.width,
-        height: c.height,
-    }
-}
+pub use dhm_data::synth::camera_from_calibration;
 
 /// What one render wrote.
 #[derive(Debug, Clone)]
