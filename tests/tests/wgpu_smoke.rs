@@ -17,6 +17,7 @@ fn pose(device: &Device, model: &HandModel) -> (Vec<f32>, Vec<f32>) {
             euler: euler_from_theta(theta.clone()),
             skeleton_corrective: None,
             vertex_offset: None,
+            skinning_weights: None,
             root: RootMode::Rest,
         },
     );

@@ -2,6 +2,7 @@
 
 mod ci;
 mod import_hand;
+mod train;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -26,11 +27,16 @@ enum Command {
     /// of the workspace on the CPU backend, and the wgpu backend (a smoke test
     /// on a software Vulkan driver when one is installed, else a compile check).
     Ci(ci::CiArgs),
+    /// The main job: generate the default synthetic capture if absent, train
+    /// the full model and the LBS-only baseline, evaluate both on the
+    /// held-out test gestures, write `OUT/report.json` and print the table.
+    Train(train::TrainArgs),
 }
 
 fn main() -> Result<()> {
     match Cli::parse().command {
         Command::ImportHand(args) => import_hand::run(&args),
         Command::Ci(args) => ci::run(&args),
+        Command::Train(args) => train::run(&args),
     }
 }

@@ -279,6 +279,18 @@ pub struct SplitConfig {
 }
 
 impl SplitConfig {
+    /// Reads a split file (JSON: `{"train_sequences": [..], "test_sequences": [..]}`,
+    /// as `dhm synth` writes `splits.json`); errors name the file, line and column.
+    pub fn read(path: &Path) -> Result<Self, DataError> {
+        let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+        serde_json::from_str(&text).map_err(|e| DataError::Parse {
+            path: path.to_path_buf(),
+            line: e.line(),
+            field: "splits".into(),
+            message: format!("column {}: {e}", e.column()),
+        })
+    }
+
     /// Which part a sequence belongs to.
     pub fn part_of(&self, sequence: &str) -> Option<SplitPart> {
         if self.train_sequences.iter().any(|s| s == sequence) {

@@ -24,8 +24,10 @@
 //! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`] naming the file,
 //! the 1-based line and the field; bad files never panic.
 
+pub mod batch;
 pub mod crop;
 pub mod error;
+pub mod inspect;
 pub mod keypoints;
 pub mod krt;
 pub mod layout;
@@ -35,6 +37,10 @@ pub mod synth;
 
 pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
 pub use error::DataError;
+pub use inspect::{
+    DatasetSummary, InspectConfig, Inspection, SheetConfig, contact_sheet, inspect, inspect_dataset,
+    pick_sheet_samples,
+};
 pub use keypoints::{JointAnnotation, JointValidityRule};
 pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};
 pub use layout::{

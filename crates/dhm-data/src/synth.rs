@@ -336,7 +336,8 @@ pub enum ProgressDisplay {
 /// Named presets.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SynthPreset {
-    /// Small: 12 cameras, 8 training and 4 test frames.
+    /// Small (the embedded `cargo xtask train`): 16 cameras, 30 training
+    /// frames through all 11 training poses, 8 test frames (two gestures).
     #[default]
     Default,
     /// Larger: 32 cameras, every training pose as its own sequence (rest to
@@ -407,12 +408,30 @@ impl SynthConfig {
         };
         match preset {
             SynthPreset::Default => SynthConfig {
+                cameras: CameraRigConfig {
+                    count: 16,
+                    ..CameraRigConfig::default()
+                },
+                // Every training pose, chained so the in-between frames
+                // cover the transitions.
                 train_sequences: vec![
-                    seq("train_fist", &["neutral_relaxed", "fist", "thumb_up"], 3),
-                    seq("train_signs", &["aokay", "rocker", "pinkytip"], 3),
-                    seq("train_count", &["index_point", "five_spread"], 2),
+                    seq(
+                        "train_fist",
+                        &["neutral_relaxed", "fist", "thumb_up", "aokay"],
+                        10,
+                    ),
+                    seq(
+                        "train_signs",
+                        &["rocker", "pinkytip", "index_point", "peace"],
+                        10,
+                    ),
+                    seq(
+                        "train_count",
+                        &["three", "four", "five_spread", "neutral_relaxed"],
+                        10,
+                    ),
                 ],
-                test_sequences: vec![gesture("five_count", 2), gesture("finger_wave", 2)],
+                test_sequences: vec![gesture("five_count", 4), gesture("finger_wave", 4)],
                 ..base
             },
             SynthPreset::Paper => SynthConfig {
@@ -1130,14 +1149,20 @@ mod tests {
         let lib = PoseLibrary::bundled().unwrap();
         let c = SynthConfig::preset(SynthPreset::Default, PathBuf::new(), 1, 0, &lib);
         let plan = plan_frames(&c);
-        assert_eq!(plan.len(), 12);
+        assert_eq!(plan.len(), 38);
         for (i, p) in plan.iter().enumerate() {
             assert_eq!(p.frame as usize, i);
         }
-        // train_fist: 3 frames over 3 keyframes = each keyframe exactly.
-        assert_eq!((plan[1].from.as_str(), plan[1].t), ("fist", 0.0));
-        assert_eq!((plan[2].from.as_str(), plan[2].t), ("thumb_up", 0.0));
-        assert!(plan[8..].iter().all(|p| p.test));
+        // train_fist: 10 frames over 4 keyframes: frames 0, 3, 6, 9 are the
+        // keyframes, frame 1 is a third of the way from the first to the second.
+        assert_eq!((plan[3].from.as_str(), plan[3].t), ("fist", 0.0));
+        assert_eq!((plan[6].from.as_str(), plan[6].t), ("thumb_up", 0.0));
+        assert_eq!((plan[9].from.as_str(), plan[9].t), ("aokay", 0.0));
+        assert_eq!(plan[1].from, "neutral_relaxed");
+        assert_eq!(plan[1].to, "fist");
+        assert!((plan[1].t - 1.0 / 3.0).abs() < 1e-12);
+        assert!(plan[..30].iter().all(|p| !p.test));
+        assert!(plan[30..].iter().all(|p| p.test));
     }
 
     #[test]

@@ -19,11 +19,14 @@
 //!   non-image terms.
 //! - [`nearest`]: point and triangle BVHs (over `obvhs`) with exact
 //!   brute-force references.
+//! - [`metrics`]: host evaluation metrics (`P_err`, `M_err` both ways,
+//!   per-vertex error) and their accumulation over a test set.
 
 mod config;
 mod depth;
 mod error;
 mod laplacian;
+pub mod metrics;
 pub mod nearest;
 mod ops;
 mod penetration;

@@ -1,15 +1,25 @@
 //! dhm-model: the template hand model — the reference on-disk format
 //! ([`files`], validated once at load), the [`HandModel`] that turns it into a
-//! `dhm_skin::Rig`, and atomic output ([`io`]).
+//! `dhm_skin::Rig`, and atomic output ([`io`]). [`nn`] holds the networks:
+//! the ResNet pose encoder and the corrective decoder;
+//! [`DeepHandMesh`] chains them with `dhm_skin::pose_hand`.
 //!
 //! It is not the kinematics (that is `dhm-skin`) and does no rendering.
 
+pub mod deep_hand_mesh;
 pub mod error;
 pub mod files;
 pub mod hand_model;
 pub mod io;
+pub mod nn;
 
+pub use deep_hand_mesh::{DeepHandMesh, DeepHandMeshConfig, HandPrediction};
 pub use error::HandModelError;
 pub use hand_model::{
     HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
+};
+pub use nn::{
+    CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
+    NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet, ResNetConfig,
+    ResNetDepth,
 };

@@ -32,6 +32,7 @@ fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> 
             euler,
             skeleton_corrective: Some(ds),
             vertex_offset: Some(off),
+            skinning_weights: None,
             root: RootMode::Rest,
         },
     )

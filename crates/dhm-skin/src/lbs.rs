@@ -19,8 +19,28 @@ use crate::transforms::RigidTransforms;
 /// - vertices: `[B, V, 3]` rest-pose vertices (template plus offsets), mm
 /// - returns: `[B, V, 3]` posed vertices, mm
 pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tensor<3>) -> Tensor<3> {
+    let weights = rig.skinning_weights.clone().unsqueeze_dim::<3>(0);
+    linear_blend_skinning_with_weights(rig, weights, posed, vertices)
+}
+
+/// [`linear_blend_skinning`] with given skinning weights instead of the
+/// rig's (the skinning-weight corrective): shared by the batch (`[1, V, J]`)
+/// or per sample (`[B, V, J]`).
+///
+/// # Shapes
+/// - weights: `[1, V, J]` or `[B, V, J]`
+/// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
+/// - vertices: `[B, V, 3]`, mm
+/// - returns: `[B, V, 3]` posed vertices, mm
+pub fn linear_blend_skinning_with_weights(
+    rig: &Rig,
+    weights: Tensor<3>,
+    posed: &RigidTransforms,
+    vertices: Tensor<3>,
+) -> Tensor<3> {
     let (nj, nv) = (rig.num_joints(), rig.num_vertices());
     assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
+    assert_shape("weights", &weights, [None, Some(nv), Some(nj)]);
     let [b, _, _] = vertices.dims();
     assert_shape(
         "posed.rotation",
@@ -46,12 +66,12 @@ pub fn linear_blend_skinning(rig: &Rig, posed: &RigidTransforms, vertices: Tenso
     // 2. Blend the [R | t] rows: [1, V, J] x [B, J, 12] -> [B, V, 3, 4].
     let per_joint =
         Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12]);
-    let blended = rig
-        .skinning_weights
-        .clone()
-        .unsqueeze_dim::<3>(0)
-        .matmul(per_joint)
-        .reshape([b, nv, 3, 4]);
+    let [bw, _, _] = weights.dims();
+    assert!(
+        bw == 1 || bw == b,
+        "weights: batch {bw} must be 1 or the vertices' batch {b}"
+    );
+    let blended = weights.matmul(per_joint).reshape([b, nv, 3, 4]);
     // 3. Apply each vertex's blended matrix to [x; 1].
     let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
     let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);

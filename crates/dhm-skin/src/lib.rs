@@ -21,7 +21,7 @@ pub mod transforms;
 
 pub use euler::{euler_from_theta, rotation_from_euler};
 pub use kabsch::kabsch_align;
-pub use lbs::linear_blend_skinning;
+pub use lbs::{linear_blend_skinning, linear_blend_skinning_with_weights};
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
 pub use rig::{Rig, RigData};
 pub use skeleton::{

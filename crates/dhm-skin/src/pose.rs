@@ -3,7 +3,7 @@
 use burn::tensor::Tensor;
 
 use crate::kabsch::kabsch_align;
-use crate::lbs::linear_blend_skinning;
+use crate::lbs::{linear_blend_skinning, linear_blend_skinning_with_weights};
 use crate::rig::Rig;
 use crate::skeleton::ALIGNMENT_JOINTS;
 use crate::tensor_util::{assert_shape, indices_like};
@@ -37,6 +37,9 @@ pub struct PoseInput {
     /// Per-vertex offsets `[B, V, 3]` (mm) added to the template before
     /// skinning (the vertex correctives), or `None`.
     pub vertex_offset: Option<Tensor<3>>,
+    /// Skinning weights `[1, V, J]` or `[B, V, J]` replacing the rig's (the
+    /// skinning-weight corrective), or `None` for the rig's weights.
+    pub skinning_weights: Option<Tensor<3>>,
     /// Root placement.
     pub root: RootMode,
 }
@@ -54,6 +57,8 @@ pub struct PosedHand {
     pub rest: RigidTransforms,
     /// Posed transforms `G`.
     pub posed: RigidTransforms,
+    /// The skinning weights used (`[1|B, V, J]`), `None` = the rig's.
+    pub skinning_weights: Option<Tensor<3>>,
 }
 
 impl PosedHand {
@@ -72,7 +77,15 @@ impl PosedHand {
     /// # Shapes
     /// - returns: `[B, V, 3]`
     pub fn rest_pose_vertices(&self, rig: &Rig) -> Tensor<3> {
-        linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone())
+        match &self.skinning_weights {
+            Some(w) => linear_blend_skinning_with_weights(
+                rig,
+                w.clone(),
+                &self.rest,
+                self.rest_vertices.clone(),
+            ),
+            None => linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone()),
+        }
     }
 }
 
@@ -134,13 +147,19 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
         }
         None => template.expand([b, nv, 3]),
     };
-    let vertices = linear_blend_skinning(rig, &posed, rest_vertices.clone());
+    let vertices = match &input.skinning_weights {
+        Some(w) => {
+            linear_blend_skinning_with_weights(rig, w.clone(), &posed, rest_vertices.clone())
+        }
+        None => linear_blend_skinning(rig, &posed, rest_vertices.clone()),
+    };
     PosedHand {
         joints: posed.positions(),
         vertices,
         rest_vertices,
         rest,
         posed,
+        skinning_weights: input.skinning_weights,
     }
 }
 
@@ -214,6 +233,7 @@ mod tests {
                 euler,
                 skeleton_corrective: None,
                 vertex_offset: None,
+                skinning_weights: None,
                 root: RootMode::Rest,
             },
         );
@@ -242,6 +262,7 @@ mod tests {
                 euler,
                 skeleton_corrective: Some(ds),
                 vertex_offset: None,
+                skinning_weights: None,
                 root: RootMode::Rest,
             },
         );
@@ -272,6 +293,7 @@ mod tests {
                     euler: zeros.clone(),
                     skeleton_corrective: None,
                     vertex_offset: None,
+                    skinning_weights: None,
                     root,
                 },
             );
@@ -357,6 +379,7 @@ mod tests {
                 euler: inputs[0].clone(),
                 skeleton_corrective: Some(inputs[1].clone()),
                 vertex_offset: Some(inputs[2].clone()),
+                skinning_weights: None,
                 root,
             },
         );
@@ -413,6 +436,7 @@ mod tests {
                 euler: cat(&|c| c.euler.clone()),
                 skeleton_corrective: Some(cat(&|c| c.ds.clone())),
                 vertex_offset: Some(cat(&|c| c.offset.clone())),
+                skinning_weights: None,
                 root: RootMode::Aligned {
                     target_joints: cat(&|c| c.target.clone()),
                     joint_weights: None,
@@ -501,6 +525,79 @@ mod tests {
         }
     }
 
+    /// Given skinning weights: outputs equal the f64 reference run on a rig
+    /// holding those weights, and their gradient equals central differences.
+    #[test]
+    fn given_skinning_weights_match_the_reference_and_finite_differences() {
+        let device = device();
+        let data = random_reference_rig(31, 30);
+        let rig = Rig::new(&data, &device, DType::F64).unwrap();
+        let mut rng = SplitMix64::new(41);
+        let c = random_case(&mut rng, &data);
+        let nj = data.parents.len();
+        let weights: Vec<f64> = (0..data.template_vertices.len())
+            .flat_map(|_| {
+                let row: Vec<f64> = (0..nj).map(|_| rng.uniform(0.0, 1.0)).collect();
+                let total: f64 = row.iter().sum();
+                row.into_iter().map(move |w| w / total)
+            })
+            .collect();
+        let reference = |w: &[f64]| {
+            let mut d2 = data.clone();
+            d2.skinning_weights = w.to_vec();
+            run_reference(&d2, &c, Mode::Aligned).1
+        };
+        let nv = data.template_vertices.len();
+        let w_t = Tensor::<3>::from_data(
+            TensorData::new(weights.clone(), [1, nv, nj]),
+            (&device, DType::F64),
+        )
+        .require_grad();
+        let out = pose_hand(
+            &rig,
+            PoseInput {
+                euler: t3(&c.euler, 1, &device),
+                skeleton_corrective: Some(t3(&c.ds, 1, &device)),
+                vertex_offset: Some(t3(&c.offset, 1, &device)),
+                skinning_weights: Some(w_t.clone()),
+                root: RootMode::Aligned {
+                    target_joints: t3(&c.target, 1, &device),
+                    joint_weights: None,
+                },
+            },
+        );
+        let v_ref = reference(&weights);
+        let v = host(out.vertices.clone());
+        for (a, b) in v.iter().zip(&v_ref) {
+            assert!((a - b).abs() < 1e-9, "vertex {a} vs {b}");
+        }
+        let rv: Vec<f64> = v_ref.iter().map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let rv_t = Tensor::<3>::from_data(
+            TensorData::new(rv.clone(), [1, nv, 3]),
+            (&device, DType::F64),
+        );
+        let grads = (out.vertices * rv_t).sum().backward();
+        let g = w_t.grad(&grads).unwrap().try_into_vec_as::<f64>().unwrap();
+        let h = 1e-6;
+        for k in (0..weights.len()).step_by(5) {
+            let bump = |d: f64| {
+                let mut w = weights.clone();
+                w[k] += d;
+                reference(&w)
+                    .iter()
+                    .zip(&rv)
+                    .map(|(a, b)| a * b)
+                    .sum::<f64>()
+            };
+            let fd = (bump(h) - bump(-h)) / (2.0 * h);
+            assert!(
+                (g[k] - fd).abs() < 1e-5 * (1.0 + fd.abs()),
+                "weight {k}: {} vs {fd}",
+                g[k]
+            );
+        }
+    }
+
     #[test]
     fn rest_pose_vertices_are_the_zero_pose_of_the_refined_model() {
         let device = Device::flex();
@@ -519,6 +616,7 @@ mod tests {
                 euler: e,
                 skeleton_corrective: Some(d),
                 vertex_offset: Some(o),
+                skinning_weights: None,
                 root: RootMode::Aligned {
                     target_joints: t3(&c.target, 1, &device),
                     joint_weights: None,
@@ -553,6 +651,7 @@ mod tests {
                 euler: euler_from_theta(theta.clone()),
                 skeleton_corrective: None,
                 vertex_offset: None,
+                skinning_weights: None,
                 root: RootMode::Identity,
             },
         );

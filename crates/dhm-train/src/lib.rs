@@ -3,8 +3,17 @@
 //! features `flex` (default), `wgpu`, `ndarray`; `--backend` at run time).
 
 pub mod backend;
+pub mod checkpoint;
+pub mod eval_cmd;
+pub mod infer_cmd;
+pub mod inspect_cmd;
+pub mod mesh_view;
+pub mod plot;
 pub mod pose_cmd;
 pub mod render_cmd;
+pub mod report;
+pub mod run_config;
 pub mod synth_cmd;
+pub mod train_cmd;
 
 pub use backend::BackendKind;

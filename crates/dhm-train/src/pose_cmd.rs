@@ -163,6 +163,7 @@ pub fn pose_request(
                 .vertex_offset
                 .as_ref()
                 .map(|o| rows_tensor(o, device, dtype)),
+            skinning_weights: None,
             root,
         },
     )

@@ -92,11 +92,114 @@ enum Command {
         #[arg(long, value_enum, default_value = "default")]
         preset: dhm_train::synth_cmd::SynthPresetArg,
     },
+    /// Train DeepHandMesh (or the LBS-only baseline) on a capture in the
+    /// reference layout: encoder, decoder, Kabsch-aligned FK + LBS, depth
+    /// rendering, pose/depth/penetration/Laplacian losses, Adam. Writes
+    /// `RUN/config.json`, checkpoints, `metrics.jsonl`/`.csv` and
+    /// `loss_curves.png`.
+    Train {
+        /// Dataset root (`images/`, `annotations/`, `splits.json`).
+        #[arg(long)]
+        data: PathBuf,
+        /// Subject number N.
+        #[arg(long, default_value_t = 1)]
+        subject: u32,
+        /// Run directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Preset.
+        #[arg(long, value_enum, default_value = "default")]
+        preset: dhm_train::run_config::TrainPreset,
+        /// Full model or LBS-only baseline.
+        #[arg(long, value_enum, default_value = "full")]
+        variant: dhm_train::run_config::ModelVariant,
+        /// Continue the run in `--out` from its latest checkpoint (its saved
+        /// config is used).
+        #[arg(long)]
+        resume: bool,
+        /// Stop after this many steps (with a checkpoint); resume later.
+        #[arg(long)]
+        stop_after: Option<u64>,
+        /// Override the number of epochs of the preset.
+        #[arg(long)]
+        epochs: Option<u64>,
+        /// Override the batch size of the preset.
+        #[arg(long)]
+        batch_size: Option<usize>,
+        /// Override the steps between checkpoints.
+        #[arg(long)]
+        checkpoint_every: Option<u64>,
+        /// Split file (default DATA/splits.json).
+        #[arg(long)]
+        splits: Option<PathBuf>,
+        /// torchvision ImageNet ResNet weights (`.pth` or `.safetensors`).
+        #[arg(long)]
+        pretrained: Option<PathBuf>,
+        /// Directory in the reference hand-model format.
+        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
+        hand_model: PathBuf,
+        #[command(flatten)]
+        ablations: dhm_train::run_config::Ablations,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Evaluate a trained run on the test split: P_err, M_err (both
+    /// directions), V_err where the ground-truth mesh shares our topology;
+    /// writes `RUN/report.json`, `RUN/report.md` and comparison PNGs. A
+    /// baseline run in `RUN/baseline` is evaluated too.
+    Eval {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Dataset root (default: the run's).
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// Subject (default: the run's).
+        #[arg(long)]
+        subject: Option<u32>,
+        /// Comparison PNGs per model.
+        #[arg(long, default_value_t = 4)]
+        renders: usize,
+        /// Also write every output mesh as OBJ (error-coloured) here.
+        #[arg(long)]
+        obj_dir: Option<PathBuf>,
+        /// Samples per forward pass.
+        #[arg(long, default_value_t = 8)]
+        batch_size: usize,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// One hand-crop image to one mesh (OBJ, mm, wrist frame) with a trained run.
+    Infer {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Input image (a hand crop, JPEG or PNG; resampled to the encoder size).
+        #[arg(long)]
+        image: PathBuf,
+        /// Output OBJ (theta and joints go to the same name with `.json`).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Dataset tools.
+    Data {
+        #[command(subcommand)]
+        command: DataCommand,
+    },
+}
+
+#[derive(Debug, Subcommand)]
+enum DataCommand {
+    /// Print what a dataset holds (sequences, frames, cameras, samples per
+    /// split, invalid joints, missing depth maps, depth range) and write a
+    /// contact-sheet PNG of crops with depth maps and projected joints.
+    Inspect(dhm_train::inspect_cmd::DataInspectArgs),
 }
 
 fn main() -> Result<()> {
     let cli = Cli::parse();
-    let device = cli.backend.device()?;
     match cli.command {
         Command::Pose {
             hand_model,
@@ -108,7 +211,7 @@ fn main() -> Result<()> {
             &input,
             &output,
             obj.as_deref(),
-            &device,
+            &cli.backend.device()?,
             cli.backend.precise_dtype(),
         ),
         Command::Render {
@@ -125,7 +228,7 @@ fn main() -> Result<()> {
                 &cameras,
                 &out,
                 (width, height),
-                &device,
+                &cli.backend.device()?,
                 cli.backend.precise_dtype(),
             )?;
             for v in &views {
@@ -159,5 +262,104 @@ fn main() -> Result<()> {
             );
             Ok(())
         }
+        Command::Train {
+            data,
+            subject,
+            out,
+            preset,
+            variant,
+            resume,
+            stop_after,
+            epochs,
+            batch_size,
+            checkpoint_every,
+            splits,
+            pretrained,
+            hand_model,
+            ablations,
+            quiet,
+        } => {
+            use dhm_train::run_config::{DataConfig, RunConfig};
+            let nv = dhm_model::HandModel::load(&hand_model)?
+                .rig_data()
+                .template_vertices
+                .len();
+            let data = DataConfig {
+                root: data,
+                subject,
+                split_file: splits,
+                krt: dhm_data::KrtReadConfig::default(),
+            };
+            let mut config =
+                RunConfig::preset(preset, variant, data, hand_model, nv).with_ablations(&ablations);
+            config.pretrained_backbone = pretrained;
+            if let Some(e) = epochs {
+                config.optim.epochs = e;
+            }
+            if let Some(b) = batch_size {
+                config.optim.batch_size = b;
+            }
+            if let Some(c) = checkpoint_every {
+                config.checkpoint_every = c;
+            }
+            let summary = dhm_train::train_cmd::train(
+                &config,
+                &out,
+                &dhm_train::train_cmd::TrainOptions {
+                    backend: cli.backend,
+                    resume,
+                    stop_after,
+                    progress: !quiet,
+                },
+            )?;
+            println!(
+                "trained {}/{} steps ({} skipped) on {} samples, {:.0} ms/step; checkpoint {}",
+                summary.steps_done,
+                summary.total_steps,
+                summary.skipped_steps,
+                summary.samples,
+                summary.mean_step_ms,
+                summary.checkpoint.display()
+            );
+            Ok(())
+        }
+        Command::Eval {
+            run,
+            data,
+            subject,
+            renders,
+            obj_dir,
+            batch_size,
+            quiet,
+        } => {
+            let report = dhm_train::eval_cmd::run_eval(
+                &run,
+                &dhm_train::eval_cmd::EvalOptions {
+                    backend: cli.backend,
+                    data,
+                    subject,
+                    renders,
+                    obj_dir,
+                    batch_size,
+                    progress: !quiet,
+                },
+            )?;
+            print!("{}", report.to_markdown());
+            println!("wrote {}", run.join("report.json").display());
+            Ok(())
+        }
+        Command::Infer { run, image, out } => {
+            let o = dhm_train::infer_cmd::run_infer(&run, &image, &out, cli.backend)?;
+            println!(
+                "wrote {} ({} joints, theta[0..3] = {:?})",
+                out.display(),
+                o.joints.len(),
+                &o.theta[..3]
+            );
+            Ok(())
+        }
+        Command::Data {
+            command: DataCommand::Inspect(args),
+        } => dhm_train::inspect_cmd::run_data_inspect(&args),
     }
 }

@@ -1,0 +1,156 @@
+//! The DeepHandMesh networks on the CPU (flex) backend, at the sizes that
+//! pick the training preset:
+//! - encoder inference, B = 1, 256 x 256: ResNet-18 and ResNet-50 at
+//!   torchvision width (the paper reports 100 fps for the encoder on a
+//!   Titan V);
+//! - encoder forward + backward, B = 16, ResNet-18 at widths 16 and 32,
+//!   96 and 128 px (the CPU presets);
+//! - decoder (paper layout, V = 12,553) forward and forward + backward at
+//!   B = 32.
+//!
+//! Every timed closure reads its result back to the host, which waits for
+//! the device.
+//!
+//! Run: `cargo bench -p dhm-model --bench networks`
+
+use burn::module::Module;
+use burn::tensor::{Device, Distribution, Tensor};
+use dhm_model::nn::{
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoder,
+    PoseEncoderConfig, ResNetConfig, ResNetDepth,
+};
+use dhm_skin::NUM_DOF;
+
+const V: usize = 12_553;
+const J: usize = 22;
+
+fn main() {
+    divan::main();
+}
+
+fn encoder(depth: ResNetDepth, width: usize, device: &Device) -> PoseEncoder {
+    PoseEncoderConfig::new(
+        ResNetConfig::new(depth).with_base_width(width),
+        EncoderHead::Reference,
+    )
+    .init(device)
+}
+
+fn images(b: usize, side: usize, device: &Device) -> Tensor<4> {
+    Tensor::random([b, 3, side, side], Distribution::Uniform(0.0, 1.0), device)
+}
+
+/// Inference rate: one 256 x 256 image, running batch-norm statistics.
+#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 5, sample_size = 1)]
+fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
+    let depth = match net {
+        "R18/w64" => ResNetDepth::R18,
+        _ => ResNetDepth::R50,
+    };
+    let device = Device::flex();
+    let model = encoder(depth, 64, &device);
+    let x = images(1, 256, &device);
+    bencher.bench_local(|| {
+        let theta = model.forward(x.clone());
+        divan::black_box(theta.into_data());
+    });
+}
+
+/// One training step's network work: forward, backward to every weight
+/// (batch statistics), B = 16.
+fn encoder_train(bencher: divan::Bencher, width: usize, side: usize) {
+    let device = Device::flex().autodiff();
+    let model = encoder(ResNetDepth::R18, width, &device);
+    let x = images(16, side, &device);
+    let up = Tensor::<2>::random([16, NUM_DOF], Distribution::Default, &device);
+    bencher.bench_local(|| {
+        let theta = model.forward(x.clone());
+        let grads = (theta * up.clone()).sum().backward();
+        divan::black_box(grad_probe(&model, &grads));
+    });
+}
+
+#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
+fn encoder_forward_backward_r18_b16_128px(bencher: divan::Bencher, width: usize) {
+    encoder_train(bencher, width, 128);
+}
+
+#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
+fn encoder_forward_backward_r18_b16_96px(bencher: divan::Bencher, width: usize) {
+    encoder_train(bencher, width, 96);
+}
+
+fn decoder_inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {
+    (
+        Tensor::random([b, NUM_DOF], Distribution::Uniform(-1.0, 1.0), device),
+        Tensor::random([b, J, 3], Distribution::Uniform(-1.0, 1.0), device),
+    )
+}
+
+fn uniform_template() -> Vec<f32> {
+    // Four joints per vertex, as a hand template has at most.
+    let mut w = vec![0.0f32; V * J];
+    for v in 0..V {
+        for k in 0..4 {
+            w[v * J + (v + k) % J] = 0.25;
+        }
+    }
+    w
+}
+
+#[divan::bench(sample_count = 10)]
+fn decoder_forward_b32(bencher: divan::Bencher) {
+    let device = Device::flex();
+    let decoder =
+        HandDecoderConfig::new(DecoderLayout::Paper, V, 0).init(&uniform_template(), &device);
+    let (theta, euler) = decoder_inputs(32, &device);
+    bencher.bench_local(|| {
+        let out = decoder.forward(theta.clone(), euler.clone());
+        divan::black_box(out.pose_vertex.unwrap().into_data());
+        divan::black_box(out.identity_vertex.unwrap().into_data());
+    });
+}
+
+#[divan::bench(args = [false, true], sample_count = 10)]
+fn decoder_forward_backward_b32(bencher: divan::Bencher, skinning_weight: bool) {
+    let device = Device::flex().autodiff();
+    let switches = CorrectiveSwitches {
+        skinning_weight,
+        ..CorrectiveSwitches::paper()
+    };
+    let decoder = HandDecoderConfig::new(DecoderLayout::Paper, V, 0)
+        .with_correctives(switches)
+        .init(&uniform_template(), &device);
+    let (theta, euler) = decoder_inputs(32, &device);
+    let up = Tensor::<3>::random([32, V, 3], Distribution::Default, &device);
+    bencher.bench_local(|| {
+        let out = decoder.forward(theta.clone(), euler.clone());
+        let mut loss = (out.pose_vertex.unwrap() + out.identity_vertex.unwrap()) * up.clone();
+        loss = loss + out.skeleton.unwrap().sum().reshape([1, 1, 1]);
+        let mut total = loss.sum();
+        if let Some(w) = out.skinning_weights {
+            total = total + w.powi_scalar(2).sum();
+        }
+        let grads = total.backward();
+        divan::black_box(grad_probe(&decoder, &grads));
+    });
+}
+
+/// Reads the first parameter gradient back to the host (the backward pass
+/// has then finished); returns its length.
+fn grad_probe<M: Module>(module: &M, grads: &burn::tensor::Gradients) -> usize {
+    struct Probe<'a>(&'a burn::tensor::Gradients, usize);
+    impl burn::module::ModuleVisitor for Probe<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &burn::module::Param<Tensor<D>>) {
+            if self.1 == 0
+                && let Some(g) = param.val().grad(self.0)
+            {
+                self.1 = g.into_data().num_elements();
+            }
+        }
+    }
+    let mut probe = Probe(grads, 0);
+    module.visit(&mut probe);
+    assert!(probe.1 > 0, "no parameter gradient");
+    probe.1
+}

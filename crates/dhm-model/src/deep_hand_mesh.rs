@@ -1,0 +1,109 @@
+//! The whole DeepHandMesh network: image -> pose (encoder) -> correctives
+//! (decoder) -> the posed hand (`dhm_skin::pose_hand`), as numbered steps.
+
+use burn::config::Config;
+use burn::module::Module;
+use burn::tensor::{Device, Tensor};
+use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, euler_from_theta, pose_hand};
+
+use crate::nn::{Correctives, HandDecoder, HandDecoderConfig, PoseEncoder, PoseEncoderConfig};
+
+/// Configuration of a [`DeepHandMesh`].
+#[derive(Config, Debug)]
+pub struct DeepHandMeshConfig {
+    /// The image -> theta encoder.
+    pub encoder: PoseEncoderConfig,
+    /// The identity + pose -> correctives decoder.
+    pub decoder: HandDecoderConfig,
+}
+
+impl DeepHandMeshConfig {
+    /// Builds both networks; `template_weights` are the rig's skinning
+    /// weights `[V * J]` (see [`HandDecoderConfig::init`]).
+    pub fn init(&self, template_weights: &[f32], device: &Device) -> DeepHandMesh {
+        DeepHandMesh {
+            encoder: self.encoder.init(device),
+            decoder: self.decoder.init(template_weights, device),
+        }
+    }
+}
+
+/// Encoder and decoder of one subject.
+#[derive(Module, Debug)]
+pub struct DeepHandMesh {
+    /// Image -> theta.
+    pub encoder: PoseEncoder,
+    /// Correctives.
+    pub decoder: HandDecoder,
+}
+
+/// Everything one forward pass produced.
+#[derive(Debug, Clone)]
+pub struct HandPrediction {
+    /// `[B, 28]` pose vector (radians).
+    pub theta: Tensor<2>,
+    /// `[B, J, 3]` Euler angles from theta.
+    pub euler: Tensor<3>,
+    /// The decoder's outputs.
+    pub correctives: Correctives,
+    /// The posed hand (joints, vertices, rest quantities).
+    pub hand: PosedHand,
+}
+
+impl DeepHandMesh {
+    /// Poses the hand for given pose vectors (the decoder half).
+    ///
+    /// 1. theta -> Euler angles, 2. decoder correctives, 3. refined skeleton,
+    /// root placement, forward kinematics and LBS.
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]`
+    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
+    pub fn decode(&self, rig: &Rig, theta: Tensor<2>, root: RootMode) -> HandPrediction {
+        let [_, dof] = theta.dims();
+        assert_eq!(
+            dof,
+            dhm_skin::NUM_DOF,
+            "theta: expected [B, 28], got {:?}",
+            theta.dims()
+        );
+        // 1. Euler angles.
+        let euler = euler_from_theta(theta.clone());
+        // 2. Correctives.
+        let correctives = self.decoder.forward(theta.clone(), euler.clone());
+        let vertex_offset = match (
+            correctives.identity_vertex.clone(),
+            correctives.pose_vertex.clone(),
+        ) {
+            (Some(a), Some(b)) => Some(a + b),
+            (a, b) => a.or(b),
+        };
+        // 3. Skeleton, root, FK, LBS.
+        let hand = pose_hand(
+            rig,
+            PoseInput {
+                euler: euler.clone(),
+                skeleton_corrective: correctives.skeleton.clone(),
+                vertex_offset,
+                skinning_weights: correctives.skinning_weights.clone(),
+                root,
+            },
+        );
+        HandPrediction {
+            theta,
+            euler,
+            correctives,
+            hand,
+        }
+    }
+
+    /// Image to posed hand: the encoder, then [`DeepHandMesh::decode`].
+    ///
+    /// # Shapes
+    /// - images: `[B, 3, H, W]` RGB / 255
+    /// - returns: as [`DeepHandMesh::decode`]
+    pub fn forward(&self, rig: &Rig, images: Tensor<4>, root: RootMode) -> HandPrediction {
+        let theta = self.encoder.forward(images);
+        self.decode(rig, theta, root)
+    }
+}

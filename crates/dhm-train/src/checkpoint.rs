@@ -1,0 +1,133 @@
+//! Checkpoints: `RUN/checkpoints/step_NNNNNNNN/{model.bpk, optimizer.bpk,
+//! state.json}`, each directory written under a temporary name and renamed
+//! into place (atomic), and `RUN/checkpoints/latest.json` naming the newest
+//! (written atomically). A crash leaves the previous checkpoint intact.
+
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, Result};
+use burn::module::Module;
+use burn::optim::ModuleOptimizer;
+use dhm_model::DeepHandMesh;
+use dhm_model::io::write_atomic;
+use serde::{Deserialize, Serialize};
+
+/// What is saved beside the weights.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct TrainState {
+    /// Steps completed (the next step to run).
+    pub step: u64,
+    /// Total steps of the run.
+    pub total_steps: u64,
+    /// Steps skipped by the NaN guard so far.
+    pub skipped_steps: u64,
+}
+
+/// `RUN/checkpoints`.
+pub fn checkpoints_dir(run: &Path) -> PathBuf {
+    run.join("checkpoints")
+}
+
+fn step_dir(run: &Path, step: u64) -> PathBuf {
+    checkpoints_dir(run).join(format!("step_{step:08}"))
+}
+
+#[derive(Serialize, Deserialize)]
+struct Latest {
+    step: u64,
+    dir: String,
+}
+
+/// Writes a checkpoint of `model`, `optimizer` and `state` atomically.
+pub fn save_checkpoint(
+    run: &Path,
+    model: &DeepHandMesh,
+    optimizer: &ModuleOptimizer,
+    state: &TrainState,
+) -> Result<PathBuf> {
+    let final_dir = step_dir(run, state.step);
+    let tmp = checkpoints_dir(run).join(format!(
+        ".tmp_step_{:08}_{}",
+        state.step,
+        std::process::id()
+    ));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).with_context(|| format!("{}", tmp.display()))?;
+    }
+    std::fs::create_dir_all(&tmp).with_context(|| format!("{}", tmp.display()))?;
+    model
+        .clone()
+        .into_record()
+        .save(tmp.join("model.bpk"))
+        .map_err(|e| anyhow::anyhow!("{}: {e:?}", tmp.join("model.bpk").display()))?;
+    optimizer
+        .save(tmp.join("optimizer.bpk"))
+        .map_err(|e| anyhow::anyhow!("{}: {e:?}", tmp.join("optimizer.bpk").display()))?;
+    write_atomic(
+        &tmp.join("state.json"),
+        serde_json::to_string_pretty(state)?.as_bytes(),
+    )
+    .with_context(|| format!("{}", tmp.join("state.json").display()))?;
+    if final_dir.exists() {
+        std::fs::remove_dir_all(&final_dir).with_context(|| format!("{}", final_dir.display()))?;
+    }
+    std::fs::rename(&tmp, &final_dir)
+        .with_context(|| format!("renaming {} to {}", tmp.display(), final_dir.display()))?;
+    let latest = Latest {
+        step: state.step,
+        dir: final_dir
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default(),
+    };
+    let latest_path = checkpoints_dir(run).join("latest.json");
+    write_atomic(
+        &latest_path,
+        serde_json::to_string_pretty(&latest)?.as_bytes(),
+    )
+    .with_context(|| format!("{}", latest_path.display()))?;
+    Ok(final_dir)
+}
+
+/// The newest checkpoint directory of a run, if any.
+pub fn latest_checkpoint(run: &Path) -> Result<Option<PathBuf>> {
+    let path = checkpoints_dir(run).join("latest.json");
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+    let latest: Latest = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
+    let dir = checkpoints_dir(run).join(&latest.dir);
+    anyhow::ensure!(
+        dir.is_dir(),
+        "{}: names `{}`, which does not exist",
+        path.display(),
+        latest.dir
+    );
+    Ok(Some(dir))
+}
+
+/// Reads a checkpoint's state.
+pub fn read_state(dir: &Path) -> Result<TrainState> {
+    let path = dir.join("state.json");
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+    serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))
+}
+
+/// Loads the weights of a checkpoint into `model` (same architecture).
+pub fn load_model(dir: &Path, model: DeepHandMesh) -> Result<DeepHandMesh> {
+    let path = dir.join("model.bpk");
+    model
+        .try_load_file(&path)
+        .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
+}
+
+/// Loads the optimizer state of a checkpoint.
+pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> Result<ModuleOptimizer> {
+    let path = dir.join("optimizer.bpk");
+    optimizer
+        .load(&path)
+        .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
+}

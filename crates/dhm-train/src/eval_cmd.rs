@@ -1,0 +1,357 @@
+//! `dhm eval`: P_err, M_err (both directions) and, where the ground-truth
+//! mesh shares the template's topology, the exact per-vertex V_err, on the
+//! test split, in the train-mode frame (the root Kabsch-aligned onto the
+//! ground-truth joints, as in training). Writes `report.json` /
+//! `report.md`, comparison PNGs, and optionally every output mesh as OBJ.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use anyhow::{Context, Result};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_data::batch::ExampleLoader;
+use dhm_data::layout::{SampleRequirements, SplitPart};
+use dhm_data::ply::read_ply;
+use dhm_losses::metrics::ReferenceSurface;
+use dhm_model::DeepHandMesh;
+use dhm_skin::RootMode;
+use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::BackendKind;
+use crate::checkpoint::{latest_checkpoint, load_model};
+use crate::mesh_view::{
+    ComparisonConfig, FramingConfig, error_colormap, frame_mesh, render_comparison_png,
+    write_obj_with_colors,
+};
+use crate::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, ModelAccumulator, REPORT_JSON};
+use crate::run_config::{ModelVariant, RunConfig};
+use crate::train_cmd::{Setup, setup, template_weights};
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct EvalOptions {
+    /// Backend (evaluation runs without autodiff).
+    pub backend: BackendKind,
+    /// Dataset root override (default: the run's).
+    pub data: Option<PathBuf>,
+    /// Subject override.
+    pub subject: Option<u32>,
+    /// Comparison PNGs to write per model.
+    pub renders: usize,
+    /// Write every output mesh (OBJ, error-coloured) here.
+    pub obj_dir: Option<PathBuf>,
+    /// Samples per forward pass.
+    pub batch_size: usize,
+    /// Progress bar.
+    pub progress: bool,
+}
+
+/// A trained run loaded for inference on a plain (non-autodiff) device.
+pub struct LoadedRun {
+    /// The run's configuration.
+    pub config: RunConfig,
+    /// Shared setup (hand model, rig, faces, data).
+    pub(crate) setup: Setup,
+    /// The networks, BatchNorm in inference mode.
+    pub model: DeepHandMesh,
+    /// The checkpoint loaded.
+    pub checkpoint: PathBuf,
+    /// The device.
+    pub device: Device,
+}
+
+impl LoadedRun {
+    /// Loads `run`'s latest checkpoint.
+    pub fn load(
+        run: &Path,
+        backend: BackendKind,
+        data: Option<PathBuf>,
+        subject: Option<u32>,
+    ) -> Result<Self> {
+        let mut config = RunConfig::read(&run.join("config.json"))?;
+        if let Some(d) = data {
+            if config.data.split_file.is_none() {
+                config.data.split_file = Some(d.join("splits.json"));
+            }
+            config.data.root = d;
+        }
+        if let Some(s) = subject {
+            config.data.subject = s;
+        }
+        let device = backend.device()?;
+        let setup = setup(&config, &device)?;
+        let checkpoint = latest_checkpoint(run)?
+            .with_context(|| format!("{}: no checkpoint (train first)", run.display()))?;
+        let model = config
+            .network
+            .init(&template_weights(&setup.hand_model), &device);
+        let model = load_model(&checkpoint, model)?;
+        Ok(Self {
+            config,
+            setup,
+            model,
+            checkpoint,
+            device,
+        })
+    }
+
+    /// Vertex count of the template.
+    pub fn num_vertices(&self) -> usize {
+        self.setup.rig.num_vertices()
+    }
+
+    /// The template's triangles.
+    pub fn faces(&self) -> &[[u32; 3]] {
+        self.setup.hand_model.faces()
+    }
+
+    /// Runs the networks on `[B, 3, H, W]` images; returns per-sample joints
+    /// and vertices (mm) as host f64.
+    ///
+    /// # Shapes
+    /// - images: `[B, 3, H, W]`; target: `[B, J, 3]` + `[B, J]` or `None`
+    ///   (wrist frame, `G_root = I`).
+    pub fn predict(
+        &self,
+        images: Tensor<4>,
+        target: Option<(Tensor<3>, Tensor<2>)>,
+    ) -> (Vec<Vec<[f64; 3]>>, Vec<Vec<[f64; 3]>>, Vec<Vec<f64>>) {
+        let [b, _, _, _] = images.dims();
+        let root = match target {
+            Some((joints, valid)) => RootMode::Aligned {
+                target_joints: joints,
+                joint_weights: Some(valid),
+            },
+            None => RootMode::Identity,
+        };
+        let pred = self.model.forward(&self.setup.rig, images, root);
+        let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
+            let [_, n, _] = t.dims();
+            let v = t.into_data().try_into_vec_as::<f64>().expect("float data");
+            v.chunks_exact(3 * n)
+                .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+                .collect()
+        };
+        let theta = pred
+            .theta
+            .into_data()
+            .try_into_vec_as::<f64>()
+            .expect("float data");
+        let thetas = theta
+            .chunks_exact(dhm_skin::NUM_DOF)
+            .map(|c| c.to_vec())
+            .collect();
+        assert_eq!(b, theta.len() / dhm_skin::NUM_DOF);
+        (rows(pred.hand.joints), rows(pred.hand.vertices), thetas)
+    }
+}
+
+/// Evaluates one run under the model name `name`, accumulating into a
+/// [`ModelAccumulator`], writing renders / OBJs into `out`.
+fn evaluate_run(
+    run: &Path,
+    name: &str,
+    out: &Path,
+    options: &EvalOptions,
+) -> Result<(ModelAccumulator, Vec<String>)> {
+    let loaded = LoadedRun::load(run, options.backend, options.data.clone(), options.subject)?;
+    let c = &loaded.config;
+    let s = &loaded.setup;
+    let index = s.layout.index_subject(c.data.subject)?;
+    let (samples, report) = s.layout.build_samples(
+        &index,
+        &s.split,
+        SplitPart::Test,
+        &SampleRequirements {
+            depth: dhm_data::layout::DepthRequirement::NotRequired,
+            ..SampleRequirements::default()
+        },
+    )?;
+    anyhow::ensure!(
+        !samples.is_empty(),
+        "no test samples in {}",
+        c.data.root.display()
+    );
+    let mut notes = vec![format!(
+        "{name}: {} test samples ({} candidates, {} without keypoints, {} with too few joints); checkpoint {}",
+        report.kept_samples,
+        report.candidate_samples,
+        report.skipped_missing_keypoints,
+        report.skipped_too_few_valid_joints,
+        loaded.checkpoint.display()
+    )];
+    let loader = Arc::new(ExampleLoader::new(
+        s.layout.clone(),
+        c.data.subject,
+        &s.cameras,
+        samples,
+        c.examples.clone(),
+        c.seed,
+    )?);
+    let faces = loaded.faces().to_vec();
+    let nv = loaded.num_vertices();
+    let (iw, ih) = (
+        c.examples.input.width as usize,
+        c.examples.input.height as usize,
+    );
+    let mut acc = ModelAccumulator::default();
+    let mut frames = BTreeSet::new();
+    let mut scans: BTreeMap<u32, Option<(Arc<ReferenceSurface>, Vec<[f64; 3]>, Vec<[u32; 3]>)>> =
+        BTreeMap::new();
+    let mut missing_scans = 0usize;
+    let n = loader.samples().len();
+    let render_every = if options.renders == 0 {
+        usize::MAX
+    } else {
+        (n / options.renders).max(1)
+    };
+    let bar = if options.progress {
+        let bar = ProgressBar::new(n as u64);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix} {wide_bar} {pos}/{len} samples {per_sec} ETA {eta}",
+            )
+            .expect("valid template"),
+        );
+        bar.set_prefix(format!("eval {name}"));
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    if let Some(dir) = &options.obj_dir {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}", dir.display()))?;
+    }
+    let nj = dhm_skin::NUM_JOINTS;
+    for start in (0..n).step_by(options.batch_size.max(1)) {
+        let idx: Vec<usize> = (start..(start + options.batch_size.max(1)).min(n)).collect();
+        let mut images = Vec::with_capacity(idx.len() * 3 * iw * ih);
+        let mut joints = Vec::new();
+        let mut valid = Vec::new();
+        for &i in &idx {
+            let (img, _) = loader.input_image(i)?;
+            images.extend_from_slice(&img);
+            let smp = &loader.samples()[i];
+            joints.extend(smp.joints.joints.iter().flatten().map(|&x| x as f32));
+            valid.extend(smp.joints.valid.iter().map(|&v| if v { 1f32 } else { 0.0 }));
+        }
+        let b = idx.len();
+        let opts = (&loaded.device, DType::F32);
+        let images = Tensor::<4>::from_data(TensorData::new(images, [b, 3, ih, iw]), opts);
+        let target = (
+            Tensor::<3>::from_data(TensorData::new(joints, [b, nj, 3]), opts),
+            Tensor::<2>::from_data(TensorData::new(valid, [b, nj]), opts),
+        );
+        let (pj, pv, _) = loaded.predict(images, Some(target));
+        for (k, &i) in idx.iter().enumerate() {
+            let smp = &loader.samples()[i];
+            frames.insert(smp.frame);
+            acc.samples += 1;
+            acc.p_err
+                .add_joints(&pj[k], &smp.joints.joints, &smp.joints.valid);
+            let scan = match scans.get(&smp.frame) {
+                Some(s) => s.clone(),
+                None => {
+                    let path = s.layout.scan_path(c.data.subject, smp.frame);
+                    let entry = if path.is_file() {
+                        let mesh = read_ply(&path)?;
+                        let surface = ReferenceSurface::new(&mesh.positions, &mesh.triangles)
+                            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                        Some((Arc::new(surface), mesh.positions, mesh.triangles))
+                    } else {
+                        missing_scans += 1;
+                        None
+                    };
+                    scans.insert(smp.frame, entry.clone());
+                    entry
+                }
+            };
+            let mut per_vertex = None;
+            if let Some((surface, scan_verts, scan_faces)) = &scan {
+                let e = surface
+                    .mesh_surface_error(&pv[k], &faces)
+                    .map_err(|e| anyhow::anyhow!("sample {}: {e}", smp.image.display()))?;
+                acc.m_err.add_sample(&e.per_vertex_mm);
+                acc.m_err_reverse.add_sample(&e.per_scan_vertex_mm);
+                if scan_verts.len() == nv {
+                    let d: Vec<f64> = pv[k]
+                        .iter()
+                        .zip(scan_verts)
+                        .map(|(a, b)| {
+                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                                .sqrt()
+                        })
+                        .collect();
+                    acc.v_err.add_sample(&d);
+                }
+                if i % render_every == 0 && i / render_every < options.renders {
+                    let camera = frame_mesh(scan_verts, &FramingConfig::default())?;
+                    let png = out.join(format!(
+                        "compare_{name}_{:06}_{}.png",
+                        smp.frame, smp.camera
+                    ));
+                    render_comparison_png(
+                        &png,
+                        &pv[k],
+                        &faces,
+                        &e.per_vertex_mm,
+                        scan_verts,
+                        scan_faces,
+                        &camera,
+                        &ComparisonConfig::default(),
+                    )?;
+                }
+                per_vertex = Some(e.per_vertex_mm);
+            }
+            if let Some(dir) = &options.obj_dir {
+                let colors: Option<Vec<[u8; 3]>> = per_vertex
+                    .as_ref()
+                    .map(|d| d.iter().map(|&x| error_colormap(x, 10.0)).collect());
+                let path = dir.join(format!("{name}_{:06}_{}.obj", smp.frame, smp.camera));
+                write_obj_with_colors(&path, &pv[k], &faces, colors.as_deref())?;
+            }
+            bar.inc(1);
+        }
+    }
+    bar.finish_and_clear();
+    acc.frames = frames.len();
+    if missing_scans > 0 {
+        notes.push(format!(
+            "{name}: {missing_scans} test frames have no scan PLY (no M_err for them)"
+        ));
+    }
+    Ok((acc, notes))
+}
+
+/// `dhm eval --run RUN`: evaluates RUN (named after its variant) and, when
+/// `RUN/baseline` holds a trained run, that too; writes `RUN/report.json`
+/// and `RUN/report.md`, merging with models already in the report.
+pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
+    let config = RunConfig::read(&run.join("config.json"))?;
+    let mut runs = vec![(
+        run.to_path_buf(),
+        match config.variant {
+            ModelVariant::Full => FULL_MODEL,
+            ModelVariant::Baseline => BASELINE_MODEL,
+        },
+    )];
+    let baseline = run.join("baseline");
+    if config.variant == ModelVariant::Full && baseline.join("config.json").is_file() {
+        runs.push((baseline, BASELINE_MODEL));
+    }
+    let subject = options.subject.unwrap_or(config.data.subject);
+    let report_path = run.join(REPORT_JSON);
+    let mut report = if report_path.is_file() {
+        EvalReport::read(&report_path)?
+    } else {
+        EvalReport::new(subject, "test")
+    };
+    for (dir, name) in runs {
+        let (acc, notes) = evaluate_run(&dir, name, run, options)?;
+        report.models.insert(name.to_string(), acc.metrics());
+        report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
+        report.notes.extend(notes);
+    }
+    report.write(run)?;
+    Ok(report)
+}

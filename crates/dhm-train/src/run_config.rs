@@ -1,0 +1,353 @@
+//! The typed configuration of one training run, saved as `RUN/config.json`.
+
+use std::path::{Path, PathBuf};
+
+use dhm_data::batch::{ExampleConfig, PrefetchConfig};
+use dhm_data::{ImageSize, KrtReadConfig};
+use dhm_losses::{LossConfig, Term};
+use dhm_model::DeepHandMeshConfig;
+use dhm_model::nn::{
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoderConfig,
+    ResNetConfig, ResNetDepth,
+};
+use serde::{Deserialize, Serialize};
+
+/// Named training presets.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum TrainPreset {
+    /// CPU-sized (the embedded `cargo xtask train`): ResNet-18 at 1/4 width
+    /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 12
+    /// epochs, x0.1 at epoch 10.
+    #[default]
+    Default,
+    /// The paper: ResNet-50 on 256 x 256, 6 views of 256 x 256, batch 32,
+    /// Adam 1e-4 for 35 epochs, x0.1 at epochs 30 and 32.
+    Paper,
+}
+
+/// Which model is trained.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "lowercase")]
+pub enum ModelVariant {
+    /// The paper's model (skeleton, identity and pose correctives).
+    #[default]
+    Full,
+    /// The template with LBS only: no correctives (the comparison baseline).
+    Baseline,
+}
+
+/// Where the capture is.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct DataConfig {
+    /// Dataset root (holding `images/` and `annotations/`).
+    pub root: PathBuf,
+    /// Subject number.
+    pub subject: u32,
+    /// Split file (JSON [`dhm_data::SplitConfig`]); default `ROOT/splits.json`.
+    pub split_file: Option<PathBuf>,
+    /// How `annotations/KRT_512` is read.
+    pub krt: KrtReadConfig,
+}
+
+impl DataConfig {
+    /// The split file path.
+    pub fn split_path(&self) -> PathBuf {
+        self.split_file
+            .clone()
+            .unwrap_or_else(|| self.root.join("splits.json"))
+    }
+}
+
+/// Optimiser and schedule.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct OptimConfig {
+    /// Samples per step.
+    pub batch_size: usize,
+    /// Adam learning rate.
+    pub learning_rate: f64,
+    /// Epochs (passes over the training samples).
+    pub epochs: u64,
+    /// Epochs at which the learning rate is multiplied by `lr_gamma`.
+    pub lr_milestones: Vec<u64>,
+    /// Learning-rate factor at each milestone.
+    pub lr_gamma: f64,
+}
+
+impl OptimConfig {
+    /// The learning rate during `epoch`.
+    pub fn learning_rate_at(&self, epoch: u64) -> f64 {
+        let drops = self.lr_milestones.iter().filter(|&&m| epoch >= m).count();
+        self.learning_rate * self.lr_gamma.powi(drops as i32)
+    }
+}
+
+/// Skipping steps whose loss is not finite.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct NanGuardConfig {
+    /// Abort after this many consecutive skipped steps.
+    pub max_consecutive_skips: u64,
+}
+
+/// Everything a run needs, saved as `RUN/config.json`.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct RunConfig {
+    /// Preset it was made from.
+    pub preset: TrainPreset,
+    /// Full model or LBS-only baseline.
+    pub variant: ModelVariant,
+    /// The capture.
+    pub data: DataConfig,
+    /// Hand-model directory (reference format).
+    pub hand_model_dir: PathBuf,
+    /// Networks (the decoder's `num_vertices` is the hand model's).
+    pub network: DeepHandMeshConfig,
+    /// Optional torchvision ImageNet weights for the backbone (`.pth` or
+    /// `.safetensors`).
+    pub pretrained_backbone: Option<PathBuf>,
+    /// Crops and views.
+    pub examples: ExampleConfig,
+    /// Optimiser.
+    pub optim: OptimConfig,
+    /// Loss terms and weights.
+    pub losses: LossConfig,
+    /// Steps between checkpoints (and one at the end).
+    pub checkpoint_every: u64,
+    /// Seed of the batches and view draws.
+    pub seed: u64,
+    /// Data worker threads.
+    pub prefetch: PrefetchConfig,
+    /// NaN/inf guard.
+    pub nan_guard: NanGuardConfig,
+}
+
+/// Ablation switches (the paper's "without ..." rows).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::Args)]
+pub struct Ablations {
+    /// Train without the pose (joint) loss.
+    #[arg(long)]
+    pub no_pose_loss: bool,
+    /// Train without the depth loss.
+    #[arg(long)]
+    pub no_depth_loss: bool,
+    /// Train without the penetration loss.
+    #[arg(long)]
+    pub no_penetration_loss: bool,
+    /// Train without the Laplacian regulariser.
+    #[arg(long)]
+    pub no_laplacian_loss: bool,
+    /// Without the skeleton corrective.
+    #[arg(long)]
+    pub no_skeleton_corrective: bool,
+    /// Without the identity vertex corrective.
+    #[arg(long)]
+    pub no_identity_corrective: bool,
+    /// Without the pose vertex corrective.
+    #[arg(long)]
+    pub no_pose_corrective: bool,
+    /// With the supplement's skinning-weight corrective.
+    #[arg(long)]
+    pub skinning_weight_corrective: bool,
+}
+
+fn term(disabled: bool) -> Term {
+    if disabled {
+        Term::Disabled
+    } else {
+        Term::Enabled
+    }
+}
+
+impl RunConfig {
+    /// The configuration of `preset` for a dataset and hand model with
+    /// `num_vertices` vertices.
+    pub fn preset(
+        preset: TrainPreset,
+        variant: ModelVariant,
+        data: DataConfig,
+        hand_model_dir: PathBuf,
+        num_vertices: usize,
+    ) -> Self {
+        let correctives = match variant {
+            ModelVariant::Full => CorrectiveSwitches::paper(),
+            ModelVariant::Baseline => CorrectiveSwitches::none(),
+        };
+        let decoder = HandDecoderConfig::new(
+            DecoderLayout::Paper,
+            num_vertices,
+            1000 + data.subject as u64,
+        )
+        .with_correctives(correctives);
+        let size = |s: u32| ImageSize {
+            width: s,
+            height: s,
+        };
+        match preset {
+            TrainPreset::Default => RunConfig {
+                preset,
+                variant,
+                data,
+                hand_model_dir,
+                network: DeepHandMeshConfig::new(
+                    PoseEncoderConfig::new(
+                        ResNetConfig::new(ResNetDepth::R18).with_base_width(16),
+                        EncoderHead::Paper,
+                    ),
+                    decoder,
+                ),
+                pretrained_backbone: None,
+                examples: ExampleConfig {
+                    input: size(128),
+                    render: size(96),
+                    views: 4,
+                    ..ExampleConfig::default()
+                },
+                optim: OptimConfig {
+                    batch_size: 8,
+                    learning_rate: 1e-3,
+                    epochs: 12,
+                    lr_milestones: vec![10],
+                    lr_gamma: 0.1,
+                },
+                losses: LossConfig::default(),
+                checkpoint_every: 100,
+                seed: 7,
+                prefetch: PrefetchConfig::default(),
+                nan_guard: NanGuardConfig {
+                    max_consecutive_skips: 20,
+                },
+            },
+            TrainPreset::Paper => RunConfig {
+                preset,
+                variant,
+                data,
+                hand_model_dir,
+                network: DeepHandMeshConfig::new(
+                    PoseEncoderConfig::new(ResNetConfig::new(ResNetDepth::R50), EncoderHead::Paper),
+                    decoder,
+                ),
+                pretrained_backbone: None,
+                examples: ExampleConfig::default(),
+                optim: OptimConfig {
+                    batch_size: 32,
+                    learning_rate: 1e-4,
+                    epochs: 35,
+                    lr_milestones: vec![30, 32],
+                    lr_gamma: 0.1,
+                },
+                losses: LossConfig::default(),
+                checkpoint_every: 1000,
+                seed: 7,
+                prefetch: PrefetchConfig {
+                    workers: 4,
+                    prefetch: 4,
+                },
+                nan_guard: NanGuardConfig {
+                    max_consecutive_skips: 20,
+                },
+            },
+        }
+    }
+
+    /// Applies ablation switches.
+    pub fn with_ablations(mut self, a: &Ablations) -> Self {
+        self.losses.pose.term = term(a.no_pose_loss);
+        self.losses.depth.term = term(a.no_depth_loss);
+        self.losses.penetration.term = term(a.no_penetration_loss);
+        self.losses.laplacian.term = term(a.no_laplacian_loss);
+        let c = &mut self.network.decoder.correctives;
+        if self.variant == ModelVariant::Full {
+            c.skeleton = !a.no_skeleton_corrective;
+            c.identity_vertex = !a.no_identity_corrective;
+            c.pose_vertex = !a.no_pose_corrective;
+            c.skinning_weight = a.skinning_weight_corrective;
+        }
+        self
+    }
+
+    /// Reads `config.json`; errors name the file, line and column.
+    pub fn read(path: &Path) -> anyhow::Result<Self> {
+        let text = std::fs::read_to_string(path)
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))
+    }
+
+    /// Checks the values a run relies on.
+    pub fn validate(&self) -> anyhow::Result<()> {
+        anyhow::ensure!(self.optim.batch_size > 0, "optim.batch_size must be > 0");
+        anyhow::ensure!(
+            self.optim.learning_rate.is_finite() && self.optim.learning_rate > 0.0,
+            "optim.learning_rate must be finite and > 0"
+        );
+        anyhow::ensure!(self.optim.epochs > 0, "optim.epochs must be > 0");
+        anyhow::ensure!(self.checkpoint_every > 0, "checkpoint_every must be > 0");
+        self.losses
+            .validate()
+            .map_err(|e| anyhow::anyhow!("losses: {e}"))?;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn data() -> DataConfig {
+        DataConfig {
+            root: PathBuf::from("data"),
+            subject: 1,
+            split_file: None,
+            krt: KrtReadConfig::default(),
+        }
+    }
+
+    #[test]
+    fn learning_rate_drops_at_the_milestones() {
+        let c = RunConfig::preset(
+            TrainPreset::Paper,
+            ModelVariant::Full,
+            data(),
+            "hm".into(),
+            10,
+        );
+        assert_eq!(c.optim.learning_rate_at(0), 1e-4);
+        assert_eq!(c.optim.learning_rate_at(29), 1e-4);
+        assert!((c.optim.learning_rate_at(30) - 1e-5).abs() < 1e-18);
+        assert!((c.optim.learning_rate_at(34) - 1e-6).abs() < 1e-18);
+    }
+
+    #[test]
+    fn baseline_has_no_correctives_and_ablations_apply() {
+        let b = RunConfig::preset(
+            TrainPreset::Default,
+            ModelVariant::Baseline,
+            data(),
+            "hm".into(),
+            10,
+        );
+        assert_eq!(b.network.decoder.correctives, CorrectiveSwitches::none());
+        let a = Ablations {
+            no_depth_loss: true,
+            no_pose_corrective: true,
+            ..Ablations::default()
+        };
+        let f = RunConfig::preset(
+            TrainPreset::Default,
+            ModelVariant::Full,
+            data(),
+            "hm".into(),
+            10,
+        )
+        .with_ablations(&a);
+        assert_eq!(f.losses.depth.term, Term::Disabled);
+        assert_eq!(f.losses.pose.term, Term::Enabled);
+        assert!(
+            f.network.decoder.correctives.skeleton && !f.network.decoder.correctives.pose_vertex
+        );
+        // Serde round trip.
+        let text = serde_json::to_string(&f).unwrap();
+        let back: RunConfig = serde_json::from_str(&text).unwrap();
+        assert_eq!(serde_json::to_string(&back).unwrap(), text);
+    }
+}

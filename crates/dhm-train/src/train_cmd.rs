@@ -1,0 +1,605 @@
+//! `dhm train`: the weakly supervised training loop.
+//!
+//! Per step: encoder -> theta; decoder correctives; FK with the Kabsch root
+//! alignment onto the ground-truth joints; LBS; render `C` views; pose,
+//! depth, penetration and Laplacian losses; backward; Adam step. Batches come
+//! from [`dhm_data::batch::PrefetchLoader`] (worker threads), are a pure
+//! function of `(seed, step)`, and the checkpoint holds the weights, the
+//! identity code and the Adam state, so `--resume` continues exactly.
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_data::SplitConfig;
+use dhm_data::batch::{Batch, BatchPlan, ExampleLoader, PrefetchLoader};
+use dhm_data::krt::read_krt;
+use dhm_data::layout::{DatasetLayout, SampleRequirements, SplitPart};
+use dhm_losses::{DeepHandMeshLoss, DepthTarget, LossInputs, LossValues, PoseTarget};
+use dhm_model::HandModel;
+use dhm_model::io::write_atomic;
+use dhm_raster::raster::RasterConfig;
+use dhm_raster::{Camera, Faces, render_depth};
+use dhm_skin::{Rig, RootMode};
+use indicatif::{ProgressBar, ProgressStyle};
+use serde::{Deserialize, Serialize};
+
+use crate::BackendKind;
+use crate::checkpoint::{
+    TrainState, latest_checkpoint, load_model, load_optimizer, read_state, save_checkpoint,
+};
+use crate::plot::{PlotConfig, Series, plot_loss_curves};
+use crate::run_config::RunConfig;
+
+/// How a run is driven (not part of the saved config).
+#[derive(Clone, Debug)]
+pub struct TrainOptions {
+    /// Backend.
+    pub backend: BackendKind,
+    /// Continue from the run's latest checkpoint.
+    pub resume: bool,
+    /// Stop (with a checkpoint) once this many steps are done, before the
+    /// end of the schedule; `None` = run to the end.
+    pub stop_after: Option<u64>,
+    /// Draw a progress bar.
+    pub progress: bool,
+}
+
+/// Milliseconds spent in each part of a step.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct StepTimes {
+    /// Waiting for the batch (data workers behind).
+    pub data_ms: f64,
+    /// Encoder forward.
+    pub encoder_ms: f64,
+    /// Decoder + Kabsch + FK + LBS forward.
+    pub decoder_ms: f64,
+    /// Depth rendering forward.
+    pub render_ms: f64,
+    /// Loss forward.
+    pub losses_ms: f64,
+    /// Backward.
+    pub backward_ms: f64,
+    /// Adam step.
+    pub optimizer_ms: f64,
+    /// Whole step.
+    pub total_ms: f64,
+}
+
+/// One row of `RUN/metrics.jsonl` (and `metrics.csv`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct MetricsRow {
+    /// Step index (0-based).
+    pub step: u64,
+    /// Epoch.
+    pub epoch: u64,
+    /// Learning rate used.
+    pub lr: f64,
+    /// Loss terms (unweighted) and weighted total.
+    pub loss: LossValues,
+    /// Whether the NaN guard skipped the update.
+    pub skipped: bool,
+    /// Timings.
+    pub times: StepTimes,
+}
+
+/// What a finished (or stopped) run reports.
+#[derive(Clone, Debug, Serialize, Deserialize)]
+pub struct TrainSummary {
+    /// Steps done.
+    pub steps_done: u64,
+    /// Steps of the full schedule.
+    pub total_steps: u64,
+    /// Steps skipped by the NaN guard.
+    pub skipped_steps: u64,
+    /// Mean step time over the steps of this invocation (ms).
+    pub mean_step_ms: f64,
+    /// Training samples.
+    pub samples: usize,
+    /// Last checkpoint directory.
+    pub checkpoint: PathBuf,
+}
+
+/// Skips updates whose loss is not finite and stops a run that keeps
+/// producing them.
+#[derive(Clone, Debug)]
+pub struct NanGuard {
+    max_consecutive: u64,
+    consecutive: u64,
+    /// Steps skipped so far.
+    pub skipped: u64,
+}
+
+impl NanGuard {
+    /// A guard stopping after `max_consecutive` bad steps in a row.
+    pub fn new(max_consecutive: u64, skipped: u64) -> Self {
+        Self {
+            max_consecutive,
+            consecutive: 0,
+            skipped,
+        }
+    }
+
+    /// `Ok(true)`: apply the update; `Ok(false)`: skip it; `Err`: too many
+    /// non-finite steps in a row.
+    pub fn check(&mut self, loss: f64) -> Result<bool> {
+        if loss.is_finite() {
+            self.consecutive = 0;
+            return Ok(true);
+        }
+        self.skipped += 1;
+        self.consecutive += 1;
+        anyhow::ensure!(
+            self.consecutive < self.max_consecutive,
+            "{} consecutive non-finite losses: stopping (the last checkpoint is kept)",
+            self.consecutive
+        );
+        Ok(false)
+    }
+
+    /// Bad steps in a row right now.
+    pub fn consecutive(&self) -> u64 {
+        self.consecutive
+    }
+}
+
+/// Everything set up once per run.
+pub(crate) struct Setup {
+    pub hand_model: HandModel,
+    pub rig: Rig,
+    pub faces: Faces,
+    pub losses: DeepHandMeshLoss,
+    pub split: SplitConfig,
+    pub layout: DatasetLayout,
+    pub cameras: Vec<dhm_data::CameraCalibration>,
+}
+
+pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
+    let hand_model = HandModel::load(&config.hand_model_dir)
+        .with_context(|| format!("hand model {}", config.hand_model_dir.display()))?;
+    let rig = hand_model.rig(device, DType::F32);
+    let faces = Faces::new(hand_model.faces().to_vec(), rig.num_vertices())?;
+    let losses = DeepHandMeshLoss::new(
+        &hand_model.parents(),
+        &hand_model.segmentation(),
+        hand_model.faces(),
+        &config.losses,
+    )?;
+    let split = SplitConfig::read(&config.data.split_path())?;
+    let layout = DatasetLayout::new(&config.data.root);
+    let cameras = read_krt(&layout.krt_path(), &config.data.krt)?.cameras;
+    Ok(Setup {
+        hand_model,
+        rig,
+        faces,
+        losses,
+        split,
+        layout,
+        cameras,
+    })
+}
+
+/// The rig's skinning weights as `[V * J]` f32 (decoder input).
+pub(crate) fn template_weights(hand_model: &HandModel) -> Vec<f32> {
+    hand_model
+        .rig_data()
+        .skinning_weights
+        .iter()
+        .map(|&w| w as f32)
+        .collect()
+}
+
+/// Batch tensors on `device`.
+pub(crate) struct BatchTensors {
+    /// `[B, 3, H, W]`.
+    pub images: Tensor<4>,
+    /// `[B, J, 3]`.
+    pub joints: Tensor<3>,
+    /// `[B, J]`.
+    pub valid: Tensor<2>,
+    /// `[B][C]`.
+    pub cameras: Vec<Vec<Camera>>,
+    /// `[B, C, H, W]`.
+    pub depth: Tensor<4>,
+}
+
+pub(crate) fn batch_tensors(batch: &Batch, config: &RunConfig, device: &Device) -> BatchTensors {
+    let b = batch.examples.len();
+    let (iw, ih) = (
+        config.examples.input.width as usize,
+        config.examples.input.height as usize,
+    );
+    let (rw, rh) = (
+        config.examples.render.width as usize,
+        config.examples.render.height as usize,
+    );
+    let c = config.examples.views;
+    let f32t = |v: Vec<f32>, shape: Vec<usize>| TensorData::new(v, shape);
+    let images: Vec<f32> = batch
+        .examples
+        .iter()
+        .flat_map(|e| e.image.iter().copied())
+        .collect();
+    let joints: Vec<f32> = batch
+        .examples
+        .iter()
+        .flat_map(|e| e.joints.iter().flatten().map(|&x| x as f32))
+        .collect();
+    let valid: Vec<f32> = batch
+        .examples
+        .iter()
+        .flat_map(|e| e.valid.iter().map(|&v| if v { 1.0 } else { 0.0 }))
+        .collect();
+    let depth: Vec<f32> = batch
+        .examples
+        .iter()
+        .flat_map(|e| e.views.iter().flat_map(|v| v.depth.iter().copied()))
+        .collect();
+    let nj = dhm_skin::NUM_JOINTS;
+    let opts = (device, DType::F32);
+    BatchTensors {
+        images: Tensor::from_data(f32t(images, vec![b, 3, ih, iw]), opts),
+        joints: Tensor::from_data(f32t(joints, vec![b, nj, 3]), opts),
+        valid: Tensor::from_data(f32t(valid, vec![b, nj]), opts),
+        cameras: batch
+            .examples
+            .iter()
+            .map(|e| e.views.iter().map(|v| v.camera.clone()).collect())
+            .collect(),
+        depth: Tensor::from_data(f32t(depth, vec![b, c, rh, rw]), opts),
+    }
+}
+
+fn write_metrics(run: &Path, rows: &[MetricsRow]) -> Result<()> {
+    let mut jsonl = String::new();
+    let mut csv = String::from(
+        "step,epoch,lr,total,pose,depth,penetration,penetration_rigid,penetration_non_rigid,laplacian,skipped,step_ms\n",
+    );
+    let opt = |v: Option<f64>| v.map(|x| format!("{x:.6e}")).unwrap_or_default();
+    for r in rows {
+        jsonl.push_str(&serde_json::to_string(r)?);
+        jsonl.push('\n');
+        csv.push_str(&format!(
+            "{},{},{:e},{:.6e},{},{},{},{},{},{},{},{:.1}\n",
+            r.step,
+            r.epoch,
+            r.lr,
+            r.loss.total,
+            opt(r.loss.pose),
+            opt(r.loss.depth),
+            opt(r.loss.penetration),
+            opt(r.loss.penetration_rigid),
+            opt(r.loss.penetration_non_rigid),
+            opt(r.loss.laplacian),
+            r.skipped as u8,
+            r.times.total_ms
+        ));
+    }
+    write_atomic(&run.join("metrics.jsonl"), jsonl.as_bytes())
+        .with_context(|| format!("{}", run.join("metrics.jsonl").display()))?;
+    write_atomic(&run.join("metrics.csv"), csv.as_bytes())
+        .with_context(|| format!("{}", run.join("metrics.csv").display()))?;
+    Ok(())
+}
+
+/// Reads `RUN/metrics.jsonl` (rows of earlier invocations).
+pub fn read_metrics(run: &Path) -> Result<Vec<MetricsRow>> {
+    let path = run.join("metrics.jsonl");
+    if !path.is_file() {
+        return Ok(Vec::new());
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+    text.lines()
+        .enumerate()
+        .filter(|(_, l)| !l.trim().is_empty())
+        .map(|(i, l)| {
+            serde_json::from_str(l)
+                .map_err(|e| anyhow::anyhow!("{}:{}: {e}", path.display(), i + 1))
+        })
+        .collect()
+}
+
+/// Draws `RUN/loss_curves.png` from the metrics.
+pub fn plot_metrics(run: &Path, rows: &[MetricsRow], title: &str) -> Result<PathBuf> {
+    let series = |name: &str, f: &dyn Fn(&LossValues) -> Option<f64>| Series {
+        name: name.to_string(),
+        points: rows
+            .iter()
+            .filter(|r| !r.skipped)
+            .filter_map(|r| f(&r.loss).map(|v| (r.step as f64, v)))
+            .collect(),
+    };
+    let all = [
+        series("total", &|l| Some(l.total)),
+        series("pose", &|l| l.pose),
+        series("depth", &|l| l.depth),
+        series("penetration", &|l| l.penetration),
+        series("laplacian", &|l| l.laplacian),
+    ];
+    let kept: Vec<Series> = all.into_iter().filter(|s| !s.points.is_empty()).collect();
+    let path = run.join("loss_curves.png");
+    plot_loss_curves(&path, title, &kept, &PlotConfig::default())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+    Ok(path)
+}
+
+/// Runs (or resumes) training into `run`.
+pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<TrainSummary> {
+    let config_path = run.join("config.json");
+    let config = if options.resume {
+        RunConfig::read(&config_path)?
+    } else {
+        anyhow::ensure!(
+            latest_checkpoint(run)?.is_none(),
+            "{} already holds a run; pass --resume to continue it or choose another --out",
+            run.display()
+        );
+        config.clone()
+    };
+    config.validate()?;
+    std::fs::create_dir_all(run).with_context(|| format!("{}", run.display()))?;
+    if !options.resume {
+        write_atomic(
+            &config_path,
+            serde_json::to_string_pretty(&config)?.as_bytes(),
+        )
+        .with_context(|| format!("{}", config_path.display()))?;
+    }
+    let device = options.backend.device()?.autodiff();
+    let s = setup(&config, &device)?;
+    anyhow::ensure!(
+        config.network.decoder.num_vertices == s.rig.num_vertices(),
+        "config.json: network.decoder.num_vertices = {} but the hand model has {} vertices",
+        config.network.decoder.num_vertices,
+        s.rig.num_vertices()
+    );
+    // Data.
+    let index = s.layout.index_subject(config.data.subject)?;
+    let (samples, report) = s.layout.build_samples(
+        &index,
+        &s.split,
+        SplitPart::Train,
+        &SampleRequirements::default(),
+    )?;
+    anyhow::ensure!(
+        !samples.is_empty(),
+        "no training samples in {}",
+        config.data.root.display()
+    );
+    eprintln!(
+        "data: {} training samples ({} candidates; skipped: {} no keypoints, {} too few joints, {} no depth)",
+        report.kept_samples,
+        report.candidate_samples,
+        report.skipped_missing_keypoints,
+        report.skipped_too_few_valid_joints,
+        report.skipped_missing_depth
+    );
+    let n_samples = samples.len();
+    let loader = Arc::new(ExampleLoader::new(
+        s.layout.clone(),
+        config.data.subject,
+        &s.cameras,
+        samples,
+        config.examples.clone(),
+        config.seed,
+    )?);
+    let plan = BatchPlan {
+        samples: n_samples,
+        batch_size: config.optim.batch_size,
+        seed: config.seed,
+    };
+    let total_steps = plan.steps_per_epoch() * config.optim.epochs;
+    // Model and optimizer: a seeded initialisation (the seed may be global
+    // to the backend), so two fresh runs of one config start identically.
+    device.seed(config.seed);
+    let mut model = config
+        .network
+        .init(&template_weights(&s.hand_model), &device);
+    if let Some(path) = &config.pretrained_backbone {
+        let (encoder, rep) = model.encoder.load_torchvision_backbone(path)?;
+        model.encoder = encoder;
+        eprintln!(
+            "pretrained backbone: {} tensors loaded from {}",
+            rep.loaded,
+            path.display()
+        );
+    }
+    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    let mut state = TrainState {
+        step: 0,
+        total_steps,
+        skipped_steps: 0,
+    };
+    let mut rows = Vec::new();
+    if options.resume {
+        let dir = latest_checkpoint(run)?
+            .with_context(|| format!("{}: no checkpoint to resume from", run.display()))?;
+        model = load_model(&dir, model)?;
+        optimizer = load_optimizer(&dir, optimizer)?;
+        state = read_state(&dir)?;
+        rows = read_metrics(run)?;
+        rows.retain(|r| r.step < state.step);
+        eprintln!(
+            "resuming {} at step {}/{}",
+            run.display(),
+            state.step,
+            total_steps
+        );
+    }
+    let end = options
+        .stop_after
+        .map_or(total_steps, |s| s.min(total_steps));
+    let raster = RasterConfig::default();
+    let bar = if options.progress {
+        let bar = ProgressBar::new(total_steps);
+        bar.set_style(
+            ProgressStyle::with_template(
+                "{prefix} [{elapsed_precise}] {wide_bar} {pos}/{len} steps {per_sec} ETA {eta} {msg}",
+            )
+            .expect("valid template"),
+        );
+        bar.set_prefix(format!("train {:?}", config.variant).to_lowercase());
+        bar.set_position(state.step);
+        bar.reset_eta();
+        bar
+    } else {
+        ProgressBar::hidden()
+    };
+    let mut prefetch = PrefetchLoader::start(loader, plan, state.step, end, config.prefetch);
+    let mut guard = NanGuard::new(config.nan_guard.max_consecutive_skips, state.skipped_steps);
+    let started = Instant::now();
+    let first_step = state.step;
+    let mut last_checkpoint = PathBuf::new();
+    while state.step < end {
+        let t0 = Instant::now();
+        let batch = prefetch
+            .next_batch()
+            .context("data workers stopped early")??;
+        let mut times = StepTimes {
+            data_ms: ms(t0),
+            ..StepTimes::default()
+        };
+        let step = state.step;
+        let epoch = plan.epoch_of(step);
+        let lr = config.optim.learning_rate_at(epoch);
+        let bt = batch_tensors(&batch, &config, &device);
+        let t = Instant::now();
+        let theta = model.encoder.forward(bt.images.clone());
+        times.encoder_ms = ms(t);
+        let t = Instant::now();
+        let pred = model.decode(
+            &s.rig,
+            theta,
+            RootMode::Aligned {
+                target_joints: bt.joints.clone(),
+                joint_weights: Some(bt.valid.clone()),
+            },
+        );
+        times.decoder_ms = ms(t);
+        let t = Instant::now();
+        let rendered = config
+            .losses
+            .depth
+            .term
+            .is_enabled()
+            .then(|| render_depth(pred.hand.vertices.clone(), &s.faces, &bt.cameras, &raster));
+        times.render_ms = ms(t);
+        let t = Instant::now();
+        let rest_joints = pred.hand.rest_joints();
+        let rest_verts = pred.hand.rest_pose_vertices(&s.rig);
+        let terms = s.losses.forward(LossInputs {
+            joints: pred.hand.joints.clone(),
+            verts: pred.hand.vertices.clone(),
+            rest_joints,
+            rest_verts,
+            pose: Some(PoseTarget {
+                joints: bt.joints.clone(),
+                valid: bt.valid.clone(),
+            }),
+            depth: rendered.map(|r| DepthTarget {
+                rendered: r,
+                target: bt.depth.clone(),
+            }),
+        })?;
+        let values = terms.values();
+        times.losses_ms = ms(t);
+        let finite = guard.check(values.total)?;
+        state.skipped_steps = guard.skipped;
+        if finite {
+            let t = Instant::now();
+            let grads = terms.total.backward();
+            let grads = GradientsParams::from_grads(grads, &model);
+            times.backward_ms = ms(t);
+            let t = Instant::now();
+            model = optimizer.step(lr, model, grads);
+            times.optimizer_ms = ms(t);
+        } else {
+            bar.println(format!(
+                "step {step}: non-finite loss ({values:?}); update skipped ({} in a row)",
+                guard.consecutive()
+            ));
+        }
+        times.total_ms = ms(t0);
+        rows.push(MetricsRow {
+            step,
+            epoch,
+            lr,
+            loss: values,
+            skipped: !finite,
+            times,
+        });
+        state.step += 1;
+        bar.set_position(state.step);
+        bar.set_message(format!(
+            "loss {:.3} (pose {:.2} depth {:.3} pen {:.3} lap {:.4})",
+            values.total,
+            values.pose.unwrap_or(0.0),
+            values.depth.unwrap_or(0.0),
+            values.penetration.unwrap_or(0.0),
+            values.laplacian.unwrap_or(0.0)
+        ));
+        if state.step % config.checkpoint_every == 0 || state.step == end {
+            last_checkpoint = save_checkpoint(run, &model, &optimizer, &state)?;
+            write_metrics(run, &rows)?;
+        } else if state.step % 10 == 0 {
+            write_metrics(run, &rows)?;
+        }
+    }
+    bar.finish();
+    drop(prefetch);
+    if last_checkpoint.as_os_str().is_empty() {
+        last_checkpoint = latest_checkpoint(run)?.unwrap_or_default();
+    }
+    write_metrics(run, &rows)?;
+    if state.step == total_steps && !rows.is_empty() {
+        let png = plot_metrics(run, &rows, &format!("{:?} training loss", config.variant))?;
+        eprintln!("loss curves: {}", png.display());
+    }
+    let done = state.step - first_step;
+    let summary = TrainSummary {
+        steps_done: state.step,
+        total_steps,
+        skipped_steps: state.skipped_steps,
+        mean_step_ms: if done > 0 {
+            started.elapsed().as_secs_f64() * 1000.0 / done as f64
+        } else {
+            0.0
+        },
+        samples: n_samples,
+        checkpoint: last_checkpoint,
+    };
+    write_atomic(
+        &run.join("train_summary.json"),
+        serde_json::to_string_pretty(&summary)?.as_bytes(),
+    )?;
+    Ok(summary)
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1000.0
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn nan_guard_skips_bad_steps_and_stops_after_too_many() {
+        let mut g = NanGuard::new(3, 0);
+        assert!(g.check(1.0).unwrap());
+        assert!(!g.check(f64::NAN).unwrap());
+        assert!(!g.check(f64::INFINITY).unwrap());
+        assert!(
+            g.check(0.5).unwrap(),
+            "a finite loss resets the run of bad steps"
+        );
+        assert_eq!(g.skipped, 2);
+        assert!(!g.check(f64::NAN).unwrap());
+        assert!(!g.check(f64::NAN).unwrap());
+        let err = g.check(f64::NEG_INFINITY).unwrap_err();
+        assert!(err.to_string().contains("3 consecutive"), "{err}");
+    }
+}

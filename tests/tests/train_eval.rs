@@ -1,0 +1,229 @@
+//! Training, exact resume, evaluation and inference end to end on a tiny
+//! synthetic capture (low-resolution template, 3 cameras, small crops).
+
+use std::path::{Path, PathBuf};
+
+use dhm_data::synth::{
+    CameraRigConfig, PoseLibrary, ProgressDisplay, SequenceSpec, SynthConfig, SynthPreset,
+    synthesize,
+};
+use dhm_data::{ImageSize, KrtReadConfig};
+use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
+use dhm_train::BackendKind;
+use dhm_train::eval_cmd::{EvalOptions, run_eval};
+use dhm_train::infer_cmd::run_infer;
+use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};
+use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
+
+struct TempDir(PathBuf);
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+fn tiny_capture(root: &Path) {
+    let lib = PoseLibrary::bundled().unwrap();
+    let mut c = SynthConfig::preset(
+        SynthPreset::Default,
+        bundled_low_res_hand_model_dir(),
+        1,
+        21,
+        &lib,
+    );
+    c.cameras = CameraRigConfig {
+        count: 3,
+        focal_px: 700.0,
+        width: 167,
+        height: 256,
+        ..CameraRigConfig::default()
+    };
+    c.train_sequences = vec![SequenceSpec {
+        name: "train_mix".into(),
+        keyframes: vec!["neutral_relaxed".into(), "fist".into()],
+        frames: 3,
+    }];
+    c.test_sequences = vec![SequenceSpec {
+        name: "test_wave".into(),
+        keyframes: vec!["five_spread".into(), "wave_index".into()],
+        frames: 2,
+    }];
+    c.progress = ProgressDisplay::Hidden;
+    synthesize(&c, &lib, root).unwrap();
+}
+
+fn config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig {
+    let hm = bundled_low_res_hand_model_dir();
+    let nv = HandModel::load(&hm)
+        .unwrap()
+        .rig_data()
+        .template_vertices
+        .len();
+    let data = DataConfig {
+        root: root.to_path_buf(),
+        subject: 1,
+        split_file: None,
+        krt: KrtReadConfig {
+            image_width: 167,
+            image_height: 256,
+            ..KrtReadConfig::default()
+        },
+    };
+    let mut c = RunConfig::preset(TrainPreset::Default, variant, data, hm, nv);
+    c.examples.input = ImageSize {
+        width: 64,
+        height: 64,
+    };
+    c.examples.render = ImageSize {
+        width: 48,
+        height: 48,
+    };
+    c.examples.views = 2;
+    c.optim.batch_size = 2;
+    c.optim.epochs = epochs;
+    c.checkpoint_every = 3;
+    c
+}
+
+fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
+    TrainOptions {
+        backend: BackendKind::Cpu,
+        resume,
+        stop_after,
+        progress: false,
+    }
+}
+
+#[test]
+fn train_resume_eval_and_infer() {
+    let dir = TempDir(std::env::temp_dir().join(format!("dhm-train-eval-{}", std::process::id())));
+    let _ = std::fs::remove_dir_all(&dir.0);
+    let data = dir.0.join("data");
+    tiny_capture(&data);
+
+    // 9 samples, batch 2 -> 4 steps per epoch, 2 epochs = 8 steps.
+    let run = dir.0.join("run");
+    let full = config(&data, ModelVariant::Full, 2);
+    let summary = train(&full, &run, &options(false, None)).unwrap();
+    assert_eq!((summary.steps_done, summary.total_steps), (8, 8));
+    assert!(run.join("config.json").is_file());
+    assert!(run.join("loss_curves.png").is_file());
+    assert!(run.join("metrics.csv").is_file());
+    let straight = read_metrics(&run).unwrap();
+    assert_eq!(straight.len(), 8);
+    assert!(
+        straight
+            .iter()
+            .all(|r| r.loss.total.is_finite() && !r.skipped)
+    );
+    assert!(
+        straight
+            .iter()
+            .all(|r| r.loss.depth.is_some() && r.loss.pose.is_some())
+    );
+    // A second fresh run into the same directory is refused.
+    let err = train(&full, &run, &options(false, None)).unwrap_err();
+    assert!(err.to_string().contains("--resume"), "{err}");
+
+    // Interrupted after 5 steps, then resumed: the same losses, bit for bit.
+    let interrupted = dir.0.join("interrupted");
+    let s = train(&full, &interrupted, &options(false, Some(5))).unwrap();
+    assert_eq!(s.steps_done, 5);
+    assert!(!interrupted.join("loss_curves.png").exists());
+    let s = train(&full, &interrupted, &options(true, None)).unwrap();
+    assert_eq!(s.steps_done, 8);
+    let resumed = read_metrics(&interrupted).unwrap();
+    assert_eq!(resumed.len(), 8);
+    for (a, b) in straight.iter().zip(&resumed) {
+        assert_eq!(a.step, b.step);
+        assert_eq!(a.loss, b.loss, "step {}: resumed losses differ", a.step);
+    }
+
+    // The LBS-only baseline beside it, then the evaluation of both.
+    let baseline = config(&data, ModelVariant::Baseline, 1);
+    train(&baseline, &run.join("baseline"), &options(false, None)).unwrap();
+    let obj_dir = dir.0.join("objs");
+    let report = run_eval(
+        &run,
+        &EvalOptions {
+            backend: BackendKind::Cpu,
+            data: None,
+            subject: None,
+            renders: 1,
+            obj_dir: Some(obj_dir.clone()),
+            batch_size: 4,
+            progress: false,
+        },
+    )
+    .unwrap();
+    for name in [FULL_MODEL, BASELINE_MODEL] {
+        let m = &report.models[name];
+        assert_eq!(
+            (m.samples, m.frames),
+            (6, 2),
+            "{name}: 2 test frames x 3 cameras"
+        );
+        for (what, v) in [
+            ("p", m.p_err_mm),
+            ("m", m.m_err_mm),
+            ("m rev", m.m_err_reverse_mm),
+            ("v", m.v_err_mm),
+        ] {
+            let v = v.unwrap_or_else(|| panic!("{name}: {what}_err missing"));
+            assert!(
+                v.is_finite() && v > 0.0 && v < 200.0,
+                "{name} {what}_err = {v}"
+            );
+        }
+        // The surface error never exceeds the exact per-vertex error.
+        assert!(m.m_err_mm.unwrap() <= m.v_err_mm.unwrap() + 1e-9);
+    }
+    // report.json reads back (serde_json's float parsing may differ in the last bit).
+    let back = EvalReport::read(&run.join("report.json")).unwrap();
+    for (name, m) in &report.models {
+        let b = &back.models[name];
+        assert_eq!((b.samples, b.frames), (m.samples, m.frames));
+        assert!((b.p_err_mm.unwrap() - m.p_err_mm.unwrap()).abs() < 1e-9);
+        assert!((b.m_err_mm.unwrap() - m.m_err_mm.unwrap()).abs() < 1e-9);
+    }
+    assert!(run.join("report.md").is_file());
+    let pngs = std::fs::read_dir(&run)
+        .unwrap()
+        .filter(|e| {
+            e.as_ref()
+                .unwrap()
+                .file_name()
+                .to_string_lossy()
+                .starts_with("compare_")
+        })
+        .count();
+    assert_eq!(pngs, 2, "one comparison per model");
+    assert_eq!(std::fs::read_dir(&obj_dir).unwrap().count(), 12);
+
+    // Inference on one input image.
+    let image = std::fs::read_dir(data.join("images/subject_1/test_wave"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let image = std::fs::read_dir(&image)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let out = dir.0.join("infer.obj");
+    let o = run_infer(&run, &image, &out, BackendKind::Cpu).unwrap();
+    assert_eq!(o.theta.len(), 28);
+    assert!(o.theta.iter().all(|t| t.abs() < std::f64::consts::PI));
+    let text = std::fs::read_to_string(&out).unwrap();
+    let nv = HandModel::load(&bundled_low_res_hand_model_dir())
+        .unwrap()
+        .rig_data()
+        .template_vertices
+        .len();
+    assert_eq!(text.lines().filter(|l| l.starts_with("v ")).count(), nv);
+    assert!(out.with_extension("json").is_file());
+}
