@@ -715,6 +715,106 @@ impl SubjectRest {
 // ---------------------------------------------------------------------------
 // Cameras.
 
+/// The distal bones (distal joint, fingertip) of the four fingers whose tips
+/// can press into the palm.
+const DISTAL_BONES: [(usize, usize); 4] = [
+    (joint::INDEX3, joint::INDEX_NULL),
+    (joint::MIDDLE3, joint::MIDDLE_NULL),
+    (joint::RING3, joint::RING_NULL),
+    (joint::PINKY3, joint::PINKY_NULL),
+];
+
+/// Spheres per distal bone, at `0, 0.1, ..., 0.9` along it (as the
+/// penetration loss places them).
+const CONTACT_SPHERES: usize = 10;
+
+/// Contact deformation of the ground-truth subject: the palm skin (vertices
+/// whose dominant joint is the wrist or thumb1, the penetration loss's skin)
+/// is pushed out of the fingertip volume, modelled as spheres along each
+/// distal bone with the radius of the subject's rest-pose finger there.
+/// A palm vertex inside a sphere moves radially onto its surface, so the
+/// "scan" shows the palm dented by the fingertip and no interpenetration.
+#[derive(Clone, Debug)]
+struct ContactModel {
+    palm: Vec<usize>,
+    radii: Vec<[f64; CONTACT_SPHERES]>,
+}
+
+fn lerp3(a: [f64; 3], b: [f64; 3], t: f64) -> [f64; 3] {
+    std::array::from_fn(|k| a[k] + t * (b[k] - a[k]))
+}
+
+fn distance(a: [f64; 3], b: [f64; 3]) -> f64 {
+    let d = sub(a, b);
+    dot(d, d).sqrt()
+}
+
+impl ContactModel {
+    /// Radii from the subject's rest pose (`rest_verts`, `rest_joints`).
+    fn new(rest_verts: &[[f64; 3]], rest_joints: &[[f64; 3]], segmentation: &[usize]) -> Self {
+        let palm = (0..rest_verts.len())
+            .filter(|&v| segmentation[v] == joint::WRIST || segmentation[v] == joint::THUMB1)
+            .collect();
+        let radii = DISTAL_BONES
+            .iter()
+            .map(|&(a, b)| {
+                std::array::from_fn(|k| {
+                    let c = lerp3(
+                        rest_joints[a],
+                        rest_joints[b],
+                        k as f64 / CONTACT_SPHERES as f64,
+                    );
+                    rest_verts
+                        .iter()
+                        .map(|&p| distance(p, c))
+                        .fold(f64::INFINITY, f64::min)
+                })
+            })
+            .collect();
+        Self { palm, radii }
+    }
+
+    /// Pushes the palm vertices of a posed mesh out of every fingertip
+    /// sphere (two passes, as leaving one sphere can enter a neighbour);
+    /// returns how many vertices moved.
+    fn apply(&self, verts: &mut [[f64; 3]], joints: &[[f64; 3]]) -> usize {
+        let mut moved = std::collections::BTreeSet::new();
+        for _ in 0..2 {
+            for &v in &self.palm {
+                for (bone, &(a, b)) in DISTAL_BONES.iter().enumerate() {
+                    for k in 0..CONTACT_SPHERES {
+                        let c = lerp3(joints[a], joints[b], k as f64 / CONTACT_SPHERES as f64);
+                        let r = self.radii[bone][k];
+                        let d = distance(verts[v], c);
+                        if d < r && d > 1e-9 {
+                            let dir = sub(verts[v], c);
+                            verts[v] = std::array::from_fn(|i| c[i] + dir[i] * r / d);
+                            moved.insert(v);
+                        }
+                    }
+                }
+            }
+        }
+        moved.len()
+    }
+
+    /// The deepest remaining penetration of a palm vertex into a sphere
+    /// (mm; <= 0 when none).
+    #[cfg(test)]
+    fn max_penetration(&self, verts: &[[f64; 3]], joints: &[[f64; 3]]) -> f64 {
+        let mut worst = f64::NEG_INFINITY;
+        for &v in &self.palm {
+            for (bone, &(a, b)) in DISTAL_BONES.iter().enumerate() {
+                for k in 0..CONTACT_SPHERES {
+                    let c = lerp3(joints[a], joints[b], k as f64 / CONTACT_SPHERES as f64);
+                    worst = worst.max(self.radii[bone][k] - distance(verts[v], c));
+                }
+            }
+        }
+        worst
+    }
+}
+
 /// The colour cameras of a rig: a Fibonacci spiral over the elevation band,
 /// every camera looking at the world origin with world +y up on screen.
 pub fn camera_rig(config: &CameraRigConfig) -> Result<Vec<CameraCalibration>, SynthError> {
@@ -807,6 +907,10 @@ pub struct FrameTruth {
     pub world_translation: [f64; 3],
     /// Noise-free world joints `[22][3]` (mm).
     pub joints_world: Vec<[f64; 3]>,
+    /// Palm vertices moved by the contact deformation (fingertips pressing
+    /// into the palm).
+    #[serde(default)]
+    pub contact_vertices: usize,
 }
 
 /// `synth_ground_truth_N.json`.
@@ -945,6 +1049,19 @@ pub fn synthesize(
     let mut subject_rng = SynthRng::new(config.seed, u64::MAX);
     let shape = SubjectShape::sample(rig, &config.variation, &mut subject_rng);
     let rest = SubjectRest::new(rig, &faces_idx, &shape);
+    let zero_pose = vec![[0.0; 3]; JOINT_COUNT];
+    let rest_posed = pose_hand_f64(
+        rig,
+        &zero_pose,
+        &shape.skeleton_corrective,
+        Some(&rest.offsets(rig, &shape, &zero_pose)),
+        &RootF64::Rest,
+    );
+    let contact = ContactModel::new(
+        &rest_posed.vertices,
+        &rest_posed.joints,
+        &model.segmentation(),
+    );
     write_json(&subject_path(out, subject), &shape)?;
 
     let calibrations = camera_rig(&config.cameras)?;
@@ -1004,13 +1121,14 @@ pub fn synthesize(
             .map(|j| std::array::from_fn(|k| (1.0 - pf.t) * e0[j][k] + pf.t * e1[j][k]))
             .collect();
         let offsets = rest.offsets(rig, &shape, &euler);
-        let posed = pose_hand_f64(
+        let mut posed = pose_hand_f64(
             rig,
             &euler,
             &shape.skeleton_corrective,
             Some(&offsets),
             &RootF64::Rest,
         );
+        let contact_vertices = contact.apply(&mut posed.vertices, &posed.joints);
         let axis = normalized([rng.normal(), rng.normal(), rng.normal()]);
         let angle = rng
             .symmetric(config.wrist_motion.max_rotation_deg)
@@ -1097,6 +1215,7 @@ pub fn synthesize(
             world_rotation,
             world_translation,
             joints_world,
+            contact_vertices,
         });
         bar.inc(1);
     }
@@ -1273,6 +1392,55 @@ mod tests {
         // somewhere, below 2 b * 1.75 rad everywhere (two joints can overlap).
         assert!(largest > 0.1, "{largest}");
         assert!(largest < 2.0 * shape.bulge_mm_per_rad * 1.75, "{largest}");
+    }
+
+    #[test]
+    fn contact_pushes_palm_skin_out_of_the_fingertips() {
+        let model = low_res();
+        let rig = model.rig_data();
+        let zeros = vec![[0.0; 3]; JOINT_COUNT];
+        let rest = pose_hand_f64(
+            rig,
+            &zeros,
+            &vec![[0.0; 3]; JOINT_COUNT],
+            None,
+            &RootF64::Rest,
+        );
+        let contact = ContactModel::new(&rest.vertices, &rest.joints, &model.segmentation());
+        assert!(!contact.palm.is_empty());
+        assert!(
+            contact.radii.iter().flatten().all(|&r| r > 1.0 && r < 20.0),
+            "{:?}",
+            contact.radii
+        );
+        // Golden: a palm vertex 1 mm from the centre of the index tip's first
+        // sphere lands on that sphere's surface, along the same direction.
+        let mut verts = rest.vertices.clone();
+        let v = contact.palm[0];
+        let c = rest.joints[joint::INDEX3];
+        verts[v] = [c[0] + 1.0, c[1], c[2]];
+        contact.apply(&mut verts, &rest.joints);
+        let d = distance(verts[v], c);
+        assert!(d >= contact.radii[0][0] - 1e-9, "{d}");
+        assert!((verts[v][1] - c[1]).abs() < 1e-9 || d > contact.radii[0][0]);
+        // A fist: after the deformation no palm vertex is inside a fingertip sphere.
+        let lib = PoseLibrary::bundled().unwrap();
+        let fist = lib.pose("fist").unwrap().euler().to_vec();
+        let mut posed = pose_hand_f64(
+            rig,
+            &fist,
+            &vec![[0.0; 3]; JOINT_COUNT],
+            None,
+            &RootF64::Rest,
+        );
+        let before = contact.max_penetration(&posed.vertices, &posed.joints);
+        let moved = contact.apply(&mut posed.vertices, &posed.joints);
+        let after = contact.max_penetration(&posed.vertices, &posed.joints);
+        assert!(
+            after <= 1e-6,
+            "still {after} mm inside (before {before}, moved {moved})"
+        );
+        assert_eq!(moved > 0, before > 0.0);
     }
 
     #[test]

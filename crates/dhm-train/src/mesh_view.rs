@@ -1053,35 +1053,3 @@ mod tests {
         std::fs::remove_dir_all(&dir).unwrap();
     }
 }
-#[cfg(test)]
-mod scratch_pictures {
-    use super::*;
-    use crate::plot::*;
-    #[test]
-    #[ignore]
-    fn scratch_write_pictures() {
-        let dir = std::path::Path::new("/tmp/dhm_pics");
-        let series = [
-            Series { name: "total".into(), points: (0..=200).map(|i| (i as f64 * 50.0, 10.0 * (-(i as f64) / 30.0).exp() + 0.05 + 0.02 * ((i * 7919 % 13) as f64 / 13.0))).collect() },
-            Series { name: "pose_loss".into(), points: (0..=200).map(|i| (i as f64 * 50.0, 1.0 / (1.0 + i as f64))).collect() },
-            Series { name: "depth (x1e-3)".into(), points: (0..=200).map(|i| (i as f64 * 50.0, if i == 50 { f64::NAN } else { 0.3 })).collect() },
-        ];
-        plot_loss_curves(&dir.join("loss.png"), "Training loss, subject 4", &series, &PlotConfig::default()).unwrap();
-        plot_loss_curves(&dir.join("loss_lin.png"), "linear", &series[1..2], &PlotConfig { y_scale: AxisScale::Linear, text_scale: 2, ..PlotConfig::default() }).unwrap();
-        // sphere-ish mesh: subdivided octahedron
-        let (mut v, mut f) = (vec![[1.0,0.0,0.0],[-1.0,0.0,0.0],[0.0,1.0,0.0],[0.0,-1.0,0.0],[0.0,0.0,1.0],[0.0,0.0,-1.0]], vec![[0u32,2,4],[2,1,4],[1,3,4],[3,0,4],[2,0,5],[1,2,5],[3,1,5],[0,3,5]]);
-        for _ in 0..3 {
-            let mut nf = Vec::new();
-            let mut mid = std::collections::HashMap::new();
-            let mut m = |a: u32, b: u32, v: &mut Vec<[f64;3]>| *mid.entry((a.min(b), a.max(b))).or_insert_with(|| { let p = [0,1,2].map(|k| 0.5*(v[a as usize][k]+v[b as usize][k])); let n=(p[0]*p[0]+p[1]*p[1]+p[2]*p[2]).sqrt(); v.push(p.map(|c| c/n)); (v.len()-1) as u32 });
-            for t in &f { let ab = m(t[0],t[1],&mut v); let bc = m(t[1],t[2],&mut v); let ca = m(t[2],t[0],&mut v); nf.extend([[t[0],ab,ca],[ab,t[1],bc],[ca,bc,t[2]],[ab,bc,ca]]); }
-            f = nf;
-        }
-        let pv: Vec<[f64;3]> = v.iter().map(|p| [p[0]*60.0, p[1]*40.0, p[2]*30.0]).collect();
-        let gv: Vec<[f64;3]> = v.iter().map(|p| [p[0]*62.0, p[1]*40.0 + 3.0, p[2]*33.0]).collect();
-        let e = dhm_losses::metrics::mesh_surface_error(&pv, &f, &gv, &f).unwrap();
-        let cam = frame_mesh(&gv, &FramingConfig { azimuth_deg: 30.0, elevation_deg: 25.0, ..FramingConfig::default() }).unwrap();
-        render_comparison_png(&dir.join("cmp.png"), &pv, &f, &e.per_vertex_mm, &gv, &f, &cam, &ComparisonConfig { error_scale: ErrorScale::MeshMax, ..ComparisonConfig::default() }).unwrap();
-        println!("M_err {} rev {}", e.output_to_scan_mm, e.scan_to_output_mm);
-    }
-}

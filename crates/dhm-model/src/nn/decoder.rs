@@ -433,7 +433,8 @@ impl HandDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use burn::module::{ModuleMapper, Param};
+    use crate::nn::test_util::{ToF64, check_central_differences, float_paths, values};
+    use burn::module::Param;
     use burn::tensor::{DType, Distribution};
 
     const V: usize = 7;
@@ -472,10 +473,6 @@ mod tests {
             Tensor::random([b, NUM_DOF], Distribution::Uniform(-1.0, 1.0), device),
             Tensor::random([b, J, 3], Distribution::Uniform(-1.0, 1.0), device),
         )
-    }
-
-    fn values<const D: usize>(t: Tensor<D>) -> Vec<f64> {
-        t.into_data().try_into_vec_as::<f64>().unwrap()
     }
 
     fn linears(decoder: &HandDecoder) -> Vec<&Linear> {
@@ -546,7 +543,10 @@ mod tests {
         let back = HandDecoderConfig::load_binary(json.as_bytes()).unwrap();
         assert_eq!(config_to_json(&back), json);
         assert_eq!(back.correctives, CorrectiveSwitches::all());
-        assert_eq!((back.layout, back.num_joints, back.identity_dim), (DecoderLayout::Reference, 22, 32));
+        assert_eq!(
+            (back.layout, back.num_joints, back.identity_dim),
+            (DecoderLayout::Reference, 22, 32)
+        );
         assert_eq!((back.identity_seed, back.init_std), (42, 0.02));
 
         let encoder = PoseEncoderConfig::new(
@@ -753,65 +753,6 @@ mod tests {
         }
     }
 
-    /// Casts every float parameter and buffer to f64, as fresh leaves.
-    struct ToF64;
-
-    impl ModuleMapper for ToF64 {
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            param.map(|t| {
-                let (grad, device) = (t.is_require_grad(), t.device());
-                Tensor::from_data(t.into_data().convert::<f64>(), (&device, DType::F64))
-                    .set_require_grad(grad)
-            })
-        }
-    }
-
-    /// Adds `delta` to entry `index` of the parameter at `path`.
-    struct Nudge {
-        path: Vec<String>,
-        target: String,
-        index: usize,
-        delta: f64,
-    }
-
-    impl ModuleMapper for Nudge {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.path.push(name.to_string());
-        }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.path.pop();
-        }
-        fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            if self.path.join(".") != self.target {
-                return param;
-            }
-            let (index, delta) = (self.index, self.delta);
-            param.map(|t| {
-                let shape = t.shape();
-                let device = t.device();
-                let mut data = values(t);
-                data[index] += delta;
-                Tensor::from_data(TensorData::new(data, shape), (&device, DType::F64))
-            })
-        }
-    }
-
-    /// Every float parameter path with its element count.
-    struct Paths(Vec<String>, Vec<(String, usize)>);
-
-    impl burn::module::ModuleVisitor for Paths {
-        fn enter_module(&mut self, name: &str, _: &str) {
-            self.0.push(name.to_string());
-        }
-        fn exit_module(&mut self, _: &str, _: &str) {
-            self.0.pop();
-        }
-        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-            self.1
-                .push((self.0.join("."), param.lazy_shape().num_elements()));
-        }
-    }
-
     /// `L = sum_k <r_k, out_k>` over all four outputs, seeded upstream
     /// weights `r_k`.
     fn weighted_loss(decoder: &HandDecoder, theta: &Tensor<2>, euler: &Tensor<3>) -> Tensor<1> {
@@ -864,69 +805,26 @@ mod tests {
             assert_eq!(loss.dtype(), DType::F64);
             let grads = loss.backward();
 
-            let mut paths = Paths(Vec::new(), Vec::new());
-            decoder.visit(&mut paths);
+            let paths: Vec<(String, usize)> = float_paths(&decoder)
+                .into_iter()
+                .filter(|(path, _)| path != "identity_code")
+                .collect();
             let plain = decoder.valid();
             let (theta_p, euler_p) = (
                 theta.clone().without_autodiff(),
                 euler.clone().without_autodiff(),
             );
-            let mut checked = 0;
-            for (path, n) in paths.1 {
-                if path == "identity_code" {
-                    continue;
-                }
-                let analytic = {
-                    // Find the gradient of this parameter through a visitor.
-                    struct Grad<'a> {
-                        path: Vec<String>,
-                        target: &'a str,
-                        grads: &'a burn::tensor::Gradients,
-                        out: Option<Vec<f64>>,
-                    }
-                    impl burn::module::ModuleVisitor for Grad<'_> {
-                        fn enter_module(&mut self, name: &str, _: &str) {
-                            self.path.push(name.to_string());
-                        }
-                        fn exit_module(&mut self, _: &str, _: &str) {
-                            self.path.pop();
-                        }
-                        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
-                            if self.path.join(".") == self.target {
-                                self.out = param.val().grad(self.grads).map(values);
-                            }
-                        }
-                    }
-                    let mut visitor = Grad {
-                        path: Vec::new(),
-                        target: &path,
-                        grads: &grads,
-                        out: None,
-                    };
-                    decoder.visit(&mut visitor);
-                    visitor.out.unwrap_or_else(|| panic!("{path}: no gradient"))
-                };
-                for k in 0..3 {
-                    let index = (k * 7919 + 13) % n;
-                    let h = 1e-6;
-                    let eval = |delta: f64| {
-                        let nudged = plain.clone().map(&mut Nudge {
-                            path: Vec::new(),
-                            target: path.clone(),
-                            index,
-                            delta,
-                        });
-                        values(weighted_loss(&nudged, &theta_p, &euler_p))[0]
-                    };
-                    let numeric = (eval(h) - eval(-h)) / (2.0 * h);
-                    let a = analytic[index];
-                    assert!(
-                        (a - numeric).abs() <= 1e-6 * (1.0 + numeric.abs()),
-                        "{layout:?} {path}[{index}]: autodiff {a}, central difference {numeric}"
-                    );
-                    checked += 1;
-                }
-            }
+            // Evaluate on the plain copy (same weights), nudging one entry.
+            let checked = check_central_differences(
+                &decoder,
+                &grads,
+                &plain,
+                &paths,
+                3,
+                |m| values(weighted_loss(m, &theta_p, &euler_p))[0],
+                1e-6,
+                1e-6,
+            );
             assert_eq!(checked, 3 * 16, "four MLPs x (2 weights + 2 biases)");
         }
     }

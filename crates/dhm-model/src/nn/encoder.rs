@@ -229,4 +229,55 @@ mod tests {
             .unwrap();
         assert!(g.iter().all(|x| x.is_finite()) && g.iter().any(|&x| x != 0.0));
     }
+
+    /// Central differences (f64) of `<r, theta>` w.r.t. entries of the stem
+    /// convolution, a batch norm, a last-stage convolution and the head, on
+    /// the training path (batch statistics, evaluated on the autodiff
+    /// device).
+    #[test]
+    fn gradients_match_central_differences_f64() {
+        use crate::nn::test_util::{ToF64, check_central_differences, values};
+        use burn::tensor::DType;
+        let device = Device::flex().autodiff();
+        let config = PoseEncoderConfig::new(
+            ResNetConfig::new(ResNetDepth::R18).with_base_width(2),
+            EncoderHead::Reference,
+        );
+        let encoder = config.init(&device).map(&mut ToF64);
+        let mut rng = dhm_skin::synthetic::SplitMix64::new(5);
+        let images: Vec<f64> = (0..2 * 3 * 48 * 48)
+            .map(|_| rng.uniform(0.0, 1.0))
+            .collect();
+        let images = Tensor::<4>::from_data(
+            TensorData::new(images, [2, 3, 48, 48]),
+            (&device, DType::F64),
+        );
+        let r: Vec<f64> = (0..2 * NUM_DOF).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let r = Tensor::<2>::from_data(TensorData::new(r, [2, NUM_DOF]), (&device, DType::F64));
+        let loss = |e: &PoseEncoder| (e.forward(images.clone()) * r.clone()).sum();
+        let grads = loss(&encoder).backward();
+        let paths: Vec<(String, usize)> = [
+            ("backbone.conv1.weight", 2 * 3 * 49),
+            ("backbone.bn1.gamma", 2),
+            ("backbone.layer2.0.downsample.1.beta", 4),
+            ("backbone.layer4.1.conv2.weight", 16 * 16 * 9),
+            ("hidden.1.weight", 512 * 512),
+            ("output.weight", 512 * NUM_DOF),
+            ("output.bias", NUM_DOF),
+        ]
+        .into_iter()
+        .map(|(p, n)| (p.to_string(), n))
+        .collect();
+        let checked = check_central_differences(
+            &encoder,
+            &grads,
+            &encoder,
+            &paths,
+            2,
+            |e| values(loss(e))[0],
+            1e-6,
+            1e-6,
+        );
+        assert_eq!(checked, 2 * paths.len());
+    }
 }

@@ -1,0 +1,223 @@
+//! Training and inference hot paths on the bundled 12.5k-vertex template,
+//! CPU (flex) backend:
+//! - `decoder_path` (B = 32): decoder + Kabsch + FK + LBS + pose,
+//!   penetration and Laplacian losses; forward, backward and Adam step
+//!   (the 140 ms target);
+//! - `decode_inference` (B = 1, 32): decoder + FK + LBS forward, no autodiff;
+//! - `encoder_inference` (B = 1): the default preset's encoder;
+//! - `default_preset_step` (B = 8): one whole training step of the default
+//!   preset (encoder, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
+//!   losses, backward, Adam) on random images with a posed target.
+//!
+//! Run: `cargo bench -p dhm-train --bench train_step`
+
+use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_data::ImageSize;
+use dhm_losses::{DeepHandMeshLoss, DepthTarget, LossConfig, LossInputs, PoseTarget, Term};
+use dhm_model::{DeepHandMesh, HandModel, bundled_hand_model_dir};
+use dhm_raster::raster::RasterConfig;
+use dhm_raster::{Camera, Faces, render_depth};
+use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::{Rig, RootMode};
+use dhm_train::mesh_view::look_at_camera;
+use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+
+fn main() {
+    divan::main();
+}
+
+struct Fixture {
+    rig: Rig,
+    faces: Faces,
+    losses: DeepHandMeshLoss,
+    model: DeepHandMesh,
+    config: RunConfig,
+    target: Tensor<3>,
+    valid: Tensor<2>,
+}
+
+fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
+    let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
+    let nv = hm.rig_data().template_vertices.len();
+    let data = DataConfig {
+        root: "unused".into(),
+        subject: 1,
+        split_file: None,
+        krt: dhm_data::KrtReadConfig::default(),
+    };
+    let config = RunConfig::preset(
+        TrainPreset::Default,
+        ModelVariant::Full,
+        data,
+        bundled_hand_model_dir(),
+        nv,
+    );
+    let rig = hm.rig(device, DType::F32);
+    let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
+    let mut loss_config = LossConfig::default();
+    if !depth {
+        loss_config.depth.term = Term::Disabled;
+    }
+    let losses =
+        DeepHandMeshLoss::new(&hm.parents(), &hm.segmentation(), hm.faces(), &loss_config).unwrap();
+    let weights: Vec<f32> = hm.rig_data().skinning_weights.iter().map(|&w| w as f32).collect();
+    device.seed(1);
+    let model = config.network.init(&weights, device);
+    // Targets: the rest joints moved by 100 mm.
+    let rest = hm.rig_data().rest_joint_positions();
+    let t: Vec<f32> = (0..b)
+        .flat_map(|_| rest.iter().flat_map(|p| [p[0] as f32 + 100.0, p[1] as f32, p[2] as f32]))
+        .collect();
+    let target = Tensor::from_data(TensorData::new(t, [b, 22, 3]), (device, DType::F32));
+    let valid = Tensor::ones([b, 22], (device, DType::F32));
+    Fixture {
+        rig,
+        faces,
+        losses,
+        model,
+        config,
+        target,
+        valid,
+    }
+}
+
+fn random_theta(b: usize, device: &Device) -> Tensor<2> {
+    let mut rng = SplitMix64::new(5);
+    let v: Vec<f32> = (0..b * 28).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
+    Tensor::from_data(TensorData::new(v, [b, 28]), (device, DType::F32))
+}
+
+#[divan::bench(sample_count = 10)]
+fn decoder_path(bencher: divan::Bencher) {
+    let b = 32;
+    let device = Device::flex().autodiff();
+    let f = fixture(&device, b, false);
+    let theta = random_theta(b, &device);
+    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let mut decoder = f.model.decoder.clone();
+    let model = f.model;
+    bencher.bench_local(|| {
+        let m = DeepHandMesh {
+            encoder: model.encoder.clone(),
+            decoder: decoder.clone(),
+        };
+        let pred = m.decode(
+            &f.rig,
+            theta.clone(),
+            RootMode::Aligned {
+                target_joints: f.target.clone(),
+                joint_weights: Some(f.valid.clone()),
+            },
+        );
+        let terms = f
+            .losses
+            .forward(LossInputs {
+                joints: pred.hand.joints.clone(),
+                verts: pred.hand.vertices.clone(),
+                rest_joints: pred.hand.rest_joints(),
+                rest_verts: pred.hand.rest_pose_vertices(&f.rig),
+                pose: Some(PoseTarget {
+                    joints: f.target.clone(),
+                    valid: f.valid.clone(),
+                }),
+                depth: None,
+            })
+            .unwrap();
+        let grads = GradientsParams::from_grads(terms.total.backward(), &m.decoder);
+        decoder = optim.step(1e-4, m.decoder, grads);
+    });
+}
+
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn decode_inference(bencher: divan::Bencher, b: usize) {
+    let device = Device::flex();
+    let f = fixture(&device, b, false);
+    let theta = random_theta(b, &device);
+    bencher.bench_local(|| {
+        let pred = f.model.decode(&f.rig, theta.clone(), RootMode::Identity);
+        divan::black_box(pred.hand.vertices.into_data());
+    });
+}
+
+#[divan::bench(sample_count = 20)]
+fn encoder_inference(bencher: divan::Bencher) {
+    let device = Device::flex();
+    let f = fixture(&device, 1, false);
+    let s = f.config.examples.input;
+    let img = Tensor::<4>::ones([1, 3, s.height as usize, s.width as usize], (&device, DType::F32))
+        .mul_scalar(0.5);
+    bencher.bench_local(|| divan::black_box(f.model.encoder.forward(img.clone()).into_data()));
+}
+
+#[divan::bench(sample_count = 5)]
+fn default_preset_step(bencher: divan::Bencher) {
+    let device = Device::flex().autodiff();
+    let b = 8;
+    let f = fixture(&device, b, true);
+    let ImageSize { width, height } = f.config.examples.input;
+    let r = f.config.examples.render;
+    let views = f.config.examples.views;
+    let mut rng = SplitMix64::new(9);
+    let pixels: Vec<f32> = (0..b * 3 * (width * height) as usize)
+        .map(|_| rng.uniform(0.0, 1.0) as f32)
+        .collect();
+    let images = Tensor::<4>::from_data(
+        TensorData::new(pixels, [b, 3, height as usize, width as usize]),
+        (&device, DType::F32),
+    );
+    // Views around the translated hand at 500 mm, 256-mm-wide field.
+    let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
+    let rest = hm.rig_data().rest_joint_positions();
+    let centre = [rest[0][0] + 100.0, rest[0][1], rest[0][2]];
+    let cameras: Vec<Vec<Camera>> = (0..b)
+        .map(|_| {
+            (0..views)
+                .map(|k| {
+                    look_at_camera(centre, 500.0, 90.0 * k as f64, 20.0, r.width, r.height, 30.0)
+                        .unwrap()
+                })
+                .collect()
+        })
+        .collect();
+    let gt_depth = Tensor::<4>::ones(
+        [b, views, r.height as usize, r.width as usize],
+        (&device, DType::F32),
+    )
+    .mul_scalar(500.0);
+    let raster = RasterConfig::default();
+    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let mut model = f.model.clone();
+    bencher.bench_local(|| {
+        let m = model.clone();
+        let theta = m.encoder.forward(images.clone());
+        let pred = m.decode(
+            &f.rig,
+            theta,
+            RootMode::Aligned {
+                target_joints: f.target.clone(),
+                joint_weights: Some(f.valid.clone()),
+            },
+        );
+        let rendered = render_depth(pred.hand.vertices.clone(), &f.faces, &cameras, &raster);
+        let terms = f
+            .losses
+            .forward(LossInputs {
+                joints: pred.hand.joints.clone(),
+                verts: pred.hand.vertices.clone(),
+                rest_joints: pred.hand.rest_joints(),
+                rest_verts: pred.hand.rest_pose_vertices(&f.rig),
+                pose: Some(PoseTarget {
+                    joints: f.target.clone(),
+                    valid: f.valid.clone(),
+                }),
+                depth: Some(DepthTarget {
+                    rendered,
+                    target: gt_depth.clone(),
+                }),
+            })
+            .unwrap();
+        let grads = GradientsParams::from_grads(terms.total.backward(), &m);
+        model = optim.step(1e-3, m, grads);
+    });
+}
