@@ -203,6 +203,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             pct(m.m_err_percent),
             pct(m.v_err_percent)
         );
+        let gt = |n: &str| format!("{n}{}", dhm_train::eval_cmd::GT_POSE_SUFFIX);
+        if report.models.contains_key(&gt(FULL_MODEL)) {
+            let m = report.margin_percent(&gt(FULL_MODEL), &gt(BASELINE_MODEL));
+            println!(
+                "with the ground-truth pose (decoder alone): P_err {}, M_err {}, V_err {}",
+                pct(m.p_err_percent),
+                pct(m.m_err_percent),
+                pct(m.v_err_percent)
+            );
+        }
     }
     println!(
         "report: {} ({:.1} min in all)",

@@ -12,14 +12,17 @@
 //!   images and depth maps, with pixel centres at integer coordinates (the
 //!   OpenCV / reference convention, the same as `dhm-raster`'s renders);
 //! - [`layout`]: the dataset directory layout, sample enumeration, split and
-//!   skip report.
-//!
+//!   skip report;
+//! - [`batch`]: training examples (input crop, joints, cropped depth views
+//!   and cameras) and batches built on worker threads with bounded prefetch;
+//! - [`inspect`]: the dataset summary and contact sheet (`dhm data inspect`);
 //! - [`synth`]: the synthetic capture studio (`dhm synth`): a ground-truth
-//!   subject deformed from the template, named poses and gestures, a camera
-//!   rig, written in exactly the reference layout through the writers above.
+//!   subject deformed from the template (bone lengths, thickness, palm
+//!   width, pose bulges, fingertip-palm contact), named poses and gestures,
+//!   a camera rig, written in exactly the reference layout through the
+//!   writers above.
 //!
-//! What it is not (yet): the batching threads with prefetch, and
-//! `dhm data inspect`. Apart from posing the synthetic subject through
+//! What it is not: apart from posing the synthetic subject through
 //! `dhm-skin`'s f64 reference it does no tensor math: the training crate
 //! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`] naming the file,
 //! the 1-based line and the field; bad files never panic.

@@ -238,7 +238,8 @@ impl PoseLibrary {
 /// How far the subject may differ from the template.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SubjectVariationConfig {
-    /// Largest relative change of a finger bone length (0.08 = +-8%);
+    /// Largest relative change of a finger bone length (default 0.15 = +-15%,
+    /// the spread of adult hands around a generic template);
     /// metacarpals (children of the wrist) get half.
     pub bone_length: f64,
     /// Largest skin thickness change per joint along the normal (mm).
@@ -252,9 +253,9 @@ pub struct SubjectVariationConfig {
 impl Default for SubjectVariationConfig {
     fn default() -> Self {
         Self {
-            bone_length: 0.08,
-            thickness_mm: 1.5,
-            palm_width: 0.08,
+            bone_length: 0.15,
+            thickness_mm: 2.5,
+            palm_width: 0.12,
             bulge_mm_per_rad: 2.0,
         }
     }
@@ -336,8 +337,9 @@ pub enum ProgressDisplay {
 /// Named presets.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum SynthPreset {
-    /// Small (the embedded `cargo xtask train`): 16 cameras, 30 training
-    /// frames through all 11 training poses, 8 test frames (two gestures).
+    /// Small (the embedded `cargo xtask train`): 16 cameras, 60 training
+    /// frames through all 11 training poses (each DOF jittered by up to
+    /// 12 degrees), 8 test frames (two gestures).
     #[default]
     Default,
     /// Larger: 32 cameras, every training pose as its own sequence (rest to
@@ -368,6 +370,12 @@ pub struct SynthConfig {
     /// Standard deviation of the Gaussian noise on the written keypoints
     /// (mm per axis); the ground-truth JSON keeps the exact joints.
     pub annotation_noise_mm: f64,
+    /// Largest random change of every pose DOF of each training frame
+    /// (degrees, uniform in `+-` this): natural variation around the
+    /// keyframes, so training covers more than the named poses. Test frames
+    /// are never jittered.
+    #[serde(default)]
+    pub train_pose_jitter_deg: f64,
     /// JPEG quality (1-100).
     pub jpeg_quality: u8,
     /// Progress bar.
@@ -403,6 +411,7 @@ impl SynthConfig {
             train_sequences: Vec::new(),
             test_sequences: Vec::new(),
             annotation_noise_mm: 0.0,
+            train_pose_jitter_deg: 0.0,
             jpeg_quality: 90,
             progress: ProgressDisplay::Bar,
         };
@@ -418,20 +427,21 @@ impl SynthConfig {
                     seq(
                         "train_fist",
                         &["neutral_relaxed", "fist", "thumb_up", "aokay"],
-                        10,
+                        20,
                     ),
                     seq(
                         "train_signs",
                         &["rocker", "pinkytip", "index_point", "peace"],
-                        10,
+                        20,
                     ),
                     seq(
                         "train_count",
                         &["three", "four", "five_spread", "neutral_relaxed"],
-                        10,
+                        20,
                     ),
                 ],
                 test_sequences: vec![gesture("five_count", 4), gesture("finger_wave", 4)],
+                train_pose_jitter_deg: 12.0,
                 ..base
             },
             SynthPreset::Paper => SynthConfig {
@@ -450,6 +460,7 @@ impl SynthConfig {
                     .map(|g| gesture(g, 12))
                     .collect(),
                 annotation_noise_mm: 2.8,
+                train_pose_jitter_deg: 12.0,
                 ..base
             },
         }
@@ -1117,9 +1128,16 @@ pub fn synthesize(
         let mut rng = SynthRng::new(config.seed, pf.frame as u64);
         let e0 = library.pose(&pf.from)?.euler();
         let e1 = library.pose(&pf.to)?.euler();
-        let euler: Vec<[f64; 3]> = (0..JOINT_COUNT)
+        let mut euler: Vec<[f64; 3]> = (0..JOINT_COUNT)
             .map(|j| std::array::from_fn(|k| (1.0 - pf.t) * e0[j][k] + pf.t * e1[j][k]))
             .collect();
+        if !pf.test && config.train_pose_jitter_deg > 0.0 {
+            // Its own stream, so the wrist motion and noise draws stay put.
+            let mut jitter = SynthRng::new(config.seed, 0x6a17_0000 + pf.frame as u64);
+            for (j, a) in dhm_skin::skeleton::dof_entries() {
+                euler[j][a] += jitter.symmetric(config.train_pose_jitter_deg).to_radians();
+            }
+        }
         let offsets = rest.offsets(rig, &shape, &euler);
         let mut posed = pose_hand_f64(
             rig,
@@ -1268,20 +1286,19 @@ mod tests {
         let lib = PoseLibrary::bundled().unwrap();
         let c = SynthConfig::preset(SynthPreset::Default, PathBuf::new(), 1, 0, &lib);
         let plan = plan_frames(&c);
-        assert_eq!(plan.len(), 38);
+        assert_eq!(plan.len(), 68);
         for (i, p) in plan.iter().enumerate() {
             assert_eq!(p.frame as usize, i);
         }
-        // train_fist: 10 frames over 4 keyframes: frames 0, 3, 6, 9 are the
-        // keyframes, frame 1 is a third of the way from the first to the second.
-        assert_eq!((plan[3].from.as_str(), plan[3].t), ("fist", 0.0));
-        assert_eq!((plan[6].from.as_str(), plan[6].t), ("thumb_up", 0.0));
-        assert_eq!((plan[9].from.as_str(), plan[9].t), ("aokay", 0.0));
-        assert_eq!(plan[1].from, "neutral_relaxed");
+        // train_fist: 20 frames over 4 keyframes (19 steps of 3/19): frame 0
+        // is the first keyframe, frame 19 the last, frame 1 3/19 of the way
+        // from the first to the second.
+        assert_eq!((plan[0].from.as_str(), plan[0].t), ("neutral_relaxed", 0.0));
+        assert_eq!((plan[19].from.as_str(), plan[19].t), ("aokay", 0.0));
         assert_eq!(plan[1].to, "fist");
-        assert!((plan[1].t - 1.0 / 3.0).abs() < 1e-12);
-        assert!(plan[..30].iter().all(|p| !p.test));
-        assert!(plan[30..].iter().all(|p| p.test));
+        assert!((plan[1].t - 3.0 / 19.0).abs() < 1e-12);
+        assert!(plan[..60].iter().all(|p| !p.test));
+        assert!(plan[60..].iter().all(|p| p.test));
     }
 
     #[test]

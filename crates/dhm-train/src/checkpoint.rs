@@ -55,8 +55,10 @@ pub fn save_checkpoint(
         std::fs::remove_dir_all(&tmp).with_context(|| format!("{}", tmp.display()))?;
     }
     std::fs::create_dir_all(&tmp).with_context(|| format!("{}", tmp.display()))?;
+    // `valid()` syncs the BatchNorm running statistics (a RunningState
+    // saves its last synced value) and drops the autodiff graph.
     model
-        .clone()
+        .valid()
         .into_record()
         .save(tmp.join("model.bpk"))
         .map_err(|e| anyhow::anyhow!("{}: {e:?}", tmp.join("model.bpk").display()))?;

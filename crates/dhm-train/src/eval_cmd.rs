@@ -323,6 +323,99 @@ fn evaluate_run(
     Ok((acc, notes))
 }
 
+/// Suffix of the models evaluated with the ground-truth pose.
+pub const GT_POSE_SUFFIX: &str = "_gt_pose";
+
+/// The decoder alone, driven by the ground-truth pose of every test frame of
+/// a synthetic capture (`synth_ground_truth_N.json`): theta is read off the
+/// ground-truth Euler angles at the 28 DOF entries, the root is
+/// Kabsch-aligned onto the noise-free joints. This isolates how well the
+/// personalised model (skeleton, identity and pose correctives) fits the
+/// subject from how well the encoder generalises; `None` without a
+/// ground-truth file.
+fn evaluate_gt_pose(run: &Path, options: &EvalOptions) -> Result<Option<ModelAccumulator>> {
+    let loaded = LoadedRun::load(run, options.backend, options.data.clone(), options.subject)?;
+    let c = &loaded.config;
+    let path = dhm_data::synth::ground_truth_path(&c.data.root, c.data.subject);
+    if !path.is_file() {
+        return Ok(None);
+    }
+    let text = std::fs::read_to_string(&path).with_context(|| format!("{}", path.display()))?;
+    let truth: dhm_data::synth::GroundTruth = serde_json::from_str(&text)
+        .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
+    let frames: Vec<_> = truth
+        .frames
+        .iter()
+        .filter(|f| {
+            c.data.split_path().is_file()
+                && loaded.setup.split.part_of(&f.sequence) == Some(SplitPart::Test)
+        })
+        .collect();
+    let faces = loaded.faces().to_vec();
+    let nv = loaded.num_vertices();
+    let nj = dhm_skin::NUM_JOINTS;
+    let dofs = dhm_skin::skeleton::dof_entries();
+    let mut acc = ModelAccumulator::default();
+    let opts = (&loaded.device, DType::F32);
+    for f in &frames {
+        let theta: Vec<f32> = dofs.iter().map(|&(j, a)| f.euler[j][a] as f32).collect();
+        let theta = Tensor::<2>::from_data(TensorData::new(theta, [1, dhm_skin::NUM_DOF]), opts);
+        let joints: Vec<f32> = f.joints_world.iter().flatten().map(|&x| x as f32).collect();
+        let target = Tensor::<3>::from_data(TensorData::new(joints, [1, nj, 3]), opts);
+        let pred = loaded.model.decode(
+            &loaded.setup.rig,
+            theta,
+            RootMode::Aligned {
+                target_joints: target,
+                joint_weights: None,
+            },
+        );
+        let pj = pred
+            .hand
+            .joints
+            .into_data()
+            .try_into_vec_as::<f64>()
+            .expect("float data");
+        let pv = pred
+            .hand
+            .vertices
+            .into_data()
+            .try_into_vec_as::<f64>()
+            .expect("float data");
+        let pj: Vec<[f64; 3]> = pj.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let pv: Vec<[f64; 3]> = pv.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let gt_joints: Vec<[f64; 3]> = f.joints_world.clone();
+        let mut valid = vec![true; nj];
+        valid[dhm_skin::skeleton::joint::THUMB0] = false;
+        acc.p_err.add_joints(&pj, &gt_joints, &valid);
+        let scan_path = loaded.setup.layout.scan_path(c.data.subject, f.frame);
+        if scan_path.is_file() {
+            let mesh = read_ply(&scan_path)?;
+            let surface = ReferenceSurface::new(&mesh.positions, &mesh.triangles)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", scan_path.display()))?;
+            let e = surface
+                .mesh_surface_error(&pv, &faces)
+                .map_err(|e| anyhow::anyhow!("{}: {e}", scan_path.display()))?;
+            acc.m_err.add_sample(&e.per_vertex_mm);
+            acc.m_err_reverse.add_sample(&e.per_scan_vertex_mm);
+            if mesh.positions.len() == nv {
+                let d: Vec<f64> = pv
+                    .iter()
+                    .zip(&mesh.positions)
+                    .map(|(a, b)| {
+                        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
+                            .sqrt()
+                    })
+                    .collect();
+                acc.v_err.add_sample(&d);
+            }
+        }
+        acc.samples += 1;
+    }
+    acc.frames = frames.len();
+    Ok((!frames.is_empty()).then_some(acc))
+}
+
 /// `dhm eval --run RUN`: evaluates RUN (named after its variant) and, when
 /// `RUN/baseline` holds a trained run, that too; writes `RUN/report.json`
 /// and `RUN/report.md`, merging with models already in the report.
@@ -351,6 +444,16 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
         report.models.insert(name.to_string(), acc.metrics());
         report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
         report.notes.extend(notes);
+        if let Some(acc) = evaluate_gt_pose(&dir, options)? {
+            let gt_name = format!("{name}{GT_POSE_SUFFIX}");
+            report.models.insert(gt_name.clone(), acc.metrics());
+            report
+                .notes
+                .retain(|n| !n.starts_with(&format!("{gt_name}:")));
+            report.notes.push(format!(
+                "{gt_name}: the decoder alone driven by the ground-truth pose of each test frame (synthetic ground truth); one sample per frame"
+            ));
+        }
     }
     report.write(run)?;
     Ok(report)

@@ -5,6 +5,7 @@
 pub mod backend;
 pub mod checkpoint;
 pub mod eval_cmd;
+pub mod fused_adam;
 pub mod infer_cmd;
 pub mod inspect_cmd;
 pub mod mesh_view;

@@ -17,8 +17,8 @@ use serde::{Deserialize, Serialize};
 #[serde(rename_all = "lowercase")]
 pub enum TrainPreset {
     /// CPU-sized (the embedded `cargo xtask train`): ResNet-18 at 1/4 width
-    /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 12
-    /// epochs, x0.1 at epoch 10.
+    /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 7
+    /// epochs, x0.1 at epoch 6.
     #[default]
     Default,
     /// The paper: ResNet-50 on 256 x 256, 6 views of 256 x 256, batch 32,
@@ -205,8 +205,8 @@ impl RunConfig {
                 optim: OptimConfig {
                     batch_size: 8,
                     learning_rate: 1e-3,
-                    epochs: 12,
-                    lr_milestones: vec![10],
+                    epochs: 7,
+                    lr_milestones: vec![6],
                     lr_gamma: 0.1,
                 },
                 losses: LossConfig::default(),

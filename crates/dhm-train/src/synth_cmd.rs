@@ -9,7 +9,7 @@ use dhm_data::synth::{PoseLibrary, SynthConfig, SynthPreset, SynthSummary, synth
 /// Preset names of the command line.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
 pub enum SynthPresetArg {
-    /// 16 cameras, 30 training + 8 test frames.
+    /// 16 cameras, 60 training (pose-jittered) + 8 test frames.
     #[default]
     Default,
     /// 32 cameras, every pose and gesture, 2.8 mm keypoint noise.

@@ -407,7 +407,12 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             path.display()
         );
     }
-    let mut optimizer: ModuleOptimizer = AdamConfig::new().init();
+    // The same Adam update either way; fused on the host for the CPU
+    // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
+    let mut optimizer: ModuleOptimizer = match options.backend {
+        BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
+        BackendKind::Wgpu => AdamConfig::new().init(),
+    };
     let mut state = TrainState {
         step: 0,
         total_steps,

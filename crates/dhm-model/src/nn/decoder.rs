@@ -295,25 +295,22 @@ impl SkinningWeightCorrective {
         let dw = self.mlp.forward(beta).reshape([nnz]);
         // The constant follows the parameters' dtype (an f64 copy of the
         // module for gradient checks; a no-op otherwise).
-        let template = self.template_nonzero.clone().cast(dw.dtype());
-        let template_for_fallback = template.clone();
-        let corrected = (template + dw).clamp_min(0.0);
+        let template_nz = self.template_nonzero.clone().cast(dw.dtype());
+        let corrected = (template_nz.clone() + dw).clamp_min(0.0);
         let device = corrected.device();
-        let dense = Tensor::<1>::zeros([v * j], (&device, corrected.dtype()))
-            .select_assign(0, self.nonzero.clone(), corrected, IndexingUpdateOp::Add)
-            .reshape([v, j]);
+        let dtype = corrected.dtype();
+        let scatter = |values: Tensor<1>| {
+            Tensor::<1>::zeros([v * j], (&device, dtype))
+                .select_assign(0, self.nonzero.clone(), values, IndexingUpdateOp::Add)
+                .reshape([v, j])
+        };
+        let dense = scatter(corrected);
         let sums = dense.clone().sum_dim(1);
         let dead = sums.clone().lower_elem(WEIGHT_SUM_FLOOR).expand([v, j]);
         let normalised = dense / sums.clamp_min(WEIGHT_SUM_FLOOR);
-        let template = Tensor::<1>::zeros([v * j], (&device, normalised.dtype()))
-            .select_assign(
-                0,
-                self.nonzero.clone(),
-                template_for_fallback,
-                IndexingUpdateOp::Add,
-            )
-            .reshape([v, j]);
-        normalised.mask_where(dead, template).reshape([1, v, j])
+        normalised
+            .mask_where(dead, scatter(template_nz))
+            .reshape([1, v, j])
     }
 }
 
