@@ -41,8 +41,8 @@ pub mod synth;
 pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
 pub use error::DataError;
 pub use inspect::{
-    DatasetSummary, InspectConfig, Inspection, SheetConfig, contact_sheet, inspect, inspect_dataset,
-    pick_sheet_samples,
+    DatasetSummary, InspectConfig, Inspection, SheetConfig, contact_sheet, inspect,
+    inspect_dataset, pick_sheet_samples,
 };
 pub use keypoints::{JointAnnotation, JointValidityRule};
 pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};

@@ -1264,8 +1264,17 @@ mod tests {
     #[test]
     fn bundled_poses_parse_and_cover_the_paper_names() {
         let lib = PoseLibrary::bundled().unwrap();
-        assert!(lib.training_poses.len() >= 10);
-        assert_eq!(lib.test_gestures.len(), 4);
+        // The supplement: 40 pre-defined training poses, 14 test gestures.
+        assert_eq!(lib.training_poses.len(), 40);
+        assert_eq!(lib.test_gestures.len(), 14);
+        for name in ["good_luck", "star_trek", "middle_finger", "neutral_rigid"] {
+            assert!(lib.training_poses.iter().any(|p| p == name), "{name}");
+        }
+        for g in ["five_countdown", "snap_all", "cash_money", "finger_walk"] {
+            assert!(lib.test_gestures.contains_key(g), "{g}");
+        }
+        let train: std::collections::BTreeSet<_> = lib.training_poses.iter().collect();
+        assert_eq!(train.len(), 40, "no duplicate training poses");
         // A fist flexes every finger's mcp by 85 degrees about local z.
         let e = lib.pose("fist").unwrap().euler();
         for j in [joint::INDEX1, joint::MIDDLE1, joint::RING1, joint::PINKY1] {

@@ -9,9 +9,11 @@
 //!   preset (encoder, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
 //!   losses, backward, Adam) on random images with a posed target.
 //!
+//! Adam is the fused host Adam the trainer uses on CPU backends.
+//!
 //! Run: `cargo bench -p dhm-train --bench train_step`
 
-use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
+use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::ImageSize;
 use dhm_losses::{DeepHandMeshLoss, DepthTarget, LossConfig, LossInputs, PoseTarget, Term};
@@ -20,6 +22,7 @@ use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth};
 use dhm_skin::synthetic::SplitMix64;
 use dhm_skin::{Rig, RootMode};
+use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 
@@ -61,13 +64,21 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
     }
     let losses =
         DeepHandMeshLoss::new(&hm.parents(), &hm.segmentation(), hm.faces(), &loss_config).unwrap();
-    let weights: Vec<f32> = hm.rig_data().skinning_weights.iter().map(|&w| w as f32).collect();
+    let weights: Vec<f32> = hm
+        .rig_data()
+        .skinning_weights
+        .iter()
+        .map(|&w| w as f32)
+        .collect();
     device.seed(1);
     let model = config.network.init(&weights, device);
     // Targets: the rest joints moved by 100 mm.
     let rest = hm.rig_data().rest_joint_positions();
     let t: Vec<f32> = (0..b)
-        .flat_map(|_| rest.iter().flat_map(|p| [p[0] as f32 + 100.0, p[1] as f32, p[2] as f32]))
+        .flat_map(|_| {
+            rest.iter()
+                .flat_map(|p| [p[0] as f32 + 100.0, p[1] as f32, p[2] as f32])
+        })
         .collect();
     let target = Tensor::from_data(TensorData::new(t, [b, 22, 3]), (device, DType::F32));
     let valid = Tensor::ones([b, 22], (device, DType::F32));
@@ -94,7 +105,7 @@ fn decoder_path(bencher: divan::Bencher) {
     let device = Device::flex().autodiff();
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
-    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let mut optim: ModuleOptimizer = FusedAdam::default().init();
     let mut decoder = f.model.decoder.clone();
     let model = f.model;
     bencher.bench_local(|| {
@@ -145,8 +156,11 @@ fn encoder_inference(bencher: divan::Bencher) {
     let device = Device::flex();
     let f = fixture(&device, 1, false);
     let s = f.config.examples.input;
-    let img = Tensor::<4>::ones([1, 3, s.height as usize, s.width as usize], (&device, DType::F32))
-        .mul_scalar(0.5);
+    let img = Tensor::<4>::ones(
+        [1, 3, s.height as usize, s.width as usize],
+        (&device, DType::F32),
+    )
+    .mul_scalar(0.5);
     bencher.bench_local(|| divan::black_box(f.model.encoder.forward(img.clone()).into_data()));
 }
 
@@ -174,8 +188,16 @@ fn default_preset_step(bencher: divan::Bencher) {
         .map(|_| {
             (0..views)
                 .map(|k| {
-                    look_at_camera(centre, 500.0, 90.0 * k as f64, 20.0, r.width, r.height, 30.0)
-                        .unwrap()
+                    look_at_camera(
+                        centre,
+                        500.0,
+                        90.0 * k as f64,
+                        20.0,
+                        r.width,
+                        r.height,
+                        30.0,
+                    )
+                    .unwrap()
                 })
                 .collect()
         })
@@ -186,7 +208,7 @@ fn default_preset_step(bencher: divan::Bencher) {
     )
     .mul_scalar(500.0);
     let raster = RasterConfig::default();
-    let mut optim: ModuleOptimizer = AdamConfig::new().init();
+    let mut optim: ModuleOptimizer = FusedAdam::default().init();
     let mut model = f.model.clone();
     bencher.bench_local(|| {
         let m = model.clone();
