@@ -6,10 +6,7 @@
 use std::path::PathBuf;
 
 use dhm_data::layout::read_rgb_image;
-use dhm_data::synth::{
-    CameraRigConfig, PoseLibrary, ProgressDisplay, SequenceSpec, SynthConfig, SynthPreset,
-    synthesize,
-};
+use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 use dhm_data::{DatasetLayout, DatasetSummary, SplitPart};
 use dhm_train::inspect_cmd::{DataInspectArgs, data_inspect, run_data_inspect};
 
@@ -34,31 +31,16 @@ impl Drop for TempDir {
 /// test sequence (1 frame), low-resolution bundled hand.
 fn synthesize_small(root: &std::path::Path) {
     let lib = PoseLibrary::bundled().unwrap();
-    let mut c = SynthConfig::preset(
-        SynthPreset::Default,
-        dhm_model::bundled_low_res_hand_model_dir(),
+    let c = SynthConfig::small(
         SUBJECT,
         9,
-        &lib,
+        4,
+        vec![
+            SequenceSpec::new("train_a", &["neutral_relaxed", "fist"], 2),
+            SequenceSpec::new("train_b", &["five_spread"], 1),
+        ],
+        vec![SequenceSpec::new("test_c", &["index_point"], 1)],
     );
-    c.cameras = CameraRigConfig {
-        count: 4,
-        focal_px: 700.0,
-        width: 167,
-        height: 256,
-        ..CameraRigConfig::default()
-    };
-    let seq = |name: &str, keys: &[&str], frames| SequenceSpec {
-        name: name.into(),
-        keyframes: keys.iter().map(|k| k.to_string()).collect(),
-        frames,
-    };
-    c.train_sequences = vec![
-        seq("train_a", &["neutral_relaxed", "fist"], 2),
-        seq("train_b", &["five_spread"], 1),
-    ];
-    c.test_sequences = vec![seq("test_c", &["index_point"], 1)];
-    c.progress = ProgressDisplay::Hidden;
     synthesize(&c, &lib, root).unwrap();
 }
 

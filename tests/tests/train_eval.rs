@@ -3,10 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
-use dhm_data::synth::{
-    CameraRigConfig, PoseLibrary, ProgressDisplay, SequenceSpec, SynthConfig, SynthPreset,
-    synthesize,
-};
+use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_train::BackendKind;
@@ -25,31 +22,21 @@ impl Drop for TempDir {
 
 fn tiny_capture(root: &Path) {
     let lib = PoseLibrary::bundled().unwrap();
-    let mut c = SynthConfig::preset(
-        SynthPreset::Default,
-        bundled_low_res_hand_model_dir(),
+    let c = SynthConfig::small(
         1,
         21,
-        &lib,
+        3,
+        vec![SequenceSpec::new(
+            "train_mix",
+            &["neutral_relaxed", "fist"],
+            3,
+        )],
+        vec![SequenceSpec::new(
+            "test_wave",
+            &["five_spread", "wave_index"],
+            2,
+        )],
     );
-    c.cameras = CameraRigConfig {
-        count: 3,
-        focal_px: 700.0,
-        width: 167,
-        height: 256,
-        ..CameraRigConfig::default()
-    };
-    c.train_sequences = vec![SequenceSpec {
-        name: "train_mix".into(),
-        keyframes: vec!["neutral_relaxed".into(), "fist".into()],
-        frames: 3,
-    }];
-    c.test_sequences = vec![SequenceSpec {
-        name: "test_wave".into(),
-        keyframes: vec!["five_spread".into(), "wave_index".into()],
-        frames: 2,
-    }];
-    c.progress = ProgressDisplay::Hidden;
     synthesize(&c, &lib, root).unwrap();
 }
 

@@ -568,10 +568,7 @@ mod tests {
     use super::*;
     use crate::krt::{KrtReadConfig, read_krt};
     use crate::layout::{SampleRequirements, SplitPart};
-    use crate::synth::{
-        CameraRigConfig, PoseLibrary, ProgressDisplay, SequenceSpec, SynthConfig, SynthPreset,
-        synthesize,
-    };
+    use crate::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 
     struct TempDir(PathBuf);
     impl Drop for TempDir {
@@ -583,27 +580,17 @@ mod tests {
     /// 4 cameras at 167 x 256, 2 training frames, the low-resolution hand.
     fn tiny(tag: &str) -> (TempDir, Arc<ExampleLoader>) {
         let lib = PoseLibrary::bundled().unwrap();
-        let mut c = SynthConfig::preset(
-            SynthPreset::Default,
-            dhm_model::bundled_low_res_hand_model_dir(),
+        let c = SynthConfig::small(
             1,
             3,
-            &lib,
+            4,
+            vec![SequenceSpec::new(
+                "train_open",
+                &["neutral_relaxed", "fist"],
+                2,
+            )],
+            vec![],
         );
-        c.cameras = CameraRigConfig {
-            count: 4,
-            focal_px: 700.0,
-            width: 167,
-            height: 256,
-            ..CameraRigConfig::default()
-        };
-        c.train_sequences = vec![SequenceSpec {
-            name: "train_open".into(),
-            keyframes: vec!["neutral_relaxed".into(), "fist".into()],
-            frames: 2,
-        }];
-        c.test_sequences = vec![];
-        c.progress = ProgressDisplay::Hidden;
         let dir =
             TempDir(std::env::temp_dir().join(format!("dhm-batch-{tag}-{}", std::process::id())));
         let _ = std::fs::remove_dir_all(&dir.0);

@@ -1018,10 +1018,7 @@ mod tests {
     use super::*;
     use crate::keypoints::JOINT_COUNT;
     use crate::krt::format_krt;
-    use crate::synth::{
-        CameraRigConfig, PoseLibrary, ProgressDisplay, SequenceSpec, SynthConfig, SynthPreset,
-        synthesize,
-    };
+    use crate::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 
     const SUBJECT: u32 = 3;
 
@@ -1045,32 +1042,17 @@ mod tests {
     /// bundled low-resolution hand.
     fn tiny_dataset(tag: &str) -> (TempDir, DatasetLayout, SplitConfig) {
         let lib = PoseLibrary::bundled().unwrap();
-        let mut c = SynthConfig::preset(
-            SynthPreset::Default,
-            dhm_model::bundled_low_res_hand_model_dir(),
+        let c = SynthConfig::small(
             SUBJECT,
             5,
-            &lib,
+            3,
+            vec![SequenceSpec::new(
+                "train_open",
+                &["neutral_relaxed", "five_spread"],
+                2,
+            )],
+            vec![SequenceSpec::new("test_wave", &["five_spread"], 1)],
         );
-        c.cameras = CameraRigConfig {
-            count: 3,
-            focal_px: 700.0,
-            width: 167,
-            height: 256,
-            ..CameraRigConfig::default()
-        };
-        c.train_sequences = vec![SequenceSpec {
-            name: "train_open".into(),
-            keyframes: vec!["neutral_relaxed".into(), "five_spread".into()],
-            frames: 2,
-        }];
-        c.test_sequences = vec![SequenceSpec {
-            name: "test_wave".into(),
-            keyframes: vec!["five_spread".into()],
-            frames: 1,
-        }];
-        c.annotation_noise_mm = 0.0;
-        c.progress = ProgressDisplay::Hidden;
         let dir = TempDir::new(tag);
         let s = synthesize(&c, &lib, &dir.0).unwrap();
         let layout = DatasetLayout::new(&dir.0);

@@ -324,6 +324,17 @@ pub struct SequenceSpec {
     pub frames: usize,
 }
 
+impl SequenceSpec {
+    /// A sequence through `keyframes` over `frames` frames.
+    pub fn new(name: &str, keyframes: &[&str], frames: usize) -> Self {
+        Self {
+            name: name.to_string(),
+            keyframes: keyframes.iter().map(|k| k.to_string()).collect(),
+            frames,
+        }
+    }
+}
+
 /// Whether a progress bar is drawn.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
 pub enum ProgressDisplay {
@@ -463,6 +474,41 @@ impl SynthConfig {
                 train_pose_jitter_deg: 12.0,
                 ..base
             },
+        }
+    }
+
+    /// A small capture for tests and quick experiments: the bundled
+    /// low-resolution hand, `cameras` cameras of 167 x 256 pixels (focal
+    /// 700 px), the given sequences, no annotation noise, no pose jitter, no
+    /// progress bar.
+    pub fn small(
+        subject: u32,
+        seed: u64,
+        cameras: usize,
+        train_sequences: Vec<SequenceSpec>,
+        test_sequences: Vec<SequenceSpec>,
+    ) -> Self {
+        let library = PoseLibrary::bundled().expect("the bundled pose asset parses");
+        SynthConfig {
+            cameras: CameraRigConfig {
+                count: cameras,
+                focal_px: 700.0,
+                width: 167,
+                height: 256,
+                ..CameraRigConfig::default()
+            },
+            train_sequences,
+            test_sequences,
+            annotation_noise_mm: 0.0,
+            train_pose_jitter_deg: 0.0,
+            progress: ProgressDisplay::Hidden,
+            ..SynthConfig::preset(
+                SynthPreset::Default,
+                dhm_model::bundled_low_res_hand_model_dir(),
+                subject,
+                seed,
+                &library,
+            )
         }
     }
 

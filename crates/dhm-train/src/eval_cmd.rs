@@ -13,7 +13,7 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
-use dhm_losses::metrics::ReferenceSurface;
+use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
 use dhm_model::DeepHandMesh;
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
@@ -190,7 +190,6 @@ fn evaluate_run(
         c.seed,
     )?);
     let faces = loaded.faces().to_vec();
-    let nv = loaded.num_vertices();
     let (iw, ih) = (
         c.examples.input.width as usize,
         c.examples.input.height as usize,
@@ -273,15 +272,7 @@ fn evaluate_run(
                     .map_err(|e| anyhow::anyhow!("sample {}: {e}", smp.image.display()))?;
                 acc.m_err.add_sample(&e.per_vertex_mm);
                 acc.m_err_reverse.add_sample(&e.per_scan_vertex_mm);
-                if scan_verts.len() == nv {
-                    let d: Vec<f64> = pv[k]
-                        .iter()
-                        .zip(scan_verts)
-                        .map(|(a, b)| {
-                            ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
-                                .sqrt()
-                        })
-                        .collect();
+                if let Some(d) = vertex_errors_mm(&pv[k], scan_verts) {
                     acc.v_err.add_sample(&d);
                 }
                 if i % render_every == 0 && i / render_every < options.renders {
@@ -352,7 +343,6 @@ fn evaluate_gt_pose(run: &Path, options: &EvalOptions) -> Result<Option<ModelAcc
         })
         .collect();
     let faces = loaded.faces().to_vec();
-    let nv = loaded.num_vertices();
     let nj = dhm_skin::NUM_JOINTS;
     let dofs = dhm_skin::skeleton::dof_entries();
     let mut acc = ModelAccumulator::default();
@@ -398,15 +388,7 @@ fn evaluate_gt_pose(run: &Path, options: &EvalOptions) -> Result<Option<ModelAcc
                 .map_err(|e| anyhow::anyhow!("{}: {e}", scan_path.display()))?;
             acc.m_err.add_sample(&e.per_vertex_mm);
             acc.m_err_reverse.add_sample(&e.per_scan_vertex_mm);
-            if mesh.positions.len() == nv {
-                let d: Vec<f64> = pv
-                    .iter()
-                    .zip(&mesh.positions)
-                    .map(|(a, b)| {
-                        ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2))
-                            .sqrt()
-                    })
-                    .collect();
+            if let Some(d) = vertex_errors_mm(&pv, &mesh.positions) {
                 acc.v_err.add_sample(&d);
             }
         }
