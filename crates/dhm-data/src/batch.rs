@@ -160,10 +160,13 @@ impl BatchPlan {
 
 type CacheKey = (u32, String);
 
+/// A cached crop: row-major pixels and the cropped camera.
+type CroppedView = Arc<(Vec<f32>, Camera)>;
+
 #[derive(Default)]
 struct Cache {
-    rgb: HashMap<CacheKey, Arc<(Vec<f32>, Camera)>>,
-    depth: HashMap<CacheKey, Option<Arc<(Vec<f32>, Camera)>>>,
+    rgb: HashMap<CacheKey, CroppedView>,
+    depth: HashMap<CacheKey, Option<CroppedView>>,
     bytes: usize,
 }
 
@@ -246,7 +249,7 @@ impl ExampleLoader {
     }
 
     /// The input crop of a sample: `[3, H, W]` RGB / 255 and its camera.
-    fn input_crop(&self, s: &Sample) -> Result<Arc<(Vec<f32>, Camera)>, DataError> {
+    fn input_crop(&self, s: &Sample) -> Result<CroppedView, DataError> {
         let key = (s.frame, s.camera.clone());
         if let Some(hit) = self
             .cache
@@ -308,7 +311,7 @@ impl ExampleLoader {
         frame: u32,
         camera: &str,
         joints: &JointAnnotation,
-    ) -> Result<Option<Arc<(Vec<f32>, Camera)>>, DataError> {
+    ) -> Result<Option<CroppedView>, DataError> {
         let key = (frame, camera.to_string());
         if let Some(hit) = self
             .cache

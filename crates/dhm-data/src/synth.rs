@@ -1117,7 +1117,7 @@ pub fn synthesize(
     let contact = ContactModel::new(
         &rest_posed.vertices,
         &rest_posed.joints,
-        &model.segmentation(),
+        model.segmentation(),
     );
     write_json(&subject_path(out, subject), &shape)?;
 
@@ -1478,7 +1478,7 @@ mod tests {
             None,
             &RootF64::Rest,
         );
-        let contact = ContactModel::new(&rest.vertices, &rest.joints, &model.segmentation());
+        let contact = ContactModel::new(&rest.vertices, &rest.joints, model.segmentation());
         assert!(!contact.palm.is_empty());
         assert!(
             contact.radii.iter().flatten().all(|&r| r > 1.0 && r < 20.0),

@@ -53,8 +53,8 @@ pub struct HandPrediction {
 impl DeepHandMesh {
     /// Poses the hand for given pose vectors (the decoder half).
     ///
-    /// 1. theta -> Euler angles, 2. decoder correctives, 3. refined skeleton,
-    /// root placement, forward kinematics and LBS.
+    /// Steps: theta to Euler angles; the decoder's correctives; the refined
+    /// skeleton, root placement, forward kinematics and LBS.
     ///
     /// # Shapes
     /// - theta: `[B, 28]`

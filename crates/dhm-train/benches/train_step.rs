@@ -63,7 +63,7 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
         loss_config.depth.term = Term::Disabled;
     }
     let losses =
-        DeepHandMeshLoss::new(&hm.parents(), &hm.segmentation(), hm.faces(), &loss_config).unwrap();
+        DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &loss_config).unwrap();
     let weights: Vec<f32> = hm
         .rig_data()
         .skinning_weights

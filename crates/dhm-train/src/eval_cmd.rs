@@ -28,6 +28,12 @@ use crate::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, ModelAccumulator, RE
 use crate::run_config::{ModelVariant, RunConfig};
 use crate::train_cmd::{Setup, setup, template_weights};
 
+/// Per-sample rows of points (`[B][N]`, mm).
+pub type MeshRows = Vec<Vec<[f64; 3]>>;
+
+/// A frame's scan: its surface BVH, vertices and triangles (`None`: no PLY).
+type ScanEntry = Option<(Arc<ReferenceSurface>, Vec<[f64; 3]>, Vec<[u32; 3]>)>;
+
 /// What to evaluate.
 #[derive(Clone, Debug)]
 pub struct EvalOptions {
@@ -116,7 +122,7 @@ impl LoadedRun {
         &self,
         images: Tensor<4>,
         target: Option<(Tensor<3>, Tensor<2>)>,
-    ) -> (Vec<Vec<[f64; 3]>>, Vec<Vec<[f64; 3]>>, Vec<Vec<f64>>) {
+    ) -> (MeshRows, MeshRows, Vec<Vec<f64>>) {
         let [b, _, _, _] = images.dims();
         let root = match target {
             Some((joints, valid)) => RootMode::Aligned {
@@ -196,15 +202,12 @@ fn evaluate_run(
     );
     let mut acc = ModelAccumulator::default();
     let mut frames = BTreeSet::new();
-    let mut scans: BTreeMap<u32, Option<(Arc<ReferenceSurface>, Vec<[f64; 3]>, Vec<[u32; 3]>)>> =
-        BTreeMap::new();
+    let mut scans: BTreeMap<u32, ScanEntry> = BTreeMap::new();
     let mut missing_scans = 0usize;
     let n = loader.samples().len();
-    let render_every = if options.renders == 0 {
-        usize::MAX
-    } else {
-        (n / options.renders).max(1)
-    };
+    let render_every = n
+        .checked_div(options.renders)
+        .map_or(usize::MAX, |q| q.max(1));
     let bar = if options.progress {
         let bar = ProgressBar::new(n as u64);
         bar.set_style(

@@ -163,8 +163,8 @@ pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
     let rig = hand_model.rig(device, DType::F32);
     let faces = Faces::new(hand_model.faces().to_vec(), rig.num_vertices())?;
     let losses = DeepHandMeshLoss::new(
-        &hand_model.parents(),
-        &hand_model.segmentation(),
+        hand_model.parents(),
+        hand_model.segmentation(),
         hand_model.faces(),
         &config.losses,
     )?;
@@ -546,10 +546,10 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             values.penetration.unwrap_or(0.0),
             values.laplacian.unwrap_or(0.0)
         ));
-        if state.step % config.checkpoint_every == 0 || state.step == end {
+        if state.step.is_multiple_of(config.checkpoint_every) || state.step == end {
             last_checkpoint = save_checkpoint(run, &model, &optimizer, &state)?;
             write_metrics(run, &rows)?;
-        } else if state.step % 10 == 0 {
+        } else if state.step.is_multiple_of(10) {
             write_metrics(run, &rows)?;
         }
     }
