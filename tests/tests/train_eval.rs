@@ -69,6 +69,9 @@ fn config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig {
     c.examples.views = 2;
     c.optim.batch_size = 2;
     c.optim.epochs = epochs;
+    // Epoch 0 trains the encoder alone, later epochs everything: the
+    // resumed run below crosses that boundary.
+    c.optim.decoder_warmup_epochs = 1;
     c.checkpoint_every = 3;
     c
 }

@@ -18,7 +18,7 @@ use serde::{Deserialize, Serialize};
 pub enum TrainPreset {
     /// CPU-sized (the embedded `cargo xtask train`): ResNet-18 at 1/4 width
     /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 7
-    /// epochs, x0.1 at epoch 6.
+    /// epochs, x0.1 at epoch 6, the decoder held for the first 2 epochs.
     #[default]
     Default,
     /// The paper: ResNet-50 on 256 x 256, 6 views of 256 x 256, batch 32,
@@ -72,6 +72,13 @@ pub struct OptimConfig {
     pub lr_milestones: Vec<u64>,
     /// Learning-rate factor at each milestone.
     pub lr_gamma: f64,
+    /// Epochs at the start during which only the encoder is updated (the
+    /// decoder's correctives stay at their initial values), so that the
+    /// correctives then fit what the pose cannot explain instead of
+    /// absorbing the untrained encoder's systematic errors. 0 = none (the
+    /// paper and the reference train everything from the start).
+    #[serde(default)]
+    pub decoder_warmup_epochs: u64,
 }
 
 impl OptimConfig {
@@ -208,6 +215,7 @@ impl RunConfig {
                     epochs: 7,
                     lr_milestones: vec![6],
                     lr_gamma: 0.1,
+                    decoder_warmup_epochs: 2,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
@@ -234,6 +242,7 @@ impl RunConfig {
                     epochs: 35,
                     lr_milestones: vec![30, 32],
                     lr_gamma: 0.1,
+                    decoder_warmup_epochs: 0,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,

@@ -516,7 +516,12 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         if finite {
             let t = Instant::now();
             let grads = terms.total.backward();
-            let grads = GradientsParams::from_grads(grads, &model);
+            let grads = if epoch < config.optim.decoder_warmup_epochs {
+                // Warm-up: only the encoder's parameters get an update.
+                GradientsParams::from_grads(grads, &model.encoder)
+            } else {
+                GradientsParams::from_grads(grads, &model)
+            };
             times.backward_ms = ms(t);
             let t = Instant::now();
             model = optimizer.step(lr, model, grads);
