@@ -160,8 +160,14 @@ impl BatchPlan {
 
 type CacheKey = (u32, String);
 
-/// A cached crop: row-major pixels and the cropped camera.
-type CroppedView = Arc<(Vec<f32>, Camera)>;
+/// A cached crop: row-major pixels (shared with the examples, never
+/// copied) and the cropped camera.
+struct Crop {
+    pixels: Arc<Vec<f32>>,
+    camera: Camera,
+}
+
+type CroppedView = Arc<Crop>;
 
 #[derive(Default)]
 struct Cache {
@@ -293,8 +299,11 @@ impl ExampleLoader {
             out.width,
             out.height,
         );
-        let entry = Arc::new((chw, camera));
-        if self.cache_insert(entry.0.len() * 4) {
+        let entry = Arc::new(Crop {
+            pixels: Arc::new(chw),
+            camera,
+        });
+        if self.cache_insert(entry.pixels.len() * 4) {
             self.cache
                 .lock()
                 .unwrap_or_else(|e| e.into_inner())
@@ -348,11 +357,14 @@ impl ExampleLoader {
                     out.width,
                     out.height,
                 );
-                Some(Arc::new((warped.depth_mm, camera)))
+                Some(Arc::new(Crop {
+                    pixels: Arc::new(warped.depth_mm),
+                    camera,
+                }))
             }
             _ => None,
         };
-        let bytes = entry.as_ref().map_or(16, |e| e.0.len() * 4);
+        let bytes = entry.as_ref().map_or(16, |e| e.pixels.len() * 4);
         if self.cache_insert(bytes) {
             self.cache
                 .lock()
@@ -367,7 +379,7 @@ impl ExampleLoader {
     /// cropped camera, without views (evaluation and inference).
     pub fn input_image(&self, index: usize) -> Result<(Arc<Vec<f32>>, Camera), DataError> {
         let input = self.input_crop(&self.samples[index])?;
-        Ok((Arc::new(input.0.clone()), input.1.clone()))
+        Ok((input.pixels.clone(), input.camera.clone()))
     }
 
     /// Loads sample `index` with its views drawn from `(seed, draw)`.
@@ -393,8 +405,8 @@ impl ExampleLoader {
             if let Some(v) = self.depth_view(s.frame, name, &s.joints)? {
                 views.push(ViewTarget {
                     camera_name: Some(name.clone()),
-                    camera: v.1.clone(),
-                    depth: Arc::new(v.0.clone()),
+                    camera: v.camera.clone(),
+                    depth: v.pixels.clone(),
                 });
             }
         }
@@ -405,7 +417,7 @@ impl ExampleLoader {
             // An empty slot renders through the input camera and is fully masked.
             views.push(ViewTarget {
                 camera_name: None,
-                camera: input.1.with_crop(
+                camera: input.camera.with_crop(
                     [
                         [
                             self.config.render.width as f64 / self.config.input.width as f64,
@@ -428,8 +440,8 @@ impl ExampleLoader {
             sample: index,
             frame: s.frame,
             camera: s.camera.clone(),
-            image: Arc::new(input.0.clone()),
-            input_camera: input.1.clone(),
+            image: input.pixels.clone(),
+            input_camera: input.camera.clone(),
             joints: s.joints.joints,
             valid: s.joints.valid,
             views,

@@ -156,12 +156,11 @@ impl LoadedRun {
 /// Evaluates one run under the model name `name`, accumulating into a
 /// [`ModelAccumulator`], writing renders / OBJs into `out`.
 fn evaluate_run(
-    run: &Path,
+    loaded: &LoadedRun,
     name: &str,
     out: &Path,
     options: &EvalOptions,
 ) -> Result<(ModelAccumulator, Vec<String>)> {
-    let loaded = LoadedRun::load(run, options.backend, options.data.clone(), options.subject)?;
     let c = &loaded.config;
     let s = &loaded.setup;
     let index = s.layout.index_subject(c.data.subject)?;
@@ -327,8 +326,7 @@ pub const GT_POSE_SUFFIX: &str = "_gt_pose";
 /// personalised model (skeleton, identity and pose correctives) fits the
 /// subject from how well the encoder generalises; `None` without a
 /// ground-truth file.
-fn evaluate_gt_pose(run: &Path, options: &EvalOptions) -> Result<Option<ModelAccumulator>> {
-    let loaded = LoadedRun::load(run, options.backend, options.data.clone(), options.subject)?;
+fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
     let c = &loaded.config;
     let path = dhm_data::synth::ground_truth_path(&c.data.root, c.data.subject);
     if !path.is_file() {
@@ -340,10 +338,7 @@ fn evaluate_gt_pose(run: &Path, options: &EvalOptions) -> Result<Option<ModelAcc
     let frames: Vec<_> = truth
         .frames
         .iter()
-        .filter(|f| {
-            c.data.split_path().is_file()
-                && loaded.setup.split.part_of(&f.sequence) == Some(SplitPart::Test)
-        })
+        .filter(|f| loaded.setup.split.part_of(&f.sequence) == Some(SplitPart::Test))
         .collect();
     let faces = loaded.faces().to_vec();
     let nj = dhm_skin::NUM_JOINTS;
@@ -425,11 +420,13 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
         EvalReport::new(subject, "test")
     };
     for (dir, name) in runs {
-        let (acc, notes) = evaluate_run(&dir, name, run, options)?;
+        // One load (weights, hand model, data index) serves both evaluations.
+        let loaded = LoadedRun::load(&dir, options.backend, options.data.clone(), options.subject)?;
+        let (acc, notes) = evaluate_run(&loaded, name, run, options)?;
         report.models.insert(name.to_string(), acc.metrics());
         report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
         report.notes.extend(notes);
-        if let Some(acc) = evaluate_gt_pose(&dir, options)? {
+        if let Some(acc) = evaluate_gt_pose(&loaded)? {
             let gt_name = format!("{name}{GT_POSE_SUFFIX}");
             report.models.insert(gt_name.clone(), acc.metrics());
             report
