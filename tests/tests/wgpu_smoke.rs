@@ -47,3 +47,109 @@ fn wgpu_pose_matches_flex() {
         );
     }
 }
+
+/// Named outputs of the Laplacian and of the tensor primitives it is built
+/// from, on one device; compared between flex and wgpu below so that a
+/// mismatch names the primitive at fault.
+fn laplacian_probe(device: &Device, model: &HandModel, batch: usize) -> Vec<(String, Vec<f32>)> {
+    use burn::tensor::{IndexingUpdateOp, Int};
+    use dhm_losses::LaplacianNorm;
+    use dhm_losses::{LaplacianLayout, UniformLaplacian, laplacian_loss};
+    let v = model.num_vertices();
+    let rest = &model.files().vertices;
+    // Rest mesh, each sample shifted and scaled a little (mm).
+    let mut x = Vec::with_capacity(batch * v * 3);
+    for s in 0..batch {
+        for p in rest {
+            for (k, c) in p.iter().enumerate() {
+                x.push((*c * (1.0 + 0.05 * s as f64) + 3.0 * k as f64) as f32);
+            }
+        }
+    }
+    let verts = || Tensor::<3>::from_data(TensorData::new(x.clone(), [batch, v, 3]), device);
+    let vec = |t: Tensor<2>| t.try_into_vec_as::<f32>().unwrap();
+    let mut out = Vec::new();
+    let rows = verts().swap_dims(0, 1).reshape([v, batch * 3]);
+    out.push(("swap_dims+reshape".to_string(), vec(rows.clone())));
+    let n = v.min(5000);
+    let idx: Vec<i64> = (0..3 * n).map(|i| ((i * 7919) % v) as i64).collect();
+    let idx = || Tensor::<1, Int>::from_data(TensorData::new(idx.clone(), [3 * n]), device);
+    out.push(("select dim 0".into(), vec(rows.clone().select(0, idx()))));
+    let vals = Tensor::<2>::ones([3 * n, batch * 3], device);
+    out.push((
+        "select_assign Add (duplicates)".into(),
+        vec(rows
+            .zeros_like()
+            .select_assign(0, idx(), vals, IndexingUpdateOp::Add)),
+    ));
+    // Scatter-add with heavy contention, as a row segment sum over sorted
+    // edges (every vertex hit ~6 times by neighbouring rows).
+    let e = 6 * v;
+    let sorted: Vec<i64> = (0..e).map(|i| (i / 6) as i64).collect();
+    let sorted = Tensor::<1, Int>::from_data(TensorData::new(sorted, [e]), device);
+    let ones = Tensor::<2>::ones([e, batch * 3], device);
+    out.push((
+        "select_assign Add (sorted, 6 per row)".into(),
+        vec(rows
+            .zeros_like()
+            .select_assign(0, sorted, ones, IndexingUpdateOp::Add)),
+    ));
+    let lap = UniformLaplacian::new(v, model.faces()).unwrap();
+    for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
+        let lap = lap.clone().with_layout(layout);
+        let lx = lap.apply(verts()).reshape([batch * v, 3]);
+        out.push((format!("Laplacian {layout:?}"), vec(lx)));
+        let input = verts().require_grad();
+        let loss = laplacian_loss(&lap, input.clone(), LaplacianNorm::Squared);
+        out.push((
+            format!("laplacian_loss {layout:?}"),
+            loss.clone().try_into_vec_as::<f32>().unwrap(),
+        ));
+        let grads = loss.backward();
+        let g = input.grad(&grads).unwrap().reshape([batch * v, 3]);
+        out.push((format!("laplacian_loss gradient {layout:?}"), vec(g)));
+    }
+    out
+}
+
+#[test]
+fn wgpu_laplacian_matches_flex() {
+    let mut failures = Vec::new();
+    for (name, dir) in [
+        ("low-res", bundled_low_res_hand_model_dir()),
+        ("high-res", dhm_model::bundled_hand_model_dir()),
+    ] {
+        let model = HandModel::load(&dir).unwrap();
+        for batch in [1, 2] {
+            let cpu = laplacian_probe(&Device::flex().autodiff(), &model, batch);
+            let gpu = laplacian_probe(
+                &Device::wgpu(DeviceKind::DefaultDevice).autodiff(),
+                &model,
+                batch,
+            );
+            for ((what, a), (_, b)) in cpu.iter().zip(&gpu) {
+                let scale = a.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-6);
+                let worst = a
+                    .iter()
+                    .zip(b)
+                    .enumerate()
+                    .map(|(i, (x, y))| (i, (x - y).abs()))
+                    .fold((0, 0.0f32), |m, e| if e.1 > m.1 { e } else { m });
+                if a.len() != b.len() || worst.1 > 1e-4 * scale {
+                    failures.push(format!(
+                        "{name} B={batch} {what}: max |flex - wgpu| {} at {} (flex {}, wgpu {}; scale {scale})",
+                        worst.1,
+                        worst.0,
+                        a.get(worst.0).copied().unwrap_or(f32::NAN),
+                        b.get(worst.0).copied().unwrap_or(f32::NAN),
+                    ));
+                }
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "flex and wgpu disagree:\n{}",
+        failures.join("\n")
+    );
+}

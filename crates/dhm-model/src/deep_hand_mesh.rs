@@ -6,7 +6,10 @@ use burn::module::Module;
 use burn::tensor::{Device, Tensor};
 use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, euler_from_theta, pose_hand};
 
-use crate::nn::{Correctives, HandDecoder, HandDecoderConfig, PoseEncoder, PoseEncoderConfig};
+use crate::nn::{
+    Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
+    PoseEncoderConfig,
+};
 
 /// Configuration of a [`DeepHandMesh`].
 #[derive(Config, Debug)]
@@ -60,6 +63,23 @@ impl DeepHandMesh {
     /// - theta: `[B, 28]`
     /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
     pub fn decode(&self, rig: &Rig, theta: Tensor<2>, root: RootMode) -> HandPrediction {
+        self.decode_with(rig, theta, root, &self.decoder.identity_correctives())
+    }
+
+    /// [`DeepHandMesh::decode`] with the decoder's beta-only correctives
+    /// computed beforehand ([`HandDecoder::identity_correctives`]): what
+    /// inference does for every batch after the first.
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]`; identity: as [`IdentityCorrectives`]
+    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
+    pub fn decode_with(
+        &self,
+        rig: &Rig,
+        theta: Tensor<2>,
+        root: RootMode,
+        identity: &IdentityCorrectives,
+    ) -> HandPrediction {
         let [_, dof] = theta.dims();
         assert_eq!(
             dof,
@@ -70,7 +90,9 @@ impl DeepHandMesh {
         // 1. Euler angles.
         let euler = euler_from_theta(theta.clone());
         // 2. Correctives.
-        let correctives = self.decoder.forward(theta.clone(), euler.clone());
+        let correctives = self
+            .decoder
+            .forward_with(theta.clone(), euler.clone(), identity);
         let vertex_offset = match (
             correctives.identity_vertex.clone(),
             correctives.pose_vertex.clone(),

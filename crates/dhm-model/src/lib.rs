@@ -20,6 +20,6 @@ pub use hand_model::{
 };
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
-    NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet, ResNetConfig,
-    ResNetDepth,
+    IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,
+    ResNetConfig, ResNetDepth,
 };

@@ -3,7 +3,8 @@
 //! - `decoder_path` (B = 32): decoder + Kabsch + FK + LBS + pose,
 //!   penetration and Laplacian losses; forward, backward and Adam step
 //!   (the 140 ms target);
-//! - `decode_inference` (B = 1, 32): decoder + FK + LBS forward, no autodiff;
+//! - `decode_inference` (B = 1, 32): decoder + FK + LBS forward, no autodiff,
+//!   beta-only correctives computed once (`_uncached`: every call);
 //! - `encoder_inference` (B = 1): the default preset's encoder;
 //! - `default_preset_step` (B = 8): one whole training step of the default
 //!   preset (encoder, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
@@ -106,12 +107,14 @@ fn decoder_path(bencher: divan::Bencher) {
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
     let mut optim: ModuleOptimizer = FusedAdam::default().init();
-    let mut decoder = f.model.decoder.clone();
+    // The decoder moves through the step (no second owner of its
+    // parameters, so the host Adam updates them in place as in training).
+    let mut decoder = Some(f.model.decoder.clone());
     let model = f.model;
     bencher.bench_local(|| {
         let m = DeepHandMesh {
             encoder: model.encoder.clone(),
-            decoder: decoder.clone(),
+            decoder: decoder.take().expect("decoder"),
         };
         let pred = m.decode(
             &f.rig,
@@ -136,12 +139,28 @@ fn decoder_path(bencher: divan::Bencher) {
             })
             .unwrap();
         let grads = GradientsParams::from_grads(terms.total.backward(), &m.decoder);
-        decoder = optim.step(1e-4, m.decoder, grads);
+        decoder = Some(optim.step(1e-4, m.decoder, grads));
     });
 }
 
 #[divan::bench(args = [1, 32], sample_count = 20)]
 fn decode_inference(bencher: divan::Bencher, b: usize) {
+    let device = Device::flex();
+    let f = fixture(&device, b, false);
+    let theta = random_theta(b, &device);
+    // The beta-only correctives are computed once, as `dhm infer` does.
+    let identity = f.model.decoder.identity_correctives();
+    bencher.bench_local(|| {
+        let pred = f
+            .model
+            .decode_with(&f.rig, theta.clone(), RootMode::Identity, &identity);
+        divan::black_box(pred.hand.vertices.into_data());
+    });
+}
+
+/// [`decode_inference`] recomputing the beta-only correctives every call.
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn decode_inference_uncached(bencher: divan::Bencher, b: usize) {
     let device = Device::flex();
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);

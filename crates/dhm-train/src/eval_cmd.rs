@@ -14,7 +14,7 @@ use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
-use dhm_model::DeepHandMesh;
+use dhm_model::{DeepHandMesh, IdentityCorrectives};
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -61,6 +61,8 @@ pub struct LoadedRun {
     pub(crate) setup: Setup,
     /// The networks, BatchNorm in inference mode.
     pub model: DeepHandMesh,
+    /// The decoder's beta-only correctives, computed once at load.
+    pub identity: IdentityCorrectives,
     /// The checkpoint loaded.
     pub checkpoint: PathBuf,
     /// The device.
@@ -93,10 +95,12 @@ impl LoadedRun {
             .network
             .init(&template_weights(&setup.hand_model), &device);
         let model = load_model(&checkpoint, model)?;
+        let identity = model.decoder.identity_correctives();
         Ok(Self {
             config,
             setup,
             model,
+            identity,
             checkpoint,
             device,
         })
@@ -131,7 +135,10 @@ impl LoadedRun {
             },
             None => RootMode::Identity,
         };
-        let pred = self.model.forward(&self.setup.rig, images, root);
+        let theta = self.model.encoder.forward(images);
+        let pred = self
+            .model
+            .decode_with(&self.setup.rig, theta, root, &self.identity);
         let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
             let [_, n, _] = t.dims();
             let v = t.into_data().try_into_vec_as::<f64>().expect("float data");
@@ -350,13 +357,14 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
         let theta = Tensor::<2>::from_data(TensorData::new(theta, [1, dhm_skin::NUM_DOF]), opts);
         let joints: Vec<f32> = f.joints_world.iter().flatten().map(|&x| x as f32).collect();
         let target = Tensor::<3>::from_data(TensorData::new(joints, [1, nj, 3]), opts);
-        let pred = loaded.model.decode(
+        let pred = loaded.model.decode_with(
             &loaded.setup.rig,
             theta,
             RootMode::Aligned {
                 target_joints: target,
                 joint_weights: None,
             },
+            &loaded.identity,
         );
         let pj = pred
             .hand

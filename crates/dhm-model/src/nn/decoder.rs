@@ -345,6 +345,23 @@ pub struct Correctives {
     pub skinning_weights: Option<Tensor<3>>,
 }
 
+/// The beta-only outputs of a [`HandDecoder`] (skeleton, identity vertex
+/// and skinning-weight correctives): they depend on the fixed identity code
+/// alone, so inference computes them once ([`HandDecoder::identity_correctives`])
+/// and reuses them for every batch ([`HandDecoder::forward_with`]).
+///
+/// Computed from a module on an autodiff device they carry the graph to the
+/// decoder's parameters; reuse them within one training step only.
+#[derive(Clone, Debug)]
+pub struct IdentityCorrectives {
+    /// `dS`, `[1, J, 3]` (mm).
+    pub skeleton: Option<Tensor<3>>,
+    /// `dM_beta`, `[1, V, 3]` (mm).
+    pub identity_vertex: Option<Tensor<3>>,
+    /// Corrected skinning weights, `[1, V, J]`.
+    pub skinning_weights: Option<Tensor<3>>,
+}
+
 impl HandDecoder {
     /// Runs the enabled correctives.
     ///
@@ -357,23 +374,68 @@ impl HandDecoder {
     /// - `euler`: `[B, J, 3]`
     /// - returns [`Correctives`] (shapes there)
     pub fn forward(&self, theta: Tensor<2>, euler: Tensor<3>) -> Correctives {
+        self.forward_with(theta, euler, &self.identity_correctives())
+    }
+
+    /// The beta-only correctives (see [`IdentityCorrectives`]).
+    ///
+    /// # Shapes
+    /// - returns [`IdentityCorrectives`] (shapes there)
+    pub fn identity_correctives(&self) -> IdentityCorrectives {
+        let (v, j) = (self.num_vertices, self.num_joints);
+        let code = self.identity_code.value();
+        let [d] = code.dims();
+        let beta = code.reshape([1, d]);
+        IdentityCorrectives {
+            skeleton: self
+                .skeleton
+                .as_ref()
+                .map(|mlp| mlp.forward(beta.clone()).reshape([1, j, 3])),
+            identity_vertex: self
+                .identity_vertex
+                .as_ref()
+                .map(|mlp| mlp.forward(beta.clone()).reshape([1, v, 3])),
+            skinning_weights: self
+                .skinning_weight
+                .as_ref()
+                .map(|corrective| corrective.forward(beta, v, j)),
+        }
+    }
+
+    /// [`HandDecoder::forward`] with the beta-only correctives given
+    /// (computed once by [`HandDecoder::identity_correctives`] of this
+    /// decoder): only the pose corrective runs.
+    ///
+    /// # Shapes
+    /// - `theta`: `[B, 28]`, `euler`: `[B, J, 3]`
+    /// - `identity`: as [`IdentityCorrectives`]
+    /// - returns [`Correctives`] (shapes there)
+    pub fn forward_with(
+        &self,
+        theta: Tensor<2>,
+        euler: Tensor<3>,
+        identity: &IdentityCorrectives,
+    ) -> Correctives {
         let [b, _] = theta.dims();
         let (v, j) = (self.num_vertices, self.num_joints);
         assert_shape!(theta, [b, NUM_DOF]);
         assert_shape!(euler, [b, j, 3]);
-        let code = self.identity_code.value();
-        let [d] = code.dims();
-        let beta = code.reshape([1, d]);
-        let skeleton = self.skeleton.as_ref().map(|mlp| {
-            mlp.forward(beta.clone())
-                .reshape([1, j, 3])
-                .expand([b, j, 3])
-        });
-        let identity_vertex = self.identity_vertex.as_ref().map(|mlp| {
-            mlp.forward(beta.clone())
-                .reshape([1, v, 3])
-                .expand([b, v, 3])
-        });
+        let switches = self.correctives();
+        assert!(
+            identity.skeleton.is_some() == switches.skeleton
+                && identity.identity_vertex.is_some() == switches.identity_vertex
+                && identity.skinning_weights.is_some() == switches.skinning_weight,
+            "forward_with: the identity correctives come from a decoder with other correctives"
+        );
+        if let Some(s) = &identity.skeleton {
+            assert_shape!(s, [1, j, 3]);
+        }
+        if let Some(m) = &identity.identity_vertex {
+            assert_shape!(m, [1, v, 3]);
+        }
+        if let Some(w) = &identity.skinning_weights {
+            assert_shape!(w, [1, v, j]);
+        }
         let pose_vertex = self.pose_vertex.as_ref().map(|mlp| {
             let input = match self.layout {
                 DecoderLayout::Paper => theta.detach(),
@@ -381,15 +443,14 @@ impl HandDecoder {
             };
             mlp.forward(input).reshape([b, v, 3])
         });
-        let skinning_weights = self
-            .skinning_weight
-            .as_ref()
-            .map(|corrective| corrective.forward(beta, v, j));
         Correctives {
-            skeleton,
-            identity_vertex,
+            skeleton: identity.skeleton.clone().map(|s| s.expand([b, j, 3])),
+            identity_vertex: identity
+                .identity_vertex
+                .clone()
+                .map(|m| m.expand([b, v, 3])),
             pose_vertex,
-            skinning_weights,
+            skinning_weights: identity.skinning_weights.clone(),
         }
     }
 
@@ -649,6 +710,38 @@ mod tests {
     /// `dM_theta` sends no gradient into theta or the Euler angles: with
     /// `L = sum(dM_theta) + sum(theta) + sum(euler)` both input gradients are
     /// exactly 1.
+    #[test]
+    fn cached_identity_correctives_give_the_same_outputs_for_any_pose() {
+        let device = Device::flex();
+        let decoder =
+            config(DecoderLayout::Paper, CorrectiveSwitches::all()).init(&template(V, J), &device);
+        let identity = decoder.identity_correctives();
+        for b in [1, 3] {
+            let (theta, euler) = inputs(b, &device);
+            let fresh = decoder.forward(theta.clone(), euler.clone());
+            let cached = decoder.forward_with(theta, euler, &identity);
+            let pairs = [
+                (fresh.skeleton, cached.skeleton),
+                (fresh.identity_vertex, cached.identity_vertex),
+                (fresh.pose_vertex, cached.pose_vertex),
+                (fresh.skinning_weights, cached.skinning_weights),
+            ];
+            for (k, (a, c)) in pairs.into_iter().enumerate() {
+                let (a, c) = (a.unwrap(), c.unwrap());
+                assert_eq!(a.dims(), c.dims(), "output {k}, B = {b}");
+                assert_eq!(values(a), values(c), "output {k}, B = {b}");
+            }
+        }
+        // Correctives of a decoder with other switches are refused.
+        let other = config(DecoderLayout::Paper, CorrectiveSwitches::paper())
+            .init(&template(V, J), &device);
+        let (theta, euler) = inputs(1, &device);
+        let refused = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+            other.forward_with(theta, euler, &identity)
+        }));
+        assert!(refused.is_err());
+    }
+
     #[test]
     fn pose_corrective_input_is_detached() {
         let device = Device::flex().autodiff();

@@ -1,0 +1,171 @@
+//! Stage timings of decoder inference and of the decoder-path training step
+//! on the bundled 12.5k-vertex template, flex backend (development aid; the
+//! numbers in docs/benchmarks.md come from the `train_step` bench).
+//!
+//! `cargo run -p dhm-train --example profile_decode`
+
+use std::time::Instant;
+
+use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget, Term};
+use dhm_model::{HandModel, bundled_hand_model_dir};
+use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::{PoseInput, RootMode, euler_from_theta, pose_hand};
+use dhm_train::fused_adam::FusedAdam;
+use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+fn sync<const D: usize>(t: &Tensor<D>) {
+    let ranges: [std::ops::Range<usize>; D] = std::array::from_fn(|_| 0..1);
+    let _ = t.clone().slice(ranges).into_data();
+}
+
+fn main() {
+    let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
+    let nv = hm.num_vertices();
+    let data = DataConfig {
+        root: "unused".into(),
+        subject: 1,
+        split_file: None,
+        krt: dhm_data::KrtReadConfig::default(),
+    };
+    let config = RunConfig::preset(
+        TrainPreset::Default,
+        ModelVariant::Full,
+        data,
+        bundled_hand_model_dir(),
+        nv,
+    );
+    let weights: Vec<f32> = hm
+        .rig_data()
+        .skinning_weights
+        .iter()
+        .map(|&w| w as f32)
+        .collect();
+    for b in [1usize, 32] {
+        let device = Device::flex();
+        device.seed(1);
+        let model = config.network.init(&weights, &device);
+        let rig = hm.rig(&device, DType::F32);
+        let mut rng = SplitMix64::new(5);
+        let th: Vec<f32> = (0..b * 28).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
+        let theta = Tensor::<2>::from_data(TensorData::new(th, [b, 28]), (&device, DType::F32));
+        for rep in 0..4 {
+            let t0 = Instant::now();
+            let euler = euler_from_theta(theta.clone());
+            sync(&euler);
+            let t_euler = ms(t0);
+            let t1 = Instant::now();
+            let c = model.decoder.forward(theta.clone(), euler.clone());
+            if let Some(p) = &c.pose_vertex {
+                sync(p);
+            }
+            if let Some(p) = &c.identity_vertex {
+                sync(p);
+            }
+            let t_dec = ms(t1);
+            let t2 = Instant::now();
+            let off = match (c.identity_vertex, c.pose_vertex) {
+                (Some(a), Some(b)) => Some(a + b),
+                (a, b) => a.or(b),
+            };
+            let hand = pose_hand(
+                &rig,
+                PoseInput {
+                    euler,
+                    skeleton_corrective: c.skeleton,
+                    vertex_offset: off,
+                    skinning_weights: None,
+                    root: RootMode::Identity,
+                },
+            );
+            sync(&hand.joints);
+            let t_fk = ms(t2);
+            let t3 = Instant::now();
+            let _ = hand.vertices.into_data();
+            let t_lbs = ms(t3);
+            if rep > 0 {
+                println!(
+                    "inference B={b}: euler {t_euler:.2} ms, decoder {t_dec:.2} ms, FK {t_fk:.2} ms, LBS+read {t_lbs:.2} ms, total {:.2} ms",
+                    ms(t0)
+                );
+            }
+        }
+    }
+    // Training decoder path, B = 32.
+    let b = 32;
+    let device = Device::flex().autodiff();
+    device.seed(1);
+    let model = config.network.init(&weights, &device);
+    let rig = hm.rig(&device, DType::F32);
+    let mut lc = LossConfig::default();
+    lc.depth.term = Term::Disabled;
+    let losses = DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &lc).unwrap();
+    let rest = hm.rig_data().rest_joint_positions();
+    let t: Vec<f32> = (0..b)
+        .flat_map(|_| {
+            rest.iter()
+                .flat_map(|p| [p[0] as f32 + 100.0, p[1] as f32, p[2] as f32])
+        })
+        .collect();
+    let target = Tensor::<3>::from_data(TensorData::new(t, [b, 22, 3]), (&device, DType::F32));
+    let valid = Tensor::<2>::ones([b, 22], (&device, DType::F32));
+    let mut rng = SplitMix64::new(5);
+    let th: Vec<f32> = (0..b * 28).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
+    let theta = Tensor::<2>::from_data(TensorData::new(th, [b, 28]), (&device, DType::F32));
+    let mut optim: ModuleOptimizer = FusedAdam::default().init();
+    let mut decoder = Some(model.decoder.clone());
+    for rep in 0..4 {
+        let m = dhm_model::DeepHandMesh {
+            encoder: model.encoder.clone(),
+            decoder: decoder.take().expect("decoder"),
+        };
+        let t0 = Instant::now();
+        let pred = m.decode(
+            &rig,
+            theta.clone(),
+            RootMode::Aligned {
+                target_joints: target.clone(),
+                joint_weights: Some(valid.clone()),
+            },
+        );
+        sync(&pred.hand.vertices);
+        let t_dec = ms(t0);
+        let t1 = Instant::now();
+        let rest_verts = pred.hand.rest_pose_vertices(&rig);
+        sync(&rest_verts);
+        let t_rest = ms(t1);
+        let t2 = Instant::now();
+        let inputs = LossInputs {
+            joints: pred.hand.joints.clone(),
+            verts: pred.hand.vertices.clone(),
+            rest_joints: pred.hand.rest_joints(),
+            rest_verts,
+            pose: Some(PoseTarget {
+                joints: target.clone(),
+                valid: valid.clone(),
+            }),
+            depth: None,
+        };
+        let terms = losses.forward(inputs).unwrap();
+        sync(&terms.total);
+        let t_loss = ms(t2);
+        let t3 = Instant::now();
+        let g = terms.total.backward();
+        let t_bwd = ms(t3);
+        let t4 = Instant::now();
+        let grads = GradientsParams::from_grads(g, &m.decoder);
+        decoder = Some(optim.step(1e-4, m.decoder, grads));
+        let t_adam = ms(t4);
+        if rep > 0 {
+            println!(
+                "decoder path B=32: decode {t_dec:.1} ms, rest-pose LBS {t_rest:.1} ms, losses {t_loss:.1} ms, backward {t_bwd:.1} ms, Adam {t_adam:.1} ms, total {:.1} ms",
+                ms(t0)
+            );
+        }
+    }
+}
