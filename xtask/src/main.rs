@@ -34,6 +34,7 @@ enum Command {
 }
 
 fn main() -> Result<()> {
+    dhm_train::alloc::tune_allocator_for_tensors();
     match Cli::parse().command {
         Command::ImportHand(args) => import_hand::run(&args),
         Command::Ci(args) => ci::run(&args),

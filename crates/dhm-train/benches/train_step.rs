@@ -28,6 +28,7 @@ use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 
 fn main() {
+    dhm_train::alloc::tune_allocator_for_tensors();
     divan::main();
 }
 

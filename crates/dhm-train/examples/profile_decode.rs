@@ -25,6 +25,7 @@ fn sync<const D: usize>(t: &Tensor<D>) {
 }
 
 fn main() {
+    dhm_train::alloc::tune_allocator_for_tensors();
     let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
     let nv = hm.num_vertices();
     let data = DataConfig {
@@ -54,13 +55,17 @@ fn main() {
         let mut rng = SplitMix64::new(5);
         let th: Vec<f32> = (0..b * 28).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
         let theta = Tensor::<2>::from_data(TensorData::new(th, [b, 28]), (&device, DType::F32));
+        // Inference caches the beta-only correctives (as `dhm infer`).
+        let identity = model.decoder.identity_correctives();
         for rep in 0..4 {
             let t0 = Instant::now();
             let euler = euler_from_theta(theta.clone());
             sync(&euler);
             let t_euler = ms(t0);
             let t1 = Instant::now();
-            let c = model.decoder.forward(theta.clone(), euler.clone());
+            let c = model
+                .decoder
+                .forward_with(theta.clone(), euler.clone(), &identity);
             if let Some(p) = &c.pose_vertex {
                 sync(p);
             }

@@ -20,6 +20,7 @@ fn time<T>(name: &str, mut f: impl FnMut() -> T) {
 }
 
 fn main() {
+    dhm_train::alloc::tune_allocator_for_tensors();
     let device = Device::flex();
     let (b, v, j) = (32usize, 12500usize, 22usize);
     let u = Distribution::Uniform(-1.0, 1.0);
@@ -34,6 +35,31 @@ fn main() {
     time("matmul [V,J] x [J,B*12]", || {
         w.clone()
             .matmul(p.clone().swap_dims(0, 1).reshape([j, b * 12]))
+    });
+    let wt = w.clone().transpose().reshape([j, v]);
+    let pt = p.clone().reshape([b * j, 12]);
+    let _ = &pt;
+    let p2 = p
+        .clone()
+        .swap_dims(0, 1)
+        .reshape([j, b * 12])
+        .transpose()
+        .reshape([b * 12, j]);
+    time("matmul [B*12,J] x [J,V] (transposed)", || {
+        p2.clone().matmul(wt.clone())
+    });
+    let p3 = p.clone().swap_dims(1, 2).reshape([b, 12, j]);
+    time("matmul [B,12,J] x [1,J,V]", || {
+        p3.clone().matmul(wt.clone().unsqueeze_dim::<3>(0))
+    });
+    let w64 = w.clone().cast(burn::tensor::DType::F64);
+    let p64 = p
+        .clone()
+        .swap_dims(0, 1)
+        .reshape([j, b * 12])
+        .cast(burn::tensor::DType::F64);
+    time("matmul f64 [V,J] x [J,B*12]", || {
+        w64.clone().matmul(p64.clone())
     });
     time("mul [B,V,3,4] * [B,V,1,4]", || big.clone() * h.clone());
     time("sum_dim(3) of [B,V,3,4]", || big.clone().sum_dim(3));

@@ -2,6 +2,7 @@
 //! training and evaluation. The only crate that picks Burn backends (Cargo
 //! features `flex` (default), `wgpu`, `ndarray`; `--backend` at run time).
 
+pub mod alloc;
 pub mod backend;
 pub mod checkpoint;
 pub mod eval_cmd;

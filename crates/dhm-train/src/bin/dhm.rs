@@ -199,6 +199,7 @@ enum DataCommand {
 }
 
 fn main() -> Result<()> {
+    dhm_train::alloc::tune_allocator_for_tensors();
     let cli = Cli::parse();
     match cli.command {
         Command::Pose {
