@@ -83,9 +83,12 @@ fn laplacian_probe(device: &Device, model: &HandModel, batch: usize) -> Vec<(Str
             .select_assign(0, idx(), vals, IndexingUpdateOp::Add)),
     ));
     // Scatter-add with heavy contention, as a row segment sum over sorted
-    // edges (every vertex hit ~6 times by neighbouring rows).
-    let e = 6 * v;
-    let sorted: Vec<i64> = (0..e).map(|i| (i / 6) as i64).collect();
+    // edges (every vertex hit ~6 times by neighbouring rows). Kept below
+    // 65,536 indices: Burn 0.22's wgpu `select_assign` drops the indices past
+    // 65,535 (seen on lavapipe: rows from index 65,536 on stay 0), which is
+    // why the CSR Laplacian scatters in chunks.
+    let e = (6 * v).min(65_535);
+    let sorted: Vec<i64> = (0..e).map(|i| (i / 6 % v) as i64).collect();
     let sorted = Tensor::<1, Int>::from_data(TensorData::new(sorted, [e]), device);
     let ones = Tensor::<2>::ones([e, batch * 3], device);
     out.push((

@@ -7,6 +7,9 @@ use crate::LossError;
 use crate::config::LaplacianNorm;
 use crate::ops::{float_like, index_like, safe_norm_last};
 
+/// Largest index count of one `select_assign` (see the CSR path of `apply`).
+const SCATTER_CHUNK: usize = 32_768;
+
 /// The uniform (umbrella) Laplacian `(Lx)_i = x_i - mean_{j in N(i)} x_j` of
 /// the mesh's edge graph.
 ///
@@ -216,12 +219,20 @@ impl UniformLaplacian {
                     let targets: Vec<i64> = self.neighbours.iter().map(|&j| j as i64).collect();
                     let weights = float_like(self.edge_weight.clone(), [e, 1], &verts);
                     let gathered = rows.clone().select(0, index_like(targets, &verts)) * weights;
-                    rows.zeros_like().select_assign(
-                        0,
-                        index_like(self.edge_source.clone(), &verts),
-                        gathered,
-                        IndexingUpdateOp::Add,
-                    )
+                    // Scatter-add in chunks of at most SCATTER_CHUNK indices:
+                    // Burn 0.22's wgpu `select_assign` drops the indices past
+                    // 65,535 (seen on lavapipe, tests/tests/wgpu_smoke.rs).
+                    let mut sum = rows.zeros_like();
+                    for start in (0..e).step_by(SCATTER_CHUNK) {
+                        let len = SCATTER_CHUNK.min(e - start);
+                        sum = sum.select_assign(
+                            0,
+                            index_like(self.edge_source[start..start + len].to_vec(), &verts),
+                            gathered.clone().narrow(0, start, len),
+                            IndexingUpdateOp::Add,
+                        );
+                    }
+                    sum
                 }
             }
         };
