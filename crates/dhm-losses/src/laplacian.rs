@@ -5,7 +5,9 @@ use burn::tensor::{IndexingUpdateOp, Tensor};
 
 use crate::LossError;
 use crate::config::LaplacianNorm;
-use crate::ops::{float_like, index_like, safe_norm_last};
+use rayon::prelude::*;
+
+use crate::ops::{float_like, host_f64, index_like};
 
 /// Largest index count of one `select_assign` (see the CSR path of `apply`).
 const SCATTER_CHUNK: usize = 32_768;
@@ -319,48 +321,121 @@ impl UniformLaplacian {
 /// reference) or `|(Lx)_i|` ([`LaplacianNorm::L2`], paper), mean over the
 /// `B*V` vertices. The weight `lambda_lap` is applied by the caller.
 ///
+/// Computed without autodiff through gathers: the value and its gradient
+/// `dL/dx = L^T dL/d(Lx)` come from one host pass over the neighbour lists
+/// on the detached vertices ([`UniformLaplacian::loss_and_gradient_host`],
+/// f64), and are joined as `value + sum((x - detach(x)) * gradient)`, whose
+/// value is the loss and whose gradient is that gradient. The backward pass
+/// is one elementwise product instead of the scatter-add that the gathers'
+/// own backward needs (slow on the CPU, and wrong on wgpu at this size: see
+/// `tests/tests/wgpu_smoke.rs`); the forward reads the `E` directed edges
+/// once instead of gathering `V x D_max` padded rows.
+///
 /// # Shapes
 /// - `verts`: `[B, V, 3]` (posed output mesh, mm)
 /// - output: `[1]`
-///
-/// Computed without autodiff through the gathers: the value and its
-/// gradient `dL/dx = L^T (dL/d(Lx))` come from gather-only passes on the
-/// detached vertices ([`UniformLaplacian::apply`], padded layout, and
-/// [`UniformLaplacian::apply_transpose`]), and are joined as
-/// `value + sum((x - detach(x)) * gradient)`, whose value is the loss and
-/// whose gradient is that gradient. The backward pass is then one
-/// elementwise product instead of the scatter-add that the gathers' own
-/// backward needs (slow on the CPU, and wrong on wgpu/lavapipe at this size:
-/// see `tests/tests/wgpu_smoke.rs`).
 pub fn laplacian_loss(
     laplacian: &UniformLaplacian,
     verts: Tensor<3>,
     norm: LaplacianNorm,
 ) -> Tensor<1> {
-    let [b, v, _] = verts.dims();
-    let count = (b * v) as f64;
+    let [b, v, c] = verts.dims();
+    assert_eq!(
+        (v, c),
+        (laplacian.num_vertices, 3),
+        "laplacian_loss: verts must be [B, {}, 3], got {:?}",
+        laplacian.num_vertices,
+        verts.dims()
+    );
     let x = verts.clone().detach();
-    let lx = laplacian.apply_with_layout(x.clone(), LaplacianLayout::Padded);
-    let (value, upstream) = match norm {
-        LaplacianNorm::Squared => (
-            lx.clone().square().sum_dim(2).mean(),
-            lx.mul_scalar(2.0 / count),
-        ),
-        LaplacianNorm::L2 => {
-            // d|r|/dr = r / |r|, and 0 where r = 0 (as `safe_norm_last`).
-            let norm = safe_norm_last(lx.clone());
-            let zero = norm.clone().equal_elem(0.0);
-            let direction = lx / norm.clone().mask_fill(zero, 1.0);
-            (norm.mean(), direction.mul_scalar(1.0 / count))
-        }
-    };
-    let gradient = laplacian.apply_transpose(upstream);
+    let (value, gradient) = laplacian.loss_and_gradient_host(&host_f64(&x), b, norm);
+    let gradient = float_like(gradient, [b, v, 3], &verts);
+    let value = float_like(vec![value], [1], &verts);
     value + ((verts - x) * gradient).sum()
+}
+
+impl UniformLaplacian {
+    /// The Laplacian loss and its gradient on host data, f64, samples in
+    /// parallel: `value = mean_i f((Lx)_i)` and `gradient = L^T u` with
+    /// `u_i = f'((Lx)_i) / (B V)` (`f = |.|^2` or `|.|`, `f' = 0` at 0 for
+    /// `|.|`).
+    ///
+    /// # Shapes
+    /// - `verts`: `[B * V * 3]` row-major; returns the value and `[B * V * 3]`
+    pub fn loss_and_gradient_host(
+        &self,
+        verts: &[f64],
+        batch: usize,
+        norm: LaplacianNorm,
+    ) -> (f64, Vec<f64>) {
+        let v = self.num_vertices;
+        assert_eq!(
+            verts.len(),
+            batch * v * 3,
+            "loss_and_gradient_host: verts length"
+        );
+        let count = (batch * v) as f64;
+        let degree = |i: usize| self.offsets[i + 1] - self.offsets[i];
+        let per_sample: Vec<(f64, Vec<f64>)> = verts
+            .par_chunks_exact(v * 3)
+            .map(|x| {
+                let mut value = 0.0;
+                // u = dL/d(Lx) for this sample.
+                let mut u = vec![0.0; v * 3];
+                for i in 0..v {
+                    let n = self.neighbours(i);
+                    if n.is_empty() {
+                        continue;
+                    }
+                    let inv = 1.0 / n.len() as f64;
+                    let mut lx = [x[3 * i], x[3 * i + 1], x[3 * i + 2]];
+                    for &j in n {
+                        for k in 0..3 {
+                            lx[k] -= inv * x[3 * j as usize + k];
+                        }
+                    }
+                    let sq = lx[0] * lx[0] + lx[1] * lx[1] + lx[2] * lx[2];
+                    let scale = match norm {
+                        LaplacianNorm::Squared => {
+                            value += sq;
+                            2.0 / count
+                        }
+                        LaplacianNorm::L2 => {
+                            let r = sq.sqrt();
+                            value += r;
+                            if r == 0.0 { 0.0 } else { 1.0 / (r * count) }
+                        }
+                    };
+                    for k in 0..3 {
+                        u[3 * i + k] = scale * lx[k];
+                    }
+                }
+                // gradient = L^T u: g_j = u_j - sum_{i in N(j)} u_i / deg(i)
+                // (edges are undirected; isolated j: u_j = 0 and no reader).
+                let mut g = vec![0.0; v * 3];
+                for j in 0..v {
+                    let mut acc = [u[3 * j], u[3 * j + 1], u[3 * j + 2]];
+                    for &i in self.neighbours(j) {
+                        let inv = 1.0 / degree(i as usize) as f64;
+                        for k in 0..3 {
+                            acc[k] -= inv * u[3 * i as usize + k];
+                        }
+                    }
+                    g[3 * j..3 * j + 3].copy_from_slice(&acc);
+                }
+                (value, g)
+            })
+            .collect();
+        let value = per_sample.iter().map(|(s, _)| s).sum::<f64>() / count;
+        let gradient = per_sample.into_iter().flat_map(|(_, g)| g).collect();
+        (value, gradient)
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::ops::safe_norm_last;
     use crate::test_util::{Rng, check_gradient, scalar, tensor, values};
 
     /// n x n grid of vertices at spacing 1 in the z = 0 plane, each square
@@ -518,6 +593,48 @@ mod tests {
             for s in 0..b {
                 for k in 0..3 {
                     assert_eq!(lty[(s * (v + 3) + i) * 3 + k], 0.0);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn host_loss_equals_autodiff_through_the_operator() {
+        // The fast loss against the obvious one: `apply`, reduce, and Burn's
+        // autodiff through the gathers; both norms, both layouts, with
+        // isolated vertices.
+        let mut rng = Rng::new(31);
+        let v = 36;
+        let faces: Vec<[u32; 3]> = (0..60)
+            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % v as u64) as u32))
+            .collect();
+        let lap = UniformLaplacian::new(v + 2, &faces).unwrap();
+        let b = 3;
+        let shape = [b, v + 2, 3];
+        let x = rng.vec(b * (v + 2) * 3, -6.0, 6.0);
+        for norm in [LaplacianNorm::Squared, LaplacianNorm::L2] {
+            let input = tensor(&x, shape).require_grad();
+            let fast = laplacian_loss(&lap, input.clone(), norm);
+            let g_fast = values(input.grad(&fast.clone().backward()).unwrap());
+            for layout in [LaplacianLayout::Padded, LaplacianLayout::Csr] {
+                let lap = lap.clone().with_layout(layout);
+                let input = tensor(&x, shape).require_grad();
+                let lx = lap.apply(input.clone());
+                let slow = match norm {
+                    LaplacianNorm::Squared => lx.square().sum_dim(2).mean(),
+                    LaplacianNorm::L2 => safe_norm_last(lx).mean(),
+                };
+                let g_slow = values(input.grad(&slow.clone().backward()).unwrap());
+                let (a, c) = (scalar(fast.clone()), scalar(slow));
+                assert!(
+                    (a - c).abs() < 1e-12 * (1.0 + c.abs()),
+                    "{norm:?} {layout:?}: {a} vs {c}"
+                );
+                for (p, q) in g_fast.iter().zip(&g_slow) {
+                    assert!(
+                        (p - q).abs() < 1e-12,
+                        "{norm:?} {layout:?} gradient: {p} vs {q}"
+                    );
                 }
             }
         }

@@ -11,8 +11,9 @@ use crate::transforms::RigidTransforms;
 /// The inverse bind matrices are those of the unrefined skeleton, so a
 /// skeleton corrective moves the skin too (as in the reference).
 ///
-/// The blended per-vertex matrices `sum_j w_vj T_j` are one broadcast
-/// `[1, V, J] x [B, J, 12]` matmul, then each vertex is transformed by its own matrix.
+/// The blended per-vertex matrices `sum_j w_vj T_j` are one matmul, then each
+/// vertex is transformed by its own matrix (planar layout when the weights
+/// are shared by the batch, see `blend_planar`).
 ///
 /// # Shapes
 /// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
@@ -71,9 +72,42 @@ pub fn linear_blend_skinning_with_weights(
         bw == 1 || bw == b,
         "weights: batch {bw} must be 1 or the vertices' batch {b}"
     );
+    if bw == 1 {
+        return blend_planar(weights.reshape([nv, nj]), per_joint, vertices);
+    }
     let blended = weights.matmul(per_joint).reshape([b, nv, 3, 4]);
     // 3. Apply each vertex's blended matrix to [x; 1].
     let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
     let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);
     (blended * homogeneous).sum_dim(3).reshape([b, nv, 3])
+}
+
+/// Steps 2-3 of LBS with weights shared by the batch, in planar layout: the
+/// twelve blended `[R | t]` entries as planes `[12, B, V]` from one
+/// `[12 B, J] x [J, V]` matmul, then `y_r = sum_k A_rk x_k + A_r3` with
+/// same-shape products of `[1, B, V]` planes. (Flex runs same-shape
+/// elementwise ops ~10x faster per element than broadcasting ones, and a
+/// last-axis `cat` slowly: ~40 % less time than the `[B, V, 3, 4]` form at
+/// B = 32, V = 12.5k; `examples/profile_ops.rs` in dhm-train.)
+///
+/// # Shapes
+/// - weights: `[V, J]`; per_joint: `[B, J, 12]` (row-major `3 x 4`)
+/// - vertices: `[B, V, 3]`; returns `[B, V, 3]`
+fn blend_planar(weights: Tensor<2>, per_joint: Tensor<3>, vertices: Tensor<3>) -> Tensor<3> {
+    let [b, nj, _] = per_joint.dims();
+    let [nv, _] = weights.dims();
+    let lhs = per_joint.permute([2, 0, 1]).reshape([12 * b, nj]);
+    let blended = lhs.matmul(weights.transpose()).reshape([12, b, nv]);
+    let plane = |t: &Tensor<3>, k: usize| t.clone().narrow(0, k, 1);
+    let planar = vertices.permute([2, 0, 1]);
+    let x = [plane(&planar, 0), plane(&planar, 1), plane(&planar, 2)];
+    let rows: Vec<Tensor<3>> = (0..3)
+        .map(|r| {
+            plane(&blended, 4 * r) * x[0].clone()
+                + plane(&blended, 4 * r + 1) * x[1].clone()
+                + plane(&blended, 4 * r + 2) * x[2].clone()
+                + plane(&blended, 4 * r + 3)
+        })
+        .collect();
+    Tensor::cat(rows, 0).permute([1, 2, 0])
 }

@@ -101,15 +101,31 @@ fn main() {
             }
         }
     }
+    probe_backward(&hm, &config, &weights);
+    for (name, pose, pen, lap) in [
+        ("all losses", true, true, true),
+        ("pose only", true, false, false),
+        ("pose + penetration", true, true, false),
+        ("pose + Laplacian", true, false, true),
+    ] {
+        let mut lc = LossConfig::default();
+        lc.depth.term = Term::Disabled;
+        let off = |on: bool| if on { Term::Enabled } else { Term::Disabled };
+        lc.pose.term = off(pose);
+        lc.penetration.term = off(pen);
+        lc.laplacian.term = off(lap);
+        train_path(&hm, &config, &weights, &lc, name);
+    }
+}
+
+fn train_path(hm: &HandModel, config: &RunConfig, weights: &[f32], lc: &LossConfig, name: &str) {
     // Training decoder path, B = 32.
     let b = 32;
     let device = Device::flex().autodiff();
     device.seed(1);
-    let model = config.network.init(&weights, &device);
+    let model = config.network.init(weights, &device);
     let rig = hm.rig(&device, DType::F32);
-    let mut lc = LossConfig::default();
-    lc.depth.term = Term::Disabled;
-    let losses = DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &lc).unwrap();
+    let losses = DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), lc).unwrap();
     let rest = hm.rig_data().rest_joint_positions();
     let t: Vec<f32> = (0..b)
         .flat_map(|_| {
@@ -168,9 +184,48 @@ fn main() {
         let t_adam = ms(t4);
         if rep > 0 {
             println!(
-                "decoder path B=32: decode {t_dec:.1} ms, rest-pose LBS {t_rest:.1} ms, losses {t_loss:.1} ms, backward {t_bwd:.1} ms, Adam {t_adam:.1} ms, total {:.1} ms",
+                "{name}: decode {t_dec:.1} ms, rest-pose LBS {t_rest:.1} ms, losses {t_loss:.1} ms, backward {t_bwd:.1} ms, Adam {t_adam:.1} ms, total {:.1} ms",
                 ms(t0)
             );
+        }
+    }
+}
+
+/// Backward of single outputs of one decode (what each part of the graph costs).
+fn probe_backward(hm: &HandModel, config: &RunConfig, weights: &[f32]) {
+    let b = 32;
+    let device = Device::flex().autodiff();
+    device.seed(1);
+    let model = config.network.init(weights, &device);
+    let rig = hm.rig(&device, DType::F32);
+    let mut rng = SplitMix64::new(5);
+    let th: Vec<f32> = (0..b * 28).map(|_| rng.uniform(-0.5, 0.5) as f32).collect();
+    let theta = Tensor::<2>::from_data(TensorData::new(th, [b, 28]), (&device, DType::F32));
+    for rep in 0..3 {
+        for what in [
+            "joints",
+            "vertices",
+            "pose corrective",
+            "identity corrective",
+        ] {
+            let pred = model.decode(&rig, theta.clone(), RootMode::Identity);
+            let out = match what {
+                "joints" => pred.hand.joints.sum(),
+                "vertices" => pred.hand.vertices.sum(),
+                "pose corrective" => pred.correctives.pose_vertex.unwrap().sum(),
+                _ => pred.correctives.identity_vertex.unwrap().sum(),
+            };
+            let t = Instant::now();
+            let g = out.backward();
+            let t_b = ms(t);
+            let t = Instant::now();
+            drop(g);
+            if rep > 0 {
+                println!(
+                    "backward of {what}.sum(): {t_b:.1} ms (drop {:.1} ms)",
+                    ms(t)
+                );
+            }
         }
     }
 }

@@ -115,6 +115,33 @@ fn main() {
             .collect();
         Tensor::cat(comps, 2)
     });
+    // Planar: blended planes [12, B, V] from one matmul, then same-shape ops.
+    time("LBS planar", || {
+        let lhs = p.clone().permute([2, 0, 1]).reshape([12 * b, j]);
+        let blended = lhs.matmul(w.clone().transpose()).reshape([12, b, v]);
+        let xp = x.clone().permute([2, 0, 1]);
+        let plane = |t: &Tensor<3>, k: usize| t.clone().narrow(0, k, 1);
+        let xs = [plane(&xp, 0), plane(&xp, 1), plane(&xp, 2)];
+        let rows: Vec<Tensor<3>> = (0..3)
+            .map(|r| {
+                plane(&blended, 4 * r) * xs[0].clone()
+                    + plane(&blended, 4 * r + 1) * xs[1].clone()
+                    + plane(&blended, 4 * r + 2) * xs[2].clone()
+                    + plane(&blended, 4 * r + 3)
+            })
+            .collect();
+        Tensor::cat(rows, 0).permute([1, 2, 0]).into_data()
+    });
+    time("LBS current + into_data", || {
+        let blended = w
+            .clone()
+            .unsqueeze_dim::<3>(0)
+            .matmul(p.clone())
+            .reshape([b, v, 3, 4]);
+        let ones = Tensor::<3>::ones([b, v, 1], &device);
+        let hom = Tensor::cat(vec![x.clone(), ones], 2).reshape([b, v, 1, 4]);
+        (blended * hom).sum_dim(3).reshape([b, v, 3]).into_data()
+    });
     let lin_w = Tensor::<2>::random([256, 3 * v], u, &device);
     let hid = Tensor::<2>::random([b, 256], u, &device);
     time("matmul [B,256] x [256,3V] (pose fc2)", || {
