@@ -28,7 +28,9 @@ use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 
 fn main() {
-    dhm_train::alloc::tune_allocator_for_tensors();
+    if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
+        dhm_train::alloc::tune_allocator_for_tensors();
+    }
     divan::main();
 }
 
