@@ -40,6 +40,10 @@ pub struct TrainArgs {
     /// Seed of the synthetic capture.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Seed of the training runs (network initialisation, batches, views);
+    /// default: the preset's. Different seeds show the run-to-run spread.
+    #[arg(long)]
+    pub train_seed: Option<u64>,
     /// Skip the LBS-only baseline.
     #[arg(long)]
     pub no_baseline: bool,
@@ -178,7 +182,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             split_file: None,
             krt: dhm_data::KrtReadConfig::default(),
         };
-        let config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv);
+        let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv);
+        if let Some(seed) = args.train_seed {
+            config.seed = seed;
+        }
         train_or_resume(&config, run)?;
     }
     let report = run_eval(
