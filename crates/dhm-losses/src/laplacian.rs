@@ -34,11 +34,6 @@ pub struct UniformLaplacian {
     slots: Vec<i64>,
     /// `[V * D]` weights `1 / deg(i)` (0 on padding).
     weights: Vec<f64>,
-    /// `[V * D]` weights of the transpose, `1 / deg(slot)` (0 on padding and
-    /// on isolated vertices).
-    transpose_weights: Vec<f64>,
-    /// `[V]` 1 where the vertex has a neighbour, 0 where it is isolated.
-    connected: Vec<f64>,
     /// Neighbour sets (sorted): CSR offsets `[V + 1]` and ids `[E]`.
     offsets: Vec<usize>,
     neighbours: Vec<u32>,
@@ -119,19 +114,6 @@ impl UniformLaplacian {
                 }
             }
         }
-        let transpose_weights = slots
-            .iter()
-            .zip(&weights)
-            .map(|(&slot, &w)| {
-                let degree = lists[slot as usize].len();
-                if w == 0.0 || degree == 0 {
-                    0.0
-                } else {
-                    1.0 / degree as f64
-                }
-            })
-            .collect();
-        let connected = lists.iter().map(|l| (!l.is_empty()) as u8 as f64).collect();
         let mut edge_source = Vec::with_capacity(neighbours.len());
         let mut edge_weight = Vec::with_capacity(neighbours.len());
         for i in 0..num_vertices {
@@ -151,8 +133,6 @@ impl UniformLaplacian {
             max_degree,
             slots,
             weights,
-            transpose_weights,
-            connected,
             offsets,
             neighbours,
             edge_source,
@@ -193,10 +173,6 @@ impl UniformLaplacian {
     /// - `verts`: `[B, V, 3]`
     /// - output: `[B, V, 3]`
     pub fn apply(&self, verts: Tensor<3>) -> Tensor<3> {
-        self.apply_with_layout(verts, self.layout)
-    }
-
-    fn apply_with_layout(&self, verts: Tensor<3>, layout: LaplacianLayout) -> Tensor<3> {
         let [b, v, c] = verts.dims();
         assert_eq!(
             (v, c),
@@ -209,9 +185,13 @@ impl UniformLaplacian {
         // contiguous values (about 2x faster in flex than gathering along
         // dim 1 of [B, V, 3]); their backward is a row scatter-add.
         let rows = verts.clone().swap_dims(0, 1).reshape([v, b * 3]);
-        let mean = match layout {
+        let mean = match self.layout {
             LaplacianLayout::Padded => {
-                self.padded_weighted_sum(rows.clone(), &self.weights, &verts)
+                let d = self.max_degree;
+                let slots = index_like(self.slots.clone(), &verts);
+                let weights = float_like(self.weights.clone(), [v, d, 1], &verts);
+                let gathered = rows.clone().select(0, slots).reshape([v, d, b * 3]);
+                (gathered * weights).sum_dim(1).reshape([v, b * 3])
             }
             LaplacianLayout::Csr => {
                 let e = self.neighbours.len();
@@ -239,7 +219,7 @@ impl UniformLaplacian {
             }
         };
         // Isolated vertices: the CSR sum is 0 there; (Lx)_i must be 0 too.
-        let mean = match layout {
+        let mean = match self.layout {
             LaplacianLayout::Csr if self.has_isolated() => {
                 let isolated: Vec<f64> = (0..v)
                     .map(|i| (self.offsets[i + 1] == self.offsets[i]) as u8 as f64)
@@ -250,42 +230,6 @@ impl UniformLaplacian {
             _ => mean,
         };
         verts - mean.reshape([v, b, 3]).swap_dims(0, 1)
-    }
-
-    /// `sum_s weights[i, s] x[slot[i, s]]` for every vertex, through the
-    /// padded lists: one gather, no scatter.
-    ///
-    /// # Shapes
-    /// - `rows`: `[V, B * 3]` (vertex-major), output: `[V, B * 3]`
-    fn padded_weighted_sum(&self, rows: Tensor<2>, weights: &[f64], like: &Tensor<3>) -> Tensor<2> {
-        let [v, n] = rows.dims();
-        let d = self.max_degree;
-        let slots = index_like(self.slots.clone(), like);
-        let weights = float_like(weights.to_vec(), [v, d, 1], like);
-        let gathered = rows.select(0, slots).reshape([v, d, n]);
-        (gathered * weights).sum_dim(1).reshape([v, n])
-    }
-
-    /// The transpose `L^T y`: `(L^T y)_j = c_j y_j - sum_{i in N(j)} y_i / deg(i)`
-    /// (`c_j = 0` for an isolated vertex, 1 otherwise), with gathers only
-    /// (edges are undirected, so the neighbours of `j` are the rows that
-    /// read `j`). What the Laplacian loss's gradient is made of.
-    ///
-    /// # Shapes
-    /// - `y`: `[B, V, 3]`, output: `[B, V, 3]`
-    pub fn apply_transpose(&self, y: Tensor<3>) -> Tensor<3> {
-        let [b, v, c] = y.dims();
-        assert_eq!(
-            (v, c),
-            (self.num_vertices, 3),
-            "UniformLaplacian::apply_transpose: y must be [B, {}, 3], got {:?}",
-            self.num_vertices,
-            y.dims()
-        );
-        let rows = y.clone().swap_dims(0, 1).reshape([v, b * 3]);
-        let sum = self.padded_weighted_sum(rows, &self.transpose_weights, &y);
-        let connected = float_like(self.connected.clone(), [1, v, 1], &y);
-        y * connected - sum.reshape([v, b, 3]).swap_dims(0, 1)
     }
 
     fn has_isolated(&self) -> bool {
@@ -561,38 +505,6 @@ mod tests {
                             want[i][k]
                         );
                     }
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn transpose_is_the_adjoint_of_apply() {
-        // <L x, y> = <x, L^T y> on a random mesh with isolated vertices.
-        let mut rng = Rng::new(12);
-        let v = 30;
-        let faces: Vec<[u32; 3]> = (0..45)
-            .map(|_| [0, 1, 2].map(|_| (rng.next_u64() % v as u64) as u32))
-            .collect();
-        let lap = UniformLaplacian::new(v + 3, &faces).unwrap();
-        let b = 2;
-        let n = b * (v + 3) * 3;
-        let x = rng.vec(n, -4.0, 4.0);
-        let y = rng.vec(n, -4.0, 4.0);
-        let shape = [b, v + 3, 3];
-        let lx = values(lap.apply(tensor(&x, shape)));
-        let lty = values(lap.apply_transpose(tensor(&y, shape)));
-        let left: f64 = lx.iter().zip(&y).map(|(a, b)| a * b).sum();
-        let right: f64 = x.iter().zip(&lty).map(|(a, b)| a * b).sum();
-        assert!(
-            (left - right).abs() < 1e-9 * (1.0 + left.abs()),
-            "{left} vs {right}"
-        );
-        // Isolated vertices (the last 3) read nothing and are read by no one.
-        for i in v..v + 3 {
-            for s in 0..b {
-                for k in 0..3 {
-                    assert_eq!(lty[(s * (v + 3) + i) * 3 + k], 0.0);
                 }
             }
         }

@@ -77,72 +77,16 @@ impl PosedHand {
     /// # Shapes
     /// - returns: `[B, V, 3]`
     pub fn rest_pose_vertices(&self, rig: &Rig) -> Tensor<3> {
-        let weights = self
-            .skinning_weights
-            .clone()
-            .unwrap_or_else(|| rig.skinning_weights.clone().unsqueeze_dim::<3>(0));
-        rest_pose_skinning(rig, weights, &self.rest, self.rest_vertices.clone())
+        match &self.skinning_weights {
+            Some(w) => linear_blend_skinning_with_weights(
+                rig,
+                w.clone(),
+                &self.rest,
+                self.rest_vertices.clone(),
+            ),
+            None => linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone()),
+        }
     }
-}
-
-/// LBS in the refined rest pose, `sum_j w_vj T*_j [x_v; 1]` with
-/// `T*_j = G*_j inverse_bind_j`, computed cheaply: the rotations of the rest
-/// transforms `G*` do not depend on the sample (the skeleton corrective only
-/// moves local translations), so the blended rotation part
-/// `sum_j w_vj R(T*_j)` is one `[V, J] x [J, 9]` product shared by the batch,
-/// and only the translations are blended per sample (`[V, J] x [B, J, 3]`).
-/// Equal to [`linear_blend_skinning_with_weights`] with `rest` (tested).
-///
-/// # Shapes
-/// - weights: `[1, V, J]` or `[B, V, J]`
-/// - rest: rotations `[B, J, 3, 3]` (equal for every sample), translations `[B, J, 3]`
-/// - vertices: `[B, V, 3]`, mm
-/// - returns: `[B, V, 3]`, mm
-pub fn rest_pose_skinning(
-    rig: &Rig,
-    weights: Tensor<3>,
-    rest: &RigidTransforms,
-    vertices: Tensor<3>,
-) -> Tensor<3> {
-    let (nj, nv) = (rig.num_joints(), rig.num_vertices());
-    assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
-    assert_shape("weights", &weights, [None, Some(nv), Some(nj)]);
-    let [b, _, _] = vertices.dims();
-    assert_shape(
-        "rest.rotation",
-        &rest.rotation,
-        [Some(b), Some(nj), Some(3), Some(3)],
-    );
-    assert_shape(
-        "rest.translation",
-        &rest.translation,
-        [Some(b), Some(nj), Some(3)],
-    );
-    let [bw, _, _] = weights.dims();
-    assert!(
-        bw == 1 || bw == b,
-        "weights: batch {bw} must be 1 or the vertices' batch {b}"
-    );
-    // 1. Rotation of T*_j, from the first sample (the same in all of them).
-    let rotation = rest.rotation.clone().narrow(0, 0, 1);
-    let skin_rot = rotation
-        .clone()
-        .matmul(rig.inverse_bind_rotation.clone().unsqueeze_dim::<4>(0))
-        .reshape([1, nj, 9]);
-    // 2. Translation of T*_j, per sample: R*_j t_inv_j + t*_j.
-    let skin_tr = rest
-        .rotation
-        .clone()
-        .matmul(rig.inverse_bind_translation.clone().reshape([1, nj, 3, 1]))
-        .reshape([b, nj, 3])
-        + rest.translation.clone();
-    // 3. Blend: rotations [bw, V, 3, 3], translations [B, V, 3].
-    let blended_rot = weights.clone().matmul(skin_rot).reshape([bw, nv, 3, 3]);
-    let blended_tr = weights.matmul(skin_tr);
-    (blended_rot * vertices.unsqueeze_dim::<4>(2))
-        .sum_dim(3)
-        .reshape([b, nv, 3])
-        + blended_tr
 }
 
 /// Poses a hand: refined skeleton, root placement, forward kinematics, LBS.
@@ -688,48 +632,6 @@ mod tests {
         let rest_j = host(out.rest_joints());
         for (a, b) in rest_j.iter().zip(reference.joints.iter().flatten()) {
             assert!((a - b).abs() < 1e-9, "rest joints: {a} vs {b}");
-        }
-    }
-
-    #[test]
-    fn rest_pose_skinning_equals_full_lbs_in_the_rest_pose() {
-        let device = Device::flex();
-        let data = random_reference_rig(17, 50);
-        let rig = Rig::new(&data, &device, DType::F64).unwrap();
-        let mut rng = SplitMix64::new(21);
-        let cases = [random_case(&mut rng, &data), random_case(&mut rng, &data)];
-        let cat = |f: &dyn Fn(&Case) -> Vec<[f64; 3]>| cases.iter().flat_map(f).collect::<Vec<_>>();
-        let ds = t3(&cat(&|c| c.ds.clone()), 2, &device);
-        let offset = t3(&cat(&|c| c.offset.clone()), 2, &device);
-        let rest = forward_kinematics(&rig, ds, None, &RootTransform::Rest);
-        let vertices = rig.template_vertices().unsqueeze_dim::<3>(0) + offset;
-        // Per-sample weights: the rig's, and a perturbed, renormalised copy.
-        let w0 = rig.skinning_weights.clone().unsqueeze_dim::<3>(0);
-        let noise = (0..data.skinning_weights.len())
-            .map(|_| rng.uniform(0.0, 0.3))
-            .collect::<Vec<_>>();
-        let w1 = w0.clone()
-            + Tensor::<3>::from_data(TensorData::new(noise, [1, 50, 22]), (&device, DType::F64));
-        let w1 = w1.clone() / w1.sum_dim(2);
-        for weights in [w0.clone(), Tensor::cat(vec![w0, w1], 0)] {
-            let fast = host(rest_pose_skinning(
-                &rig,
-                weights.clone(),
-                &rest,
-                vertices.clone(),
-            ));
-            let full = host(linear_blend_skinning_with_weights(
-                &rig,
-                weights,
-                &rest,
-                vertices.clone(),
-            ));
-            for (a, b) in fast.iter().zip(&full) {
-                assert!(
-                    (a - b).abs() < 1e-9,
-                    "rest-pose skinning {a} vs full LBS {b}"
-                );
-            }
         }
     }
 
