@@ -61,6 +61,50 @@ pub fn depth_loss(
     }
 }
 
+/// Host Smooth-L1 `(value, d value / dx)` of one difference `x` (mm), the
+/// per-pixel term of [`depth_loss`]: `(0.5 x^2 / beta, x / beta)` for
+/// `|x| < beta`, else `(|x| - 0.5 beta, sign x)`.
+pub fn smooth_l1_and_derivative(x: f64, beta_mm: f64) -> (f64, f64) {
+    let abs = x.abs();
+    if abs < beta_mm {
+        (0.5 * x * x / beta_mm, x / beta_mm)
+    } else {
+        (abs - 0.5 * beta_mm, if x > 0.0 { 1.0 } else { -1.0 })
+    }
+}
+
+/// [`depth_loss`] from its per-pixel sum formed elsewhere (e.g. by the
+/// renderer's host pass, `dhm_raster::render_depth_pixel_objective` with
+/// [`smooth_l1_and_derivative`] on the masked pixels): `sum / (B*C*H*W)`
+/// ([`DepthReduction::Reference`]) or `sum / max(masked, 1)`
+/// ([`DepthReduction::MaskedMean`]; 0 when no pixel is masked, as `sum` is).
+///
+/// # Shapes
+/// - `sum`: `[1]`, `Σ smooth_l1(D - D*)` over the `masked` pixels where
+///   both maps are non-zero; `pixels = B*C*H*W`;
+/// - output: `[1]`
+pub fn depth_loss_from_pixel_sum(
+    sum: Tensor<1>,
+    masked: usize,
+    pixels: usize,
+    reduction: DepthReduction,
+) -> Tensor<1> {
+    assert_eq!(
+        sum.dims(),
+        [1],
+        "depth_loss_from_pixel_sum: sum must be [1]"
+    );
+    assert!(
+        pixels > 0 && masked <= pixels,
+        "depth_loss_from_pixel_sum: need 0 <= masked ({masked}) <= pixels ({pixels}), pixels > 0"
+    );
+    let count = match reduction {
+        DepthReduction::Reference => pixels,
+        DepthReduction::MaskedMean => masked.max(1),
+    };
+    sum.div_scalar(count as f64)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -89,6 +133,56 @@ mod tests {
             DepthReduction::MaskedMean,
         ));
         assert!((m - sum / 3.0).abs() < 1e-12, "{m}");
+    }
+
+    #[test]
+    fn host_smooth_l1_matches_tensor_terms_and_pixel_sum_reductions() {
+        // Same example as `hand_computed_values`, summed on the host.
+        let pairs = [(500.5, 500.0), (503.0, 500.0), (498.0, 500.0)];
+        let sum: f64 = pairs
+            .iter()
+            .map(|(d, t)| smooth_l1_and_derivative(d - t, 1.0).0)
+            .sum();
+        assert!((sum - (0.125 + 2.5 + 1.5)).abs() < 1e-12, "{sum}");
+        assert_eq!(smooth_l1_and_derivative(0.5, 1.0), (0.125, 0.5));
+        assert_eq!(smooth_l1_and_derivative(-3.0, 1.0), (2.5, -1.0));
+        // At |x| = beta the linear branch, as in `depth_loss`.
+        assert_eq!(smooth_l1_and_derivative(1.0, 1.0), (0.5, 1.0));
+        // Central differences of the value (tolerance 1e-7).
+        for x in [-2.7, -0.4, 0.0, 0.3, 1.9] {
+            let h = 1e-6;
+            let fd = (smooth_l1_and_derivative(x + h, 1.0).0
+                - smooth_l1_and_derivative(x - h, 1.0).0)
+                / (2.0 * h);
+            assert!(
+                (fd - smooth_l1_and_derivative(x, 1.0).1).abs() < 1e-7,
+                "x = {x}"
+            );
+        }
+        let rendered = tensor(&[500.5, 503.0, 500.0, 0.0, 498.0, 0.0], [1, 2, 1, 3]);
+        let target = tensor(&[500.0, 500.0, 0.0, 500.0, 500.0, 0.0], [1, 2, 1, 3]);
+        for reduction in [DepthReduction::Reference, DepthReduction::MaskedMean] {
+            let from_sum = scalar(depth_loss_from_pixel_sum(
+                tensor(&[sum], [1]),
+                3,
+                6,
+                reduction,
+            ));
+            let direct = scalar(depth_loss(rendered.clone(), target.clone(), 1.0, reduction));
+            assert!(
+                (from_sum - direct).abs() < 1e-12,
+                "{reduction:?}: {from_sum} vs {direct}"
+            );
+        }
+        assert_eq!(
+            scalar(depth_loss_from_pixel_sum(
+                tensor(&[0.0], [1]),
+                0,
+                6,
+                DepthReduction::MaskedMean
+            )),
+            0.0
+        );
     }
 
     #[test]

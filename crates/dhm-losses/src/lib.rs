@@ -42,7 +42,7 @@ pub use config::{
     NonRigidReduction, PalmSkin, PenetrationLossConfig, PoseLossConfig, PoseReduction,
     SpherePlacement, Term,
 };
-pub use depth::depth_loss;
+pub use depth::{depth_loss, depth_loss_from_pixel_sum, smooth_l1_and_derivative};
 pub use error::LossError;
 pub use laplacian::{LaplacianLayout, UniformLaplacian, laplacian_loss};
 pub use penetration::{

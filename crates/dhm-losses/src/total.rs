@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::LossError;
 use crate::config::LossConfig;
-use crate::depth::depth_loss;
+use crate::depth::{depth_loss, depth_loss_from_pixel_sum};
 use crate::laplacian::{UniformLaplacian, laplacian_loss};
 use crate::ops::host_f64;
 use crate::penetration::{PenetrationLoss, PenetrationTerms};
@@ -21,13 +21,28 @@ pub struct PoseTarget {
     pub valid: Tensor<2>,
 }
 
-/// Rendered and ground-truth depth maps for the depth loss.
+/// What the depth loss reads: the two depth maps, or the per-pixel sum
+/// already formed by the renderer's host pass.
 #[derive(Debug, Clone)]
-pub struct DepthTarget {
-    /// `[B, C, H, W]` rendered depth (mm, 0 = background).
-    pub rendered: Tensor<4>,
-    /// `[B, C, H, W]` ground-truth depth (mm, 0 = no depth).
-    pub target: Tensor<4>,
+pub enum DepthTarget {
+    /// Rendered and ground-truth maps; the loss is formed with tensor ops
+    /// ([`crate::depth_loss`]).
+    Maps {
+        /// `[B, C, H, W]` rendered depth (mm, 0 = background).
+        rendered: Tensor<4>,
+        /// `[B, C, H, W]` ground-truth depth (mm, 0 = no depth).
+        target: Tensor<4>,
+    },
+    /// `Σ smooth_l1(D - D*)` (with the config's `beta_mm`) over the masked
+    /// pixels, formed elsewhere ([`crate::depth_loss_from_pixel_sum`]).
+    PixelSum {
+        /// `[1]` the sum, differentiable w.r.t. the vertices.
+        sum: Tensor<1>,
+        /// Pixels where both maps are non-zero.
+        masked: usize,
+        /// All pixels, `B*C*H*W`.
+        pixels: usize,
+    },
 }
 
 /// Everything the losses read for one batch.
@@ -180,10 +195,23 @@ impl DeepHandMeshLoss {
         let depth = match (c.depth.term.is_enabled(), inputs.depth) {
             (false, _) => None,
             (true, None) => return Err(LossError::MissingInput { term: "depth" }),
-            (true, Some(d)) => Some(depth_loss(
-                d.rendered,
-                d.target,
+            (true, Some(DepthTarget::Maps { rendered, target })) => Some(depth_loss(
+                rendered,
+                target,
                 c.depth.beta_mm,
+                c.depth.reduction,
+            )),
+            (
+                true,
+                Some(DepthTarget::PixelSum {
+                    sum,
+                    masked,
+                    pixels,
+                }),
+            ) => Some(depth_loss_from_pixel_sum(
+                sum,
+                masked,
+                pixels,
                 c.depth.reduction,
             )),
         };
@@ -324,7 +352,7 @@ mod tests {
 
     fn inputs(t: &Toy, joints: Tensor<3>, with_targets: bool) -> LossInputs {
         let mut rng = Rng::new(30);
-        let depth = with_targets.then(|| DepthTarget {
+        let depth = with_targets.then(|| DepthTarget::Maps {
             rendered: tensor(&rng.vec(8, 400.0, 410.0), [1, 2, 2, 2]),
             target: tensor(&rng.vec(8, 400.0, 410.0), [1, 2, 2, 2]),
         });
@@ -425,9 +453,12 @@ mod tests {
                 joints: cast(p.joints),
                 valid: p.valid.cast(DType::F32),
             }),
-            depth: f64_inputs.depth.clone().map(|d| DepthTarget {
-                rendered: d.rendered.cast(DType::F32),
-                target: d.target.cast(DType::F32),
+            depth: f64_inputs.depth.clone().map(|d| match d {
+                DepthTarget::Maps { rendered, target } => DepthTarget::Maps {
+                    rendered: rendered.cast(DType::F32),
+                    target: target.cast(DType::F32),
+                },
+                DepthTarget::PixelSum { .. } => unreachable!("the toy uses maps"),
             }),
         };
         let a = t.loss.forward(f64_inputs).unwrap();

@@ -9,6 +9,7 @@ use burn::tensor::{Device, Tensor, TensorData};
 use dhm_raster::primitives::uv_sphere;
 use dhm_raster::{
     Camera, Faces, Intrinsics, RasterConfig, render_depth, render_depth_batch, render_depth_maps,
+    render_depth_pixel_objective,
 };
 
 const B: usize = 32;
@@ -160,6 +161,29 @@ fn batch_forward_backward_op_flex(bencher: divan::Bencher) {
         let x = base.clone().detach().require_grad();
         let out = render_depth(x.clone(), &s.faces, &s.cameras, &RasterConfig::default());
         let grads = (out * r.clone()).sum().backward();
+        x.grad(&grads).unwrap().into_data()
+    });
+}
+
+/// The same 192 views and the same objective `Σ_p r_p D_p` as
+/// `batch_forward_backward_op_flex`, through `render_depth_pixel_objective`
+/// (value and vertex gradient from the host pass), gradient read back.
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn batch_forward_backward_pixel_objective_flex(bencher: divan::Bencher) {
+    let s = scene();
+    let device = Device::flex().autodiff();
+    let base = verts_tensor(s, &device);
+    let phi = |p: usize, d: f32| Some((s.upstream[p] as f64 * d as f64, s.upstream[p] as f64));
+    bencher.bench(|| {
+        let x = base.clone().detach().require_grad();
+        let out = render_depth_pixel_objective(
+            x.clone(),
+            &s.faces,
+            &s.cameras,
+            &RasterConfig::default(),
+            &phi,
+        );
+        let grads = out.sum.backward();
         x.grad(&grads).unwrap().into_data()
     });
 }

@@ -16,10 +16,12 @@ use crate::camera::Camera;
 use crate::mesh::Faces;
 use crate::raster::{Fragments, NO_FACE};
 
+#[inline]
 pub(crate) fn sub3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
 }
 
+#[inline]
 pub(crate) fn cross3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     [
         a[1] * b[2] - a[2] * b[1],
@@ -28,11 +30,13 @@ pub(crate) fn cross3(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
     ]
 }
 
+#[inline]
 pub(crate) fn dot3(a: [f64; 3], b: [f64; 3]) -> f64 {
     a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
 }
 
 /// Unit normal `(v1 - v0) x (v2 - v0) / |.|` of a world-space face (zero if degenerate).
+#[inline]
 pub(crate) fn unit_normal(p: [[f64; 3]; 3]) -> [f64; 3] {
     let n = cross3(sub3(p[1], p[0]), sub3(p[2], p[0]));
     let len = dot3(n, n).sqrt();

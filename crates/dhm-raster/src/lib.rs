@@ -9,6 +9,9 @@
 //!   the reference Neural 3D Mesh Renderer); no silhouette gradient.
 //! - [`render_depth`]: the differentiable Burn op `[B, V, 3] -> [B, C, H, W]`,
 //!   on any backend (host rasterization, upload of the result).
+//! - [`render_depth_pixel_objective`]: rendered depth reduced by a per-pixel
+//!   host objective `Σ_p φ_p(D_p)` (the depth loss), value and vertex
+//!   gradient from one host pass: no per-pixel tensor ops.
 //! - [`shade`]: Lambert head-light previews and PNG output.
 //!
 //! It is not a general renderer: no clipping at the near plane (faces
@@ -19,6 +22,7 @@ pub mod camera;
 mod error;
 pub mod grad;
 mod mesh;
+mod objective;
 mod op;
 pub mod primitives;
 pub mod raster;
@@ -31,6 +35,7 @@ pub use camera::{Camera, ImageAffine, Intrinsics, PIXEL_CENTER, PixelCenter, cro
 pub use error::RasterError;
 pub use grad::{depth_vertex_jacobian, depth_vjp};
 pub use mesh::Faces;
+pub use objective::{PixelObjective, PixelObjectiveSum, render_depth_pixel_objective};
 pub use op::{render_depth, render_depth_batch};
 pub use raster::{
     CullMode, DepthMap, Fragments, NO_FACE, RasterConfig, rasterize, rasterize_batch,

@@ -35,7 +35,7 @@ pub(crate) struct HostRender {
     pub normal: Vec<f32>,
 }
 
-fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u32, u32) {
+pub(crate) fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u32, u32) {
     assert_eq!(
         cameras.len(),
         batch,
@@ -62,6 +62,28 @@ fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u32, u32) {
     (c, w, h)
 }
 
+/// Unit world normals of every face of every sample, in parallel over samples.
+///
+/// # Shapes
+/// - verts: `[B * V]` world (mm); returns `[B * F * 3]`.
+pub(crate) fn face_unit_normals(verts: &[[f32; 3]], faces: &Faces, batch: usize) -> Vec<f32> {
+    let nv = faces.num_verts();
+    let nf = faces.len();
+    let mut normal = vec![0.0f32; batch * nf * 3];
+    normal
+        .par_chunks_mut(nf * 3)
+        .enumerate()
+        .for_each(|(b, out)| {
+            let vb = &verts[b * nv..(b + 1) * nv];
+            for (f, tri) in faces.indices().iter().enumerate() {
+                let p = tri.map(|k| vb[k as usize].map(|x| x as f64));
+                let n = unit_normal(p);
+                out[f * 3..f * 3 + 3].copy_from_slice(&n.map(|x| x as f32));
+            }
+        });
+    normal
+}
+
 /// Rasterizes `[B][C]` views on the host in parallel; with `with_jacobian`
 /// also gathers the sparse Jacobian data.
 ///
@@ -83,19 +105,7 @@ pub(crate) fn render_host(
     let mut depth = vec![0.0f32; batch * c * npix];
 
     let normal: Vec<f32> = if with_jacobian {
-        let mut normal = vec![0.0f32; batch * nf * 3];
-        normal
-            .par_chunks_mut(nf * 3)
-            .enumerate()
-            .for_each(|(b, out)| {
-                let vb = &verts[b * nv..(b + 1) * nv];
-                for (f, tri) in faces.indices().iter().enumerate() {
-                    let p = tri.map(|k| vb[k as usize].map(|x| x as f64));
-                    let n = unit_normal(p);
-                    out[f * 3..f * 3 + 3].copy_from_slice(&n.map(|x| x as f32));
-                }
-            });
-        normal
+        face_unit_normals(verts, faces, batch)
     } else {
         Vec::new()
     };
@@ -195,7 +205,7 @@ pub fn render_depth_batch(
 }
 
 /// Reads a float tensor to host f32 values.
-fn host_f32(t: Tensor<3>) -> Vec<f32> {
+pub(crate) fn host_f32(t: Tensor<3>) -> Vec<f32> {
     t.into_data()
         .try_into_vec_as::<f32>()
         .expect("verts: float data convertible to f32")

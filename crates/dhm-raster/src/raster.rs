@@ -157,8 +157,8 @@ pub(crate) struct PixelBox {
 /// the edge functions, so the box never changes which pixels are covered.
 const BOX_MARGIN: f32 = 1e-3;
 
-/// Everything needed to sample one face at a pixel.
-pub(crate) struct FaceSetup {
+/// The screen-space part of one face: edge functions and barycentrics.
+pub(crate) struct FaceEdges {
     s0: [f32; 2],
     /// Screen positions of vertices 1 and 2 relative to `s0`.
     s1: [f32; 2],
@@ -166,19 +166,24 @@ pub(crate) struct FaceSetup {
     /// Sign of the screen area (so "inside" is `sign * e_k >= 0`).
     sign: f32,
     inv_area: f32,
-    /// `1/D = k0 + ku qx + kv qy` with `q` the pixel centre relative to `s0`.
+    off: f32,
+}
+
+/// The depth part of one face: `1/D = k0 + ku qx + kv qy` with `q` the
+/// pixel centre relative to the face's first screen vertex, set up in f64.
+pub(crate) struct DepthPlane {
     k0: f64,
     ku: f64,
     kv: f64,
     near: f32,
     far: f32,
-    off: f32,
 }
 
-/// A fragment of one face at one pixel.
-pub(crate) struct Sample {
-    pub depth: f32,
-    /// Screen-space barycentrics of vertices 0 and 1.
+/// A pixel centre inside a face: its position relative to the face's first
+/// screen vertex and the screen-space barycentrics of vertices 0 and 1.
+pub(crate) struct Inside {
+    qx: f32,
+    qy: f32,
     pub lambda: [f32; 2],
 }
 
@@ -187,52 +192,51 @@ fn cross2(ax: f32, ay: f32, bx: f32, by: f32) -> f32 {
     ax * by - ay * bx
 }
 
-impl FaceSetup {
-    /// Conservative pixel box of the face, or `None` when no pixel centre can be inside.
-    #[inline]
-    pub fn pixel_box(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<PixelBox> {
-        let a = proj.screen[tri[0] as usize];
-        let b = proj.screen[tri[1] as usize];
-        let c = proj.screen[tri[2] as usize];
-        let off = PIXEL_CENTER.offset() as f32;
-        let min_x = a[0].min(b[0]).min(c[0]) - off - BOX_MARGIN;
-        let max_x = a[0].max(b[0]).max(c[0]) - off + BOX_MARGIN;
-        let min_y = a[1].min(b[1]).min(c[1]) - off - BOX_MARGIN;
-        let max_y = a[1].max(b[1]).max(c[1]) - off + BOX_MARGIN;
-        // NaN-safe: comparisons with NaN fail and reject the face.
-        if !(max_x >= 0.0
-            && max_y >= 0.0
-            && min_x <= (view.width - 1) as f32
-            && min_y <= (view.height - 1) as f32)
-        {
-            return None;
-        }
-        // ceil / floor of values clamped to >= 0 without libm calls
-        // (`as u32` truncates, saturating at 0 and u32::MAX).
-        let ceil_pos = |x: f32| {
-            let t = x as u32;
-            t + ((t as f32) < x) as u32
-        };
-        let i0 = ceil_pos(min_x);
-        let j0 = ceil_pos(min_y);
-        let i1 = (max_x as u32).min(view.width - 1);
-        let j1 = (max_y as u32).min(view.height - 1);
-        (i0 <= i1 && j0 <= j1).then_some(PixelBox { i0, i1, j0, j1 })
+/// Conservative pixel box of a face, or `None` when no pixel centre can be inside.
+#[inline]
+pub(crate) fn pixel_box(
+    view: &ViewSetup,
+    proj: &ProjectedVerts,
+    tri: [u32; 3],
+) -> Option<PixelBox> {
+    let a = proj.screen[tri[0] as usize];
+    let b = proj.screen[tri[1] as usize];
+    let c = proj.screen[tri[2] as usize];
+    let off = PIXEL_CENTER.offset() as f32;
+    let min_x = a[0].min(b[0]).min(c[0]) - off - BOX_MARGIN;
+    let max_x = a[0].max(b[0]).max(c[0]) - off + BOX_MARGIN;
+    let min_y = a[1].min(b[1]).min(c[1]) - off - BOX_MARGIN;
+    let max_y = a[1].max(b[1]).max(c[1]) - off + BOX_MARGIN;
+    // NaN-safe: comparisons with NaN fail and reject the face.
+    if !(max_x >= 0.0
+        && max_y >= 0.0
+        && min_x <= (view.width - 1) as f32
+        && min_y <= (view.height - 1) as f32)
+    {
+        return None;
     }
+    // ceil / floor of values clamped to >= 0 without libm calls
+    // (`as u32` truncates, saturating at 0 and u32::MAX).
+    let ceil_pos = |x: f32| {
+        let t = x as u32;
+        t + ((t as f32) < x) as u32
+    };
+    let i0 = ceil_pos(min_x);
+    let j0 = ceil_pos(min_y);
+    let i1 = (max_x as u32).min(view.width - 1);
+    let j1 = (max_y as u32).min(view.height - 1);
+    (i0 <= i1 && j0 <= j1).then_some(PixelBox { i0, i1, j0, j1 })
+}
 
-    /// Culling, near test and plane setup; `None` for dropped or degenerate faces.
+impl FaceEdges {
+    /// Culling and near test; `None` for dropped or degenerate faces.
     ///
     /// Culling uses the sign of the screen-space area: with every vertex in
     /// front of the camera it equals the sign of `-n·p0` (normal towards the
-    /// camera), up to the orientation of the image map, and it is cheaper
-    /// than the f64 plane set up only for kept faces.
+    /// camera), up to the orientation of the image map, and it needs no f64
+    /// work (the plane is set up only for faces that cover a pixel).
     #[inline]
-    pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<FaceSetup> {
-        let [p0, p1, p2] = tri.map(|k| proj.cam[k as usize]);
-        let near = view.near as f64;
-        if !(p0[2] >= near && p1[2] >= near && p2[2] >= near) {
-            return None;
-        }
+    pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<FaceEdges> {
         let s0 = proj.screen[tri[0] as usize];
         let sa = proj.screen[tri[1] as usize];
         let sb = proj.screen[tri[2] as usize];
@@ -253,45 +257,24 @@ impl FaceSetup {
         if !keep {
             return None;
         }
-        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
-        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
-        let n = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let n_dot_p0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2];
-        if n_dot_p0 == 0.0 {
-            return None; // plane through the camera centre: edge-on
+        let near = view.near as f64;
+        let z = tri.map(|k| proj.cam[k as usize][2]);
+        if !(z[0] >= near && z[1] >= near && z[2] >= near) {
+            return None;
         }
-        // Ray through image point s: r = (L s + o, 1); n·r is affine in s.
-        let (l, o) = (&view.l, &view.o);
-        let (s0x, s0y) = (s0[0] as f64, s0[1] as f64);
-        let r0 = [
-            l[0][0] * s0x + l[0][1] * s0y + o[0],
-            l[1][0] * s0x + l[1][1] * s0y + o[1],
-        ];
-        let n_dot_r0 = n[0] * r0[0] + n[1] * r0[1] + n[2];
-        let inv = 1.0 / n_dot_p0;
-        Some(FaceSetup {
+        Some(FaceEdges {
             s0,
             s1,
             s2,
             sign: area.signum(),
             inv_area: 1.0 / area,
-            k0: n_dot_r0 * inv,
-            ku: (n[0] * l[0][0] + n[1] * l[1][0]) * inv,
-            kv: (n[0] * l[0][1] + n[1] * l[1][1]) * inv,
-            near: view.near,
-            far: view.far,
             off: PIXEL_CENTER.offset() as f32,
         })
     }
 
-    /// The fragment at pixel `(i, j)`, if the pixel centre is inside (edges
-    /// inclusive) and the depth within `[near, far]`.
+    /// Whether the centre of pixel `(i, j)` is inside (edges inclusive).
     #[inline(always)]
-    pub fn sample(&self, i: u32, j: u32) -> Option<Sample> {
+    pub fn inside(&self, i: u32, j: u32) -> Option<Inside> {
         let qx = (i as f32 + self.off) - self.s0[0];
         let qy = (j as f32 + self.off) - self.s0[1];
         let [s1x, s1y] = self.s1;
@@ -303,15 +286,56 @@ impl FaceSetup {
         if !(self.sign * e0 >= 0.0 && self.sign * e1 >= 0.0 && self.sign * e2 >= 0.0) {
             return None;
         }
-        let inv_depth = self.k0 + self.ku * qx as f64 + self.kv * qy as f64;
-        let depth = (1.0 / inv_depth) as f32;
-        if !(depth >= self.near && depth <= self.far) {
-            return None;
-        }
-        Some(Sample {
-            depth,
+        Some(Inside {
+            qx,
+            qy,
             lambda: [e0 * self.inv_area, e1 * self.inv_area],
         })
+    }
+}
+
+impl DepthPlane {
+    /// The face's plane in terms of the pixel position; `None` when the
+    /// plane passes through the camera centre (edge-on: no pixel counts).
+    #[inline]
+    pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<DepthPlane> {
+        let [p0, p1, p2] = tri.map(|k| proj.cam[k as usize]);
+        let e1 = [p1[0] - p0[0], p1[1] - p0[1], p1[2] - p0[2]];
+        let e2 = [p2[0] - p0[0], p2[1] - p0[1], p2[2] - p0[2]];
+        let n = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let n_dot_p0 = n[0] * p0[0] + n[1] * p0[1] + n[2] * p0[2];
+        if n_dot_p0 == 0.0 {
+            return None;
+        }
+        // Ray through image point s: r = (L s + o, 1); n·r is affine in s.
+        let s0 = proj.screen[tri[0] as usize];
+        let (l, o) = (&view.l, &view.o);
+        let (s0x, s0y) = (s0[0] as f64, s0[1] as f64);
+        let r0 = [
+            l[0][0] * s0x + l[0][1] * s0y + o[0],
+            l[1][0] * s0x + l[1][1] * s0y + o[1],
+        ];
+        let n_dot_r0 = n[0] * r0[0] + n[1] * r0[1] + n[2];
+        let inv = 1.0 / n_dot_p0;
+        Some(DepthPlane {
+            k0: n_dot_r0 * inv,
+            ku: (n[0] * l[0][0] + n[1] * l[1][0]) * inv,
+            kv: (n[0] * l[0][1] + n[1] * l[1][1]) * inv,
+            near: view.near,
+            far: view.far,
+        })
+    }
+
+    /// Depth (mm) at an inside pixel, if within `[near, far]`.
+    #[inline(always)]
+    pub fn depth(&self, at: &Inside) -> Option<f32> {
+        let inv_depth = self.k0 + self.ku * at.qx as f64 + self.kv * at.qy as f64;
+        let depth = (1.0 / inv_depth) as f32;
+        (depth >= self.near && depth <= self.far).then_some(depth)
     }
 }
 
@@ -319,6 +343,8 @@ impl FaceSetup {
 #[derive(Default)]
 pub(crate) struct ViewScratch {
     pub proj: ProjectedVerts,
+    /// A depth buffer for callers that do not keep the depth map.
+    pub depth: Vec<f32>,
     pub face: Vec<i32>,
     pub lambda: Vec<[f32; 2]>,
 }
@@ -355,22 +381,32 @@ pub(crate) fn zbuffer_view(
     let w = camera.width as usize;
     let proj = &scratch.proj;
     for (f, &tri) in faces.indices().iter().enumerate() {
-        let Some(bb) = FaceSetup::pixel_box(&view, proj, tri) else {
+        // Cheap rejections first (culling, box); the f64 plane only once a
+        // pixel centre is inside (most faces cover 0-2 pixels).
+        let Some(edges) = FaceEdges::new(&view, proj, tri) else {
             continue;
         };
-        let Some(fs) = FaceSetup::new(&view, proj, tri) else {
+        let Some(bb) = pixel_box(&view, proj, tri) else {
             continue;
         };
-        for j in bb.j0..=bb.j1 {
+        let mut plane: Option<Option<DepthPlane>> = None;
+        'rows: for j in bb.j0..=bb.j1 {
             let row = j as usize * w;
             for i in bb.i0..=bb.i1 {
-                if let Some(s) = fs.sample(i, j) {
-                    let idx = row + i as usize;
-                    if s.depth < depth[idx] {
-                        depth[idx] = s.depth;
-                        scratch.face[idx] = f as i32;
-                        scratch.lambda[idx] = s.lambda;
-                    }
+                let Some(at) = edges.inside(i, j) else {
+                    continue;
+                };
+                let Some(pl) = plane.get_or_insert_with(|| DepthPlane::new(&view, proj, tri))
+                else {
+                    break 'rows;
+                };
+                let idx = row + i as usize;
+                if let Some(d) = pl.depth(&at)
+                    && d < depth[idx]
+                {
+                    depth[idx] = d;
+                    scratch.face[idx] = f as i32;
+                    scratch.lambda[idx] = at.lambda;
                 }
             }
         }
@@ -510,10 +546,15 @@ pub(crate) fn rasterize_naive(
     let view = ViewSetup::new(camera, config);
     let mut proj = ProjectedVerts::default();
     project_verts(verts, camera, &mut proj);
-    let setups: Vec<Option<FaceSetup>> = faces
+    let setups: Vec<Option<(FaceEdges, DepthPlane)>> = faces
         .indices()
         .iter()
-        .map(|&tri| FaceSetup::new(&view, &proj, tri))
+        .map(|&tri| {
+            Some((
+                FaceEdges::new(&view, &proj, tri)?,
+                DepthPlane::new(&view, &proj, tri)?,
+            ))
+        })
         .collect();
     let (w, h) = (camera.width, camera.height);
     let mut face = vec![NO_FACE; (w * h) as usize];
@@ -522,13 +563,14 @@ pub(crate) fn rasterize_naive(
         for i in 0..w {
             let mut best = f32::INFINITY;
             for (f, fs) in setups.iter().enumerate() {
-                let Some(fs) = fs else { continue };
-                if let Some(s) = fs.sample(i, j)
-                    && s.depth < best
+                let Some((edges, plane)) = fs else { continue };
+                if let Some(at) = edges.inside(i, j)
+                    && let Some(d) = plane.depth(&at)
+                    && d < best
                 {
-                    best = s.depth;
+                    best = d;
                     face[(j * w + i) as usize] = f as i32;
-                    depth[(j * w + i) as usize] = s.depth;
+                    depth[(j * w + i) as usize] = d;
                 }
             }
         }

@@ -485,8 +485,16 @@ fn burn_op_without_autodiff_and_empty_views() {
     assert!(g.iter().all(|&x| x == 0.0));
 }
 
-#[test]
-fn fit_sphere_translation_and_radius_from_depth() {
+/// How the fitting loss is formed from the rendered depth.
+#[derive(Clone, Copy, Debug)]
+enum FitPath {
+    /// `render_depth` then tensor ops.
+    Tensor,
+    /// `render_depth_pixel_objective` with the same per-pixel term.
+    PixelObjective,
+}
+
+fn fit_sphere(path: FitPath) {
     let (unit, f) = icosphere(3);
     let faces = Faces::new(f, unit.len()).unwrap();
     let n = unit.len();
@@ -525,10 +533,23 @@ fn fit_sphere_translation_and_radius_from_depth() {
         let trans = t.clone().slice(0..3).reshape([1, 1, 3]);
         let rad = t.clone().slice(3..4).reshape([1, 1, 1]);
         let verts = unit_t.clone() * rad + trans;
-        let out = render_depth(verts, &faces, &cams, &config);
-        let mask = out.clone().greater_elem(0.0).float() * target_mask.clone();
-        let diff = (out - target_t.clone()) * mask;
-        let loss = (diff.clone() * diff).sum() / (3.0 * 64.0 * 64.0);
+        let loss = match path {
+            FitPath::Tensor => {
+                let out = render_depth(verts, &faces, &cams, &config);
+                let mask = out.clone().greater_elem(0.0).float() * target_mask.clone();
+                let diff = (out - target_t.clone()) * mask;
+                (diff.clone() * diff).sum() / (3.0 * 64.0 * 64.0)
+            }
+            FitPath::PixelObjective => {
+                let phi = |p: usize, d: f32| {
+                    let t = target[p];
+                    let x = d as f64 - t as f64;
+                    (t > 0.0).then_some((x * x, 2.0 * x))
+                };
+                render_depth_pixel_objective(verts, &faces, &cams, &config, &phi).sum
+                    / (3.0 * 64.0 * 64.0)
+            }
+        };
         loss_val = loss.clone().into_scalar::<f32>() as f64;
         first_loss.get_or_insert(loss_val);
         let g: Vec<f32> = t
@@ -551,10 +572,156 @@ fn fit_sphere_translation_and_radius_from_depth() {
     for d in 0..3 {
         assert!(
             (theta[d] - target_c[d] as f64).abs() < 0.3,
-            "centre {theta:?}, loss {first_loss:?} -> {loss_val}"
+            "{path:?}: centre {theta:?}, loss {first_loss:?} -> {loss_val}"
         );
     }
-    assert!((theta[3] - target_r as f64).abs() < 0.3, "radius {theta:?}");
+    assert!(
+        (theta[3] - target_r as f64).abs() < 0.3,
+        "{path:?}: radius {theta:?}"
+    );
+}
+
+#[test]
+fn fit_sphere_translation_and_radius_from_depth() {
+    fit_sphere(FitPath::Tensor);
+}
+
+#[test]
+fn fit_sphere_through_pixel_objective() {
+    fit_sphere(FitPath::PixelObjective);
+}
+
+/// Per-pixel objectives of a two-sample batch: a linear one (its gradient is
+/// `depth_vjp` of the weights) and a masked quadratic one (`φ' = D - t`).
+#[test]
+fn pixel_objective_value_and_gradient_equal_host_analytic() {
+    let mut rng = Rng(21);
+    let (v0, faces, cams) = bumpy_scene(&mut rng);
+    let v1: Vec<[f32; 3]> = v0
+        .iter()
+        .map(|p| [p[0] - 3.0, p[1] + 2.0, p[2] + 4.0])
+        .collect();
+    let verts: Vec<[f32; 3]> = v0.iter().chain(v1.iter()).copied().collect();
+    let cameras = vec![cams.clone(), vec![cams[1].clone(), cams[0].clone()]];
+    let config = RasterConfig::default();
+    let frags = rasterize_batch(&verts, &faces, &cameras, &config);
+    let depth: Vec<f32> = frags.iter().flat_map(|f| f.depth.iter().copied()).collect();
+    let n = depth.len();
+    let r: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    // Target: the depth shifted by up to 2 mm, missing on every 5th pixel.
+    let target: Vec<f32> = (0..n)
+        .map(|p| {
+            let off = rng.uniform(-2.0, 2.0) as f32;
+            if p % 5 == 0 { 0.0 } else { depth[p] + off }
+        })
+        .collect();
+    let device = Device::flex().autodiff();
+    let linear = |p: usize, d: f32| Some((r[p] as f64 * d as f64, r[p] as f64));
+    let quadratic = |p: usize, d: f32| {
+        let x = d as f64 - target[p] as f64;
+        (target[p] != 0.0).then_some((0.5 * x * x, x))
+    };
+    type Phi<'a> = &'a (dyn Fn(usize, f32) -> Option<(f64, f64)> + Sync);
+    let cases: [(&str, Phi, Vec<f32>); 2] = [
+        ("linear", &linear, r.clone()),
+        (
+            "quadratic",
+            &quadratic,
+            (0..n)
+                .map(|p| {
+                    if depth[p] > 0.0 && target[p] != 0.0 {
+                        depth[p] - target[p]
+                    } else {
+                        0.0
+                    }
+                })
+                .collect(),
+        ),
+    ];
+    for (name, phi, upstream) in cases {
+        let x = to_tensor(&verts, 2, &device).require_grad();
+        let out = render_depth_pixel_objective(x.clone(), &faces, &cameras, &config, phi);
+        let mut want_value = 0.0f64;
+        let mut want_count = 0;
+        for p in 0..n {
+            if depth[p] > 0.0
+                && let Some((v, _)) = phi(p, depth[p])
+            {
+                want_value += v;
+                want_count += 1;
+            }
+        }
+        assert_eq!(out.counted, want_count, "{name}: counted pixels");
+        assert!(want_count > 100, "{name}: non-trivial coverage");
+        // Tolerance: same terms, same order of views; f64 sums.
+        assert!(
+            (out.value - want_value).abs() < 1e-9 * want_value.abs().max(1.0),
+            "{name}: value {} vs {want_value}",
+            out.value
+        );
+        let sum = out.sum.clone().into_scalar::<f32>() as f64;
+        assert!(
+            (sum - want_value).abs() < 1e-6 * want_value.abs().max(1.0),
+            "{name}: tensor value {sum} vs {want_value}"
+        );
+        let g: Vec<f32> = x
+            .grad(&out.sum.backward())
+            .expect("verts gradient")
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
+        let want = depth_vjp(&verts, &faces, &cameras, &frags, &upstream);
+        let scale = want.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+        assert!(scale > 0.1, "{name}: non-trivial gradient expected");
+        for (i, w) in want.iter().enumerate() {
+            for d in 0..3 {
+                // Tolerance: f32 corner weights and upload, 1e-5 of the largest entry.
+                let got = g[i * 3 + d] as f64;
+                assert!(
+                    (got - w[d]).abs() < 1e-5 * scale + 1e-6,
+                    "{name}: v{i}.{d}: {got} vs {}",
+                    w[d]
+                );
+            }
+        }
+    }
+}
+
+#[test]
+fn pixel_objective_without_autodiff_and_behind_camera() {
+    let (v, faces) = sphere_mesh(2, 30.0, [0.0, 0.0, 0.0]);
+    let cam = look_at([0.0, 0.0, -200.0], [0.0; 3], 60.0, 16, 12);
+    let cams = vec![vec![cam]];
+    let config = RasterConfig::default();
+    let ones = |_: usize, d: f32| Some((d as f64, 1.0));
+    let out = render_depth_pixel_objective(
+        to_tensor(&v, 1, &Device::flex()),
+        &faces,
+        &cams,
+        &config,
+        &ones,
+    );
+    let host = render_depth_batch(&v, &faces, &cams, &config);
+    let total: f64 = host.iter().map(|&d| d as f64).sum();
+    assert!(
+        (out.value - total).abs() < 1e-9 * total,
+        "{} vs {total}",
+        out.value
+    );
+    assert_eq!(out.counted, host.iter().filter(|&&d| d > 0.0).count());
+    // Nothing covered: value 0, gradient exactly zero but connected.
+    let ad = Device::flex().autodiff();
+    let behind: Vec<[f32; 3]> = v.iter().map(|p| [p[0], p[1], p[2] - 400.0]).collect();
+    let x = to_tensor(&behind, 1, &ad).require_grad();
+    let out = render_depth_pixel_objective(x.clone(), &faces, &cams, &config, &ones);
+    assert_eq!((out.value, out.counted), (0.0, 0));
+    let g: Vec<f32> = x
+        .grad(&out.sum.backward())
+        .unwrap()
+        .into_data()
+        .try_into_vec_as::<f32>()
+        .unwrap();
+    assert!(g.iter().all(|&x| x == 0.0));
 }
 
 #[test]

@@ -17,15 +17,16 @@
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::ImageSize;
-use dhm_losses::{DeepHandMeshLoss, DepthTarget, LossConfig, LossInputs, PoseTarget, Term};
+use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget, Term};
 use dhm_model::{DeepHandMesh, HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
-use dhm_raster::{Camera, Faces, render_depth};
+use dhm_raster::{Camera, Faces};
 use dhm_skin::synthetic::SplitMix64;
 use dhm_skin::{Rig, RootMode};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::train_cmd::depth_pixel_sum;
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -224,11 +225,7 @@ fn default_preset_step(bencher: divan::Bencher) {
                 .collect()
         })
         .collect();
-    let gt_depth = Tensor::<4>::ones(
-        [b, views, r.height as usize, r.width as usize],
-        (&device, DType::F32),
-    )
-    .mul_scalar(500.0);
+    let gt_depth = vec![500.0f32; b * views * (r.height * r.width) as usize];
     let raster = RasterConfig::default();
     let mut optim: ModuleOptimizer = FusedAdam::default().init();
     let mut model = f.model.clone();
@@ -243,7 +240,14 @@ fn default_preset_step(bencher: divan::Bencher) {
                 joint_weights: Some(f.valid.clone()),
             },
         );
-        let rendered = render_depth(pred.hand.vertices.clone(), &f.faces, &cameras, &raster);
+        let depth = depth_pixel_sum(
+            pred.hand.vertices.clone(),
+            &f.faces,
+            &cameras,
+            &raster,
+            &gt_depth,
+            1.0,
+        );
         let terms = f
             .losses
             .forward(LossInputs {
@@ -255,10 +259,7 @@ fn default_preset_step(bencher: divan::Bencher) {
                     joints: f.target.clone(),
                     valid: f.valid.clone(),
                 }),
-                depth: Some(DepthTarget {
-                    rendered,
-                    target: gt_depth.clone(),
-                }),
+                depth: Some(depth),
             })
             .unwrap();
         let grads = GradientsParams::from_grads(terms.total.backward(), &m);

@@ -18,11 +18,13 @@ use dhm_data::SplitConfig;
 use dhm_data::batch::{Batch, BatchPlan, ExampleLoader, PrefetchLoader};
 use dhm_data::krt::read_krt;
 use dhm_data::layout::{DatasetLayout, SampleRequirements, SplitPart};
-use dhm_losses::{DeepHandMeshLoss, DepthTarget, LossInputs, LossValues, PoseTarget};
+use dhm_losses::{
+    DeepHandMeshLoss, DepthTarget, LossInputs, LossValues, PoseTarget, smooth_l1_and_derivative,
+};
 use dhm_model::HandModel;
 use dhm_model::io::write_atomic;
 use dhm_raster::raster::RasterConfig;
-use dhm_raster::{Camera, Faces, render_depth};
+use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{Rig, RootMode};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
@@ -202,8 +204,47 @@ pub(crate) struct BatchTensors {
     pub valid: Tensor<2>,
     /// `[B][C]`.
     pub cameras: Vec<Vec<Camera>>,
-    /// `[B, C, H, W]`.
-    pub depth: Tensor<4>,
+    /// `[B * C * H * W]` ground-truth depth (mm, 0 = no depth), on the
+    /// host: the depth loss is formed in the renderer's host pass.
+    pub depth: Vec<f32>,
+}
+
+/// The depth-loss input of one batch through the renderer's host pass:
+/// `Σ smooth_l1(D - D*)` over the pixels covered in both maps, value and
+/// vertex gradient from one pass (`dhm_raster::render_depth_pixel_objective`),
+/// so the backward has no per-pixel tensor op.
+///
+/// # Shapes
+/// - verts: `[B, V, 3]` world (mm); cameras: `[B][C]`, all `W x H`;
+/// - target: `[B * C * H * W]` (mm, 0 = no depth).
+pub fn depth_pixel_sum(
+    verts: Tensor<3>,
+    faces: &Faces,
+    cameras: &[Vec<Camera>],
+    raster: &RasterConfig,
+    target: &[f32],
+    beta_mm: f64,
+) -> DepthTarget {
+    let views: usize = cameras.iter().map(Vec::len).sum();
+    let pixels = cameras
+        .first()
+        .and_then(|row| row.first())
+        .map_or(0, |cam| views * (cam.width * cam.height) as usize);
+    assert_eq!(
+        target.len(),
+        pixels,
+        "target: expected [B * C * H * W] = {pixels} depth values"
+    );
+    let phi = |p: usize, d: f32| {
+        let t = target[p];
+        (t != 0.0).then(|| smooth_l1_and_derivative(d as f64 - t as f64, beta_mm))
+    };
+    let r = render_depth_pixel_objective(verts, faces, cameras, raster, &phi);
+    DepthTarget::PixelSum {
+        sum: r.sum,
+        masked: r.counted,
+        pixels,
+    }
 }
 
 pub(crate) fn batch_tensors(batch: &Batch, config: &RunConfig, device: &Device) -> BatchTensors {
@@ -249,7 +290,14 @@ pub(crate) fn batch_tensors(batch: &Batch, config: &RunConfig, device: &Device) 
             .iter()
             .map(|e| e.views.iter().map(|v| v.camera.clone()).collect())
             .collect(),
-        depth: Tensor::from_data(f32t(depth, vec![b, c, rh, rw]), opts),
+        depth: {
+            assert_eq!(
+                depth.len(),
+                b * c * rh * rw,
+                "depth: expected [B * C * H * W]"
+            );
+            depth
+        },
     }
 }
 
@@ -485,12 +533,16 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         );
         times.decoder_ms = ms(t);
         let t = Instant::now();
-        let rendered = config
-            .losses
-            .depth
-            .term
-            .is_enabled()
-            .then(|| render_depth(pred.hand.vertices.clone(), &s.faces, &bt.cameras, &raster));
+        let depth = config.losses.depth.term.is_enabled().then(|| {
+            depth_pixel_sum(
+                pred.hand.vertices.clone(),
+                &s.faces,
+                &bt.cameras,
+                &raster,
+                &bt.depth,
+                config.losses.depth.beta_mm,
+            )
+        });
         times.render_ms = ms(t);
         let t = Instant::now();
         let rest_joints = pred.hand.rest_joints();
@@ -504,10 +556,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
                 joints: bt.joints.clone(),
                 valid: bt.valid.clone(),
             }),
-            depth: rendered.map(|r| DepthTarget {
-                rendered: r,
-                target: bt.depth.clone(),
-            }),
+            depth,
         })?;
         let values = terms.values();
         times.losses_ms = ms(t);
