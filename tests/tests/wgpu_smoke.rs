@@ -156,3 +156,204 @@ fn wgpu_laplacian_matches_flex() {
         failures.join("\n")
     );
 }
+
+/// Every training loss term of a posed hand batch on one device, with the
+/// depth loss through the renderer's host pass (what training uses):
+/// `(name, values)` of the term values and of the gradient w.r.t. theta.
+fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec<f32>)> {
+    use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget};
+    use dhm_raster::raster::RasterConfig;
+    use dhm_raster::{Faces, render_depth_batch};
+    use dhm_train::mesh_view::look_at_camera;
+    use dhm_train::train_cmd::depth_pixel_sum;
+    let (b, c, w, h) = (2usize, 3usize, 64u32, 56u32);
+    let rig = model.rig(device, DType::F32);
+    let nv = model.num_vertices();
+    let theta: Vec<f32> = (0..b * 28)
+        .map(|k| 0.05 * ((k % 28) as f32 - 14.0) * if k < 28 { 1.0 } else { -0.6 })
+        .collect();
+    let theta = Tensor::<2>::from_data(TensorData::new(theta, [b, 28]), device).require_grad();
+    let posed = pose_hand(
+        &rig,
+        PoseInput {
+            euler: euler_from_theta(theta.clone()),
+            skeleton_corrective: None,
+            vertex_offset: None,
+            skinning_weights: None,
+            root: RootMode::Rest,
+        },
+    );
+    let faces = Faces::new(model.faces().to_vec(), nv).unwrap();
+    let verts_host: Vec<[f32; 3]> = posed
+        .vertices
+        .clone()
+        .detach()
+        .into_data()
+        .try_into_vec_as::<f32>()
+        .unwrap()
+        .chunks_exact(3)
+        .map(|p| [p[0], p[1], p[2]])
+        .collect();
+    let centre = verts_host[..nv].iter().fold([0.0f64; 3], |a, p| {
+        [0, 1, 2].map(|d| a[d] + p[d] as f64 / nv as f64)
+    });
+    let cameras: Vec<Vec<_>> = (0..b)
+        .map(|_| {
+            (0..c)
+                .map(|k| look_at_camera(centre, 420.0, 120.0 * k as f64, 15.0, w, h, 40.0).unwrap())
+                .collect()
+        })
+        .collect();
+    // Target: the same meshes 3 mm farther along +z.
+    let shifted: Vec<[f32; 3]> = verts_host
+        .iter()
+        .map(|p| [p[0], p[1], p[2] + 3.0])
+        .collect();
+    let target = render_depth_batch(&shifted, &faces, &cameras, &RasterConfig::default());
+    let losses = DeepHandMeshLoss::new(
+        model.parents(),
+        model.segmentation(),
+        model.faces(),
+        &LossConfig::default(),
+    )
+    .unwrap();
+    let joints_target = posed.joints.clone().detach().add_scalar(2.0);
+    let terms = losses
+        .forward(LossInputs {
+            joints: posed.joints.clone(),
+            verts: posed.vertices.clone(),
+            rest_joints: posed.rest_joints(),
+            rest_verts: posed.rest_pose_vertices(&rig),
+            pose: Some(PoseTarget {
+                joints: joints_target,
+                valid: Tensor::ones([b, 22], (device, DType::F32)),
+            }),
+            depth: Some(depth_pixel_sum(
+                posed.vertices.clone(),
+                &faces,
+                &cameras,
+                &RasterConfig::default(),
+                &target,
+                1.0,
+            )),
+            vertex_corrective: None,
+        })
+        .unwrap();
+    let v = terms.values();
+    let mut out = vec![
+        ("pose loss".to_string(), vec![v.pose.unwrap() as f32]),
+        (
+            "depth loss (host pass)".to_string(),
+            vec![v.depth.unwrap() as f32],
+        ),
+        (
+            "penetration loss".to_string(),
+            vec![v.penetration.unwrap() as f32],
+        ),
+        (
+            "laplacian loss".to_string(),
+            vec![v.laplacian.unwrap() as f32],
+        ),
+    ];
+    let g = terms.total.backward();
+    out.push((
+        "total loss gradient w.r.t. theta".to_string(),
+        theta.grad(&g).unwrap().try_into_vec_as::<f32>().unwrap(),
+    ));
+    out
+}
+
+#[test]
+fn wgpu_training_losses_match_flex() {
+    let model = HandModel::load(&dhm_model::bundled_hand_model_dir()).unwrap();
+    let cpu = training_losses_probe(&Device::flex().autodiff(), &model);
+    let gpu = training_losses_probe(&Device::wgpu(DeviceKind::DefaultDevice).autodiff(), &model);
+    let mut failures = Vec::new();
+    for ((what, a), (_, b)) in cpu.iter().zip(&gpu) {
+        let scale = a.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-6);
+        assert!(scale > 1e-5, "{what}: trivial probe on flex");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            // Tolerance: f32 on both devices, different reduction orders.
+            if (x - y).abs() > 1e-3 * scale {
+                failures.push(format!("{what}[{i}]: flex {x} vs wgpu {y} (scale {scale})"));
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "flex and wgpu disagree:\n{}",
+        failures.join("\n")
+    );
+}
+
+/// The generic renderer op (`render_depth`, tensor gathers and scatters in
+/// its graph) on wgpu against flex: 4 hands x 6 views of 128 x 128, i.e.
+/// 300k face-corner gathers and ~54k covered pixels, past the 65,535-index
+/// limit of the upstream scatter bug.
+#[test]
+fn wgpu_render_depth_matches_flex() {
+    use dhm_raster::raster::RasterConfig;
+    use dhm_raster::{Faces, render_depth};
+    use dhm_train::mesh_view::look_at_camera;
+    let model = HandModel::load(&dhm_model::bundled_hand_model_dir()).unwrap();
+    let nv = model.num_vertices();
+    let faces = Faces::new(model.faces().to_vec(), nv).unwrap();
+    let rest = &model.files().vertices;
+    let centre = rest.iter().fold([0.0f64; 3], |a, p| {
+        [0, 1, 2].map(|d| a[d] + p[d] / nv as f64)
+    });
+    let b = 4;
+    let cameras: Vec<Vec<_>> = (0..b)
+        .map(|s| {
+            (0..6)
+                .map(|k| {
+                    look_at_camera(
+                        centre,
+                        400.0,
+                        60.0 * k as f64 + 5.0 * s as f64,
+                        10.0,
+                        128,
+                        128,
+                        40.0,
+                    )
+                    .unwrap()
+                })
+                .collect()
+        })
+        .collect();
+    let run = |device: &Device| {
+        let flat: Vec<f32> = (0..b)
+            .flat_map(|s| {
+                rest.iter()
+                    .flat_map(move |p| p.map(|x| x as f32 + s as f32))
+            })
+            .collect();
+        let x = Tensor::<3>::from_data(TensorData::new(flat, [b, nv, 3]), device).require_grad();
+        let out = render_depth(x.clone(), &faces, &cameras, &RasterConfig::default());
+        let depth = out.clone().try_into_vec_as::<f32>().unwrap();
+        // Upstream gradient varying over pixels: 1 + 0.001 * depth.
+        let g = (out.clone() * (out.detach() * 0.001 + 1.0))
+            .sum()
+            .backward();
+        (depth, x.grad(&g).unwrap().try_into_vec_as::<f32>().unwrap())
+    };
+    let (d_cpu, g_cpu) = run(&Device::flex().autodiff());
+    let (d_gpu, g_gpu) = run(&Device::wgpu(DeviceKind::DefaultDevice).autodiff());
+    let covered = d_cpu.iter().filter(|&&d| d > 0.0).count();
+    assert!(covered > 40_000, "covered pixels: {covered}");
+    assert_eq!(d_cpu, d_gpu, "depth: the host render uploaded as is");
+    let scale = g_cpu.iter().fold(0.0f32, |m, x| m.max(x.abs()));
+    let bad: Vec<String> = g_cpu
+        .iter()
+        .zip(&g_gpu)
+        .enumerate()
+        .filter(|(_, (a, b))| (*a - *b).abs() > 1e-3 * scale)
+        .take(5)
+        .map(|(i, (a, b))| format!("vertex {} coord {}: flex {a} vs wgpu {b}", i / 3, i % 3))
+        .collect();
+    assert!(
+        bad.is_empty(),
+        "render_depth gradient differs (scale {scale}):\n{}",
+        bad.join("\n")
+    );
+}

@@ -12,7 +12,7 @@ use dhm_train::BackendKind;
 use dhm_train::checkpoint::latest_checkpoint;
 use dhm_train::eval_cmd::{EvalOptions, run_eval};
 use dhm_train::report::{BASELINE_MODEL, FULL_MODEL};
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainPreset};
 use dhm_train::synth_cmd::{SynthPresetArg, run_synth};
 use dhm_train::train_cmd::{TrainOptions, TrainSummary, train};
 
@@ -47,6 +47,9 @@ pub struct TrainArgs {
     /// Skip the LBS-only baseline.
     #[arg(long)]
     pub no_baseline: bool,
+    /// Which mesh the Laplacian smooths (both runs); default: the preset's.
+    #[arg(long, value_enum)]
+    pub laplacian_target: Option<LaplacianTargetArg>,
 }
 
 fn finished(run: &Path) -> Result<bool> {
@@ -165,6 +168,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             if latest_checkpoint(run)?.is_some() {
                 a.push("--resume".into());
             }
+            if let Some(t) = args.laplacian_target {
+                a.push("--laplacian-target".into());
+                a.push(
+                    clap::ValueEnum::to_possible_value(&t)
+                        .expect("every target has a name")
+                        .get_name()
+                        .to_string(),
+                );
+            }
             dhm_wgpu(&a)?;
         }
         dhm_wgpu(&["eval".into(), "--run".into(), s(&args.out)])?;
@@ -185,6 +197,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv);
         if let Some(seed) = args.train_seed {
             config.seed = seed;
+        }
+        if let Some(t) = args.laplacian_target {
+            config.losses.laplacian.target = t.into();
         }
         train_or_resume(&config, run)?;
     }

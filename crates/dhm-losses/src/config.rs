@@ -100,6 +100,21 @@ pub enum LaplacianNorm {
     L2,
 }
 
+/// Which mesh the Laplacian regulariser smooths.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum LaplacianTarget {
+    /// Reference code and paper: the output mesh `m` (posed vertices). It
+    /// also penalises the template's own detail, which the correctives can
+    /// cancel.
+    #[default]
+    PosedMesh,
+    /// The per-vertex correctives `dM = M* - M` (rest pose, identity plus
+    /// pose corrective): smooth corrections, the template's detail kept.
+    /// Zero when every vertex corrective is off.
+    VertexCorrective,
+}
+
 /// Pose loss settings.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -238,6 +253,8 @@ pub struct LaplacianLossConfig {
     pub weight: f64,
     /// Default: [`LaplacianNorm::Squared`].
     pub norm: LaplacianNorm,
+    /// Default: [`LaplacianTarget::PosedMesh`] (the reference).
+    pub target: LaplacianTarget,
 }
 
 impl Default for LaplacianLossConfig {
@@ -246,6 +263,7 @@ impl Default for LaplacianLossConfig {
             term: Term::Enabled,
             weight: 5.0,
             norm: LaplacianNorm::Squared,
+            target: LaplacianTarget::PosedMesh,
         }
     }
 }

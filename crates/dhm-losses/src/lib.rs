@@ -38,8 +38,8 @@ mod total;
 mod test_util;
 
 pub use config::{
-    DepthLossConfig, DepthReduction, LaplacianLossConfig, LaplacianNorm, LossConfig,
-    NonRigidReduction, PalmSkin, PenetrationLossConfig, PoseLossConfig, PoseReduction,
+    DepthLossConfig, DepthReduction, LaplacianLossConfig, LaplacianNorm, LaplacianTarget,
+    LossConfig, NonRigidReduction, PalmSkin, PenetrationLossConfig, PoseLossConfig, PoseReduction,
     SpherePlacement, Term,
 };
 pub use depth::{depth_loss, depth_loss_from_pixel_sum, smooth_l1_and_derivative};

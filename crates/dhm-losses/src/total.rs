@@ -5,7 +5,7 @@ use burn::tensor::Tensor;
 use serde::{Deserialize, Serialize};
 
 use crate::LossError;
-use crate::config::LossConfig;
+use crate::config::{LaplacianTarget, LossConfig};
 use crate::depth::{depth_loss, depth_loss_from_pixel_sum};
 use crate::laplacian::{UniformLaplacian, laplacian_loss};
 use crate::ops::host_f64;
@@ -60,6 +60,9 @@ pub struct LossInputs {
     pub pose: Option<PoseTarget>,
     /// Needed when the depth term is enabled.
     pub depth: Option<DepthTarget>,
+    /// `[B, V, 3]` per-vertex correctives `dM = M* - M` (rest pose); needed
+    /// when the Laplacian smooths [`LaplacianTarget::VertexCorrective`].
+    pub vertex_corrective: Option<Tensor<3>>,
 }
 
 /// Each term of one batch (unweighted, `[1]`), `None` when disabled, and the
@@ -223,11 +226,22 @@ impl DeepHandMeshLoss {
                 inputs.verts.clone(),
             )
         });
-        let laplacian = c
-            .laplacian
-            .term
-            .is_enabled()
-            .then(|| laplacian_loss(&self.laplacian, inputs.verts.clone(), c.laplacian.norm));
+        let laplacian = match (c.laplacian.term.is_enabled(), c.laplacian.target) {
+            (false, _) => None,
+            (true, LaplacianTarget::PosedMesh) => Some(laplacian_loss(
+                &self.laplacian,
+                inputs.verts.clone(),
+                c.laplacian.norm,
+            )),
+            (true, LaplacianTarget::VertexCorrective) => match inputs.vertex_corrective {
+                None => {
+                    return Err(LossError::MissingInput {
+                        term: "laplacian (vertex corrective)",
+                    });
+                }
+                Some(d) => Some(laplacian_loss(&self.laplacian, d, c.laplacian.norm)),
+            },
+        };
 
         // Zero connected to the graph, so `total` is valid with every term off.
         let mut total = inputs.joints.sum().mul_scalar(0.0) + inputs.verts.sum().mul_scalar(0.0);
@@ -253,7 +267,8 @@ impl DeepHandMeshLoss {
     }
 
     /// All non-image terms of one batch as host scalars: rigid, non-rigid and
-    /// total penetration, Laplacian (config's norm), and the pose loss when
+    /// total penetration, Laplacian (config's norm, of the posed mesh
+    /// whatever the config's target), and the pose loss when
     /// `pose` is given. Computed whatever the config's toggles say.
     ///
     /// # Shapes
@@ -292,7 +307,7 @@ impl DeepHandMeshLoss {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::config::{PenetrationLossConfig, Term};
+    use crate::config::{LaplacianNorm, PenetrationLossConfig, Term};
     use crate::test_util::{Rng, check_gradient, scalar, tensor};
 
     /// Finger (0 -> 1 -> 2) over a palm patch of 3 x 3 vertices plus a ring
@@ -367,6 +382,7 @@ mod tests {
             rest_verts: tensor(&t.verts, [1, t.v, 3]),
             pose,
             depth,
+            vertex_corrective: None,
         }
     }
 
@@ -439,6 +455,43 @@ mod tests {
     }
 
     #[test]
+    fn laplacian_of_the_vertex_corrective() {
+        let mut config = LossConfig::default();
+        config.pose.term = Term::Disabled;
+        config.depth.term = Term::Disabled;
+        config.penetration.term = Term::Disabled;
+        config.laplacian.target = LaplacianTarget::VertexCorrective;
+        let t = toy(config);
+        let joints = tensor(&t.posed_joints, [1, 3, 3]);
+        // Without the corrective the term cannot be formed.
+        assert_eq!(
+            t.loss.forward(inputs(&t, joints.clone(), false)).err(),
+            Some(LossError::MissingInput {
+                term: "laplacian (vertex corrective)"
+            })
+        );
+        // A corrective that is the posed mesh itself gives the reference
+        // value; a constant shift of every vertex has zero Laplacian.
+        let mut with = inputs(&t, joints.clone(), false);
+        with.vertex_corrective = Some(tensor(&t.verts, [1, t.v, 3]));
+        let own = t.loss.forward(with).unwrap().values().laplacian.unwrap();
+        let reference = scalar(laplacian_loss(
+            t.loss.laplacian(),
+            tensor(&t.verts, [1, t.v, 3]),
+            LaplacianNorm::Squared,
+        ));
+        assert!(
+            own > 0.0 && (own - reference).abs() < 1e-12,
+            "{own} vs {reference}"
+        );
+        let mut shifted = inputs(&t, joints, false);
+        let shift: Vec<f64> = (0..t.v).flat_map(|_| [3.0, -1.0, 2.0]).collect();
+        shifted.vertex_corrective = Some(tensor(&shift, [1, t.v, 3]));
+        let v = t.loss.forward(shifted).unwrap().values();
+        assert!(v.laplacian.unwrap().abs() < 1e-12, "{v:?}");
+    }
+
+    #[test]
     fn f32_inputs_follow_the_f64_values() {
         use burn::tensor::DType;
         let t = toy(LossConfig::default());
@@ -460,6 +513,7 @@ mod tests {
                 },
                 DepthTarget::PixelSum { .. } => unreachable!("the toy uses maps"),
             }),
+            vertex_corrective: None,
         };
         let a = t.loss.forward(f64_inputs).unwrap();
         let b = t.loss.forward(f32_inputs).unwrap();

@@ -66,6 +66,34 @@ pub(crate) fn jacobian_scales(
     [bary[0] * c, bary[1] * c, bary[2] * c]
 }
 
+/// [`jacobian_scales`] from the screen-space barycentrics `λ` (of vertices
+/// 0 and 1) and the vertices' `1/z`, with one division: `w_k = (λ_k/z_k) D`
+/// (perspective-correct barycentrics, `D = 1 / Σ_j λ_j/z_j`), so
+/// `s_k = λ_k/z_k · D² / (n̂ · (v0 - campos))`. The hot path of the
+/// renderer's host objective; equal to the general form up to rounding.
+#[inline]
+pub(crate) fn jacobian_scales_screen(
+    lambda: [f32; 2],
+    inv_z: [f64; 3],
+    depth: f64,
+    normal: [f64; 3],
+    v0: [f64; 3],
+    campos: [f64; 3],
+) -> [f64; 3] {
+    let d = sub3(v0, campos);
+    let denom = dot3(normal, d);
+    if denom * denom < 1e-18 * dot3(d, d) {
+        return [0.0; 3];
+    }
+    let c = depth * depth / denom;
+    let (l0, l1) = (lambda[0] as f64, lambda[1] as f64);
+    [
+        l0 * inv_z[0] * c,
+        l1 * inv_z[1] * c,
+        (1.0 - l0 - l1) * inv_z[2] * c,
+    ]
+}
+
 fn f64v(p: [f32; 3]) -> [f64; 3] {
     [p[0] as f64, p[1] as f64, p[2] as f64]
 }

@@ -19,10 +19,10 @@ use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
-use crate::grad::jacobian_scales;
+use crate::grad::jacobian_scales_screen;
 use crate::mesh::Faces;
 use crate::op::{check_cameras, face_unit_normals, host_f32};
-use crate::raster::{NO_FACE, RasterConfig, SCRATCH, perspective_bary, zbuffer_view};
+use crate::raster::{NO_FACE, RasterConfig, SCRATCH, zbuffer_view};
 
 /// A per-pixel objective `φ_p(D_p)` of rendered depth, evaluated on the host.
 ///
@@ -137,12 +137,18 @@ pub(crate) fn pixel_objective_host(
                         continue;
                     }
                     let tri = faces.indices()[f as usize];
-                    let z = tri.map(|k| scratch.proj.cam[k as usize][2]);
-                    let bary = perspective_bary(scratch.lambda[p], z);
+                    let inv_z = tri.map(|k| scratch.proj.inv_z[k as usize]);
                     let nrm = &normal[(b * nf + f as usize) * 3..][..3];
                     let nrm = [nrm[0] as f64, nrm[1] as f64, nrm[2] as f64];
                     let v0 = vb[tri[0] as usize].map(|x| x as f64);
-                    let s = jacobian_scales(bary, depth_view[p] as f64, nrm, v0, cam.campos);
+                    let s = jacobian_scales_screen(
+                        scratch.lambda[p],
+                        inv_z,
+                        depth_view[p] as f64,
+                        nrm,
+                        v0,
+                        cam.campos,
+                    );
                     out.corners
                         .push((f as u32, s.map(|sk| (slope * sk) as f32)));
                 }

@@ -10,7 +10,9 @@
 //! whose value is exactly `D_host` (the added term is `0·s = 0`) and whose
 //! autodiff gradient is exactly the analytic one. Per face, `a_fk = n̂_f ·
 //! Δv_{f,k}` is formed once (`[B*F, 3]`), so the per-pixel work is one row
-//! gather, a 3-term dot and a scatter (`select`/`select_assign`).
+//! gather, a 3-term dot and a scatter (`select`/`select_assign`), each in
+//! chunks of at most 32,768 indices (Burn 0.22's wgpu scatter drops indices
+//! past 65,535; `select`'s backward is such a scatter).
 
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use rayon::prelude::*;
@@ -260,9 +262,54 @@ pub fn render_depth(
         return depth.reshape(shape) + zero;
     }
     let (pixel, lin) = linear_term(delta, faces, r, &device);
-    depth
-        .select_assign(0, pixel, lin, IndexingUpdateOp::Add)
-        .reshape(shape)
+    scatter_add_chunked(depth, pixel, lin, &device).reshape(shape)
+}
+
+/// Largest index count of one gather or scatter: Burn 0.22's wgpu
+/// `select_assign` drops the indices past 65,535, and `select`'s backward is
+/// a `select_assign`, so every index op here works in chunks of this size.
+const INDEX_CHUNK: usize = 32_768;
+
+/// `t.select(0, idx)` in chunks of at most [`INDEX_CHUNK`] indices (see
+/// there), concatenated.
+///
+/// # Shapes
+/// - t: `[R, K]`; idx: `[N]` rows of `t`; returns `[N, K]`.
+fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, device: &Device) -> Tensor<2> {
+    let n = idx.len();
+    let parts: Vec<Tensor<2>> = idx
+        .chunks(INDEX_CHUNK)
+        .map(|c| {
+            let ci = Tensor::<1, Int>::from_data(TensorData::new(c.to_vec(), [c.len()]), device);
+            t.clone().select(0, ci)
+        })
+        .collect();
+    let out = if parts.len() == 1 {
+        parts.into_iter().next().expect("one chunk")
+    } else {
+        Tensor::cat(parts, 0)
+    };
+    debug_assert_eq!(out.dims()[0], n);
+    out
+}
+
+/// `t.select_assign(0, idx, values, Add)` in chunks of at most
+/// [`INDEX_CHUNK`] indices (see there).
+///
+/// # Shapes
+/// - t: `[R]`; idx: `[N]`; values: `[N]`; returns `[R]`.
+fn scatter_add_chunked(
+    mut t: Tensor<1>,
+    idx: Vec<i64>,
+    values: Tensor<1>,
+    device: &Device,
+) -> Tensor<1> {
+    for (k, c) in idx.chunks(INDEX_CHUNK).enumerate() {
+        let ci = Tensor::<1, Int>::from_data(TensorData::new(c.to_vec(), [c.len()]), device);
+        let v = values.clone().narrow(0, k * INDEX_CHUNK, c.len());
+        t = t.select_assign(0, ci, v, IndexingUpdateOp::Add);
+    }
+    t
 }
 
 /// `(pixel indices [N], Σ_k s_pk n̂_f·Δv_{f,k} [N])` as tensors on `device`.
@@ -271,7 +318,7 @@ fn linear_term(
     faces: &Faces,
     r: HostRender,
     device: &Device,
-) -> (Tensor<1, Int>, Tensor<1>) {
+) -> (Vec<i64>, Tensor<1>) {
     let [b, v, _] = delta.dims();
     let nf = faces.len();
     let n = r.pixel.len();
@@ -283,19 +330,16 @@ fn linear_term(
             corner.extend(tri.map(|k| base + k as i64));
         }
     }
-    let corner = Tensor::<1, Int>::from_data(TensorData::new(corner, [b * nf * 3]), device);
     let normal = Tensor::<3>::from_data(TensorData::new(r.normal, [b * nf, 1, 3]), device);
     // a_fk = n̂_f · Δv_{f,k}: [B*F, 3]
-    let a = (delta
-        .reshape([b * v, 3])
-        .select(0, corner)
-        .reshape([b * nf, 3, 3])
-        * normal)
-        .sum_dim(2)
-        .reshape([b * nf, 3]);
-    let face_row = Tensor::<1, Int>::from_data(TensorData::new(r.face_row, [n]), device);
+    let a =
+        (select_rows_chunked(delta.reshape([b * v, 3]), corner, device).reshape([b * nf, 3, 3])
+            * normal)
+            .sum_dim(2)
+            .reshape([b * nf, 3]);
     let scale = Tensor::<2>::from_data(TensorData::new(r.scale, [n, 3]), device);
-    let lin = (a.select(0, face_row) * scale).sum_dim(1).reshape([n]);
-    let pixel = Tensor::<1, Int>::from_data(TensorData::new(r.pixel, [n]), device);
-    (pixel, lin)
+    let lin = (select_rows_chunked(a, r.face_row, device) * scale)
+        .sum_dim(1)
+        .reshape([n]);
+    (r.pixel, lin)
 }

@@ -94,6 +94,8 @@ pub struct DepthMap {
 #[derive(Default)]
 pub(crate) struct ProjectedVerts {
     pub cam: Vec<[f64; 3]>,
+    /// `1 / z` of every camera-space vertex.
+    pub inv_z: Vec<f64>,
     pub screen: Vec<[f32; 2]>,
 }
 
@@ -131,12 +133,14 @@ impl ViewSetup {
 pub(crate) fn project_verts(verts: &[[f32; 3]], camera: &Camera, out: &mut ProjectedVerts) {
     let m = camera.image_from_normalized();
     out.cam.clear();
+    out.inv_z.clear();
     out.screen.clear();
     for p in verts {
         let c = camera.camera_from_world([p[0] as f64, p[1] as f64, p[2] as f64]);
         let xn = c[0] / c[2];
         let yn = c[1] / c[2];
         out.cam.push(c);
+        out.inv_z.push(1.0 / c[2]);
         out.screen.push([
             (m[0][0] * xn + m[0][1] * yn + m[0][2]) as f32,
             (m[1][0] * xn + m[1][1] * yn + m[1][2]) as f32,

@@ -26,7 +26,7 @@ use dhm_skin::{Rig, RootMode};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::depth_pixel_sum;
+use dhm_train::train_cmd::{depth_pixel_sum, vertex_corrective_input};
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -63,10 +63,15 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
     );
     let rig = hm.rig(device, DType::F32);
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
-    let mut loss_config = LossConfig::default();
-    if !depth {
-        loss_config.depth.term = Term::Disabled;
-    }
+    // The whole default-preset step uses the preset's losses; the decoder
+    // path keeps the reference losses (the "same math"), no depth.
+    let loss_config = if depth {
+        config.losses.clone()
+    } else {
+        let mut c = LossConfig::default();
+        c.depth.term = Term::Disabled;
+        c
+    };
     let losses =
         DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &loss_config).unwrap();
     let weights: Vec<f32> = hm
@@ -140,6 +145,11 @@ fn decoder_path(bencher: divan::Bencher) {
                     valid: f.valid.clone(),
                 }),
                 depth: None,
+                vertex_corrective: vertex_corrective_input(
+                    &pred.hand,
+                    &f.rig,
+                    &f.losses.config().laplacian,
+                ),
             })
             .unwrap();
         let grads = GradientsParams::from_grads(terms.total.backward(), &m.decoder);
@@ -260,6 +270,11 @@ fn default_preset_step(bencher: divan::Bencher) {
                     valid: f.valid.clone(),
                 }),
                 depth: Some(depth),
+                vertex_corrective: vertex_corrective_input(
+                    &pred.hand,
+                    &f.rig,
+                    &f.losses.config().laplacian,
+                ),
             })
             .unwrap();
         let grads = GradientsParams::from_grads(terms.total.backward(), &m);

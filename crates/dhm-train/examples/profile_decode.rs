@@ -171,6 +171,7 @@ fn train_path(hm: &HandModel, config: &RunConfig, weights: &[f32], lc: &LossConf
                 valid: valid.clone(),
             }),
             depth: None,
+            vertex_corrective: None,
         };
         let terms = losses.forward(inputs).unwrap();
         sync(&terms.total);

@@ -4,7 +4,7 @@ use std::path::{Path, PathBuf};
 
 use dhm_data::batch::{ExampleConfig, PrefetchConfig};
 use dhm_data::{ImageSize, KrtReadConfig};
-use dhm_losses::{LossConfig, Term};
+use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
     CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoderConfig,
@@ -155,6 +155,27 @@ pub struct Ablations {
     /// With the supplement's skinning-weight corrective.
     #[arg(long)]
     pub skinning_weight_corrective: bool,
+    /// Which mesh the Laplacian smooths; default: the preset's.
+    #[arg(long, value_enum)]
+    pub laplacian_target: Option<LaplacianTargetArg>,
+}
+
+/// Command-line spelling of [`LaplacianTarget`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum LaplacianTargetArg {
+    /// The output mesh (reference code and paper).
+    PosedMesh,
+    /// The per-vertex correctives `dM` (rest pose): keeps the template's detail.
+    VertexCorrective,
+}
+
+impl From<LaplacianTargetArg> for LaplacianTarget {
+    fn from(a: LaplacianTargetArg) -> Self {
+        match a {
+            LaplacianTargetArg::PosedMesh => LaplacianTarget::PosedMesh,
+            LaplacianTargetArg::VertexCorrective => LaplacianTarget::VertexCorrective,
+        }
+    }
 }
 
 fn term(disabled: bool) -> Term {
@@ -264,6 +285,9 @@ impl RunConfig {
         self.losses.depth.term = term(a.no_depth_loss);
         self.losses.penetration.term = term(a.no_penetration_loss);
         self.losses.laplacian.term = term(a.no_laplacian_loss);
+        if let Some(t) = a.laplacian_target {
+            self.losses.laplacian.target = t.into();
+        }
         let c = &mut self.network.decoder.correctives;
         if self.variant == ModelVariant::Full {
             c.skeleton = !a.no_skeleton_corrective;

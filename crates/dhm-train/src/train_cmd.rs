@@ -19,13 +19,14 @@ use dhm_data::batch::{Batch, BatchPlan, ExampleLoader, PrefetchLoader};
 use dhm_data::krt::read_krt;
 use dhm_data::layout::{DatasetLayout, SampleRequirements, SplitPart};
 use dhm_losses::{
-    DeepHandMeshLoss, DepthTarget, LossInputs, LossValues, PoseTarget, smooth_l1_and_derivative,
+    DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossInputs, LossValues,
+    PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::HandModel;
 use dhm_model::io::write_atomic;
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
-use dhm_skin::{Rig, RootMode};
+use dhm_skin::{PosedHand, Rig, RootMode};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
@@ -207,6 +208,21 @@ pub(crate) struct BatchTensors {
     /// `[B * C * H * W]` ground-truth depth (mm, 0 = no depth), on the
     /// host: the depth loss is formed in the renderer's host pass.
     pub depth: Vec<f32>,
+}
+
+/// The Laplacian's input when it smooths the vertex correctives:
+/// `dM = M* - M` (`[B, V, 3]`, rest pose), else `None`.
+pub fn vertex_corrective_input(
+    hand: &PosedHand,
+    rig: &Rig,
+    config: &LaplacianLossConfig,
+) -> Option<Tensor<3>> {
+    match config.target {
+        LaplacianTarget::PosedMesh => None,
+        LaplacianTarget::VertexCorrective => {
+            Some(hand.rest_vertices.clone() - rig.template_vertices().unsqueeze_dim::<3>(0))
+        }
+    }
 }
 
 /// The depth-loss input of one batch through the renderer's host pass:
@@ -557,6 +573,11 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
                 valid: bt.valid.clone(),
             }),
             depth,
+            vertex_corrective: vertex_corrective_input(
+                &pred.hand,
+                &s.rig,
+                &config.losses.laplacian,
+            ),
         })?;
         let values = terms.values();
         times.losses_ms = ms(t);
