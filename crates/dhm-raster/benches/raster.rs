@@ -8,8 +8,8 @@ use std::sync::OnceLock;
 use burn::tensor::{Device, Tensor, TensorData};
 use dhm_raster::primitives::uv_sphere;
 use dhm_raster::{
-    Camera, Faces, Intrinsics, RasterConfig, render_depth, render_depth_batch, render_depth_maps,
-    render_depth_pixel_objective,
+    Camera, Faces, IndexChunking, Intrinsics, RasterConfig, render_depth, render_depth_batch,
+    render_depth_maps, render_depth_pixel_objective,
 };
 
 const B: usize = 32;
@@ -160,6 +160,29 @@ fn batch_forward_backward_op_flex(bencher: divan::Bencher) {
     bencher.bench(|| {
         let x = base.clone().detach().require_grad();
         let out = render_depth(x.clone(), &s.faces, &s.cameras, &RasterConfig::default());
+        let grads = (out * r.clone()).sum().backward();
+        x.grad(&grads).unwrap().into_data()
+    });
+}
+
+/// As `batch_forward_backward_op_flex` with `IndexChunking::Whole` (one
+/// gather / scatter each: fastest on flex, wrong on wgpu).
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn batch_forward_backward_op_flex_whole(bencher: divan::Bencher) {
+    let s = scene();
+    let device = Device::flex().autodiff();
+    let base = verts_tensor(s, &device);
+    let r = Tensor::<4>::from_data(
+        TensorData::new(s.upstream.clone(), [B, C, W as usize, W as usize]),
+        &device,
+    );
+    let config = RasterConfig {
+        index_chunking: IndexChunking::Whole,
+        ..RasterConfig::default()
+    };
+    bencher.bench(|| {
+        let x = base.clone().detach().require_grad();
+        let out = render_depth(x.clone(), &s.faces, &s.cameras, &config);
         let grads = (out * r.clone()).sum().backward();
         x.grad(&grads).unwrap().into_data()
     });

@@ -38,8 +38,8 @@ pub use mesh::Faces;
 pub use objective::{PixelObjective, PixelObjectiveSum, render_depth_pixel_objective};
 pub use op::{render_depth, render_depth_batch};
 pub use raster::{
-    CullMode, DepthMap, Fragments, NO_FACE, RasterConfig, rasterize, rasterize_batch,
-    render_depth_maps,
+    CullMode, DepthMap, Fragments, IndexChunking, NO_FACE, RasterConfig, rasterize,
+    rasterize_batch, render_depth_maps,
 };
 pub use shade::{
     Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, save_depth_png, save_rgb_png, shade,

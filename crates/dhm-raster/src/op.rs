@@ -20,7 +20,9 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::grad::{jacobian_scales, unit_normal};
 use crate::mesh::Faces;
-use crate::raster::{NO_FACE, RasterConfig, SCRATCH, perspective_bary, zbuffer_view};
+use crate::raster::{
+    IndexChunking, NO_FACE, RasterConfig, SCRATCH, perspective_bary, zbuffer_view,
+};
 
 /// Host-side result of the batched render: depth plus, if requested, the
 /// sparse per-pixel Jacobian data.
@@ -261,8 +263,21 @@ pub fn render_depth(
         let zero = (delta.sum() * 0.0).reshape([1, 1, 1, 1]);
         return depth.reshape(shape) + zero;
     }
-    let (pixel, lin) = linear_term(delta, faces, r, &device);
-    scatter_add_chunked(depth, pixel, lin, &device).reshape(shape)
+    match config.index_chunking {
+        IndexChunking::Chunked => {
+            let (pixel, lin) = linear_term(delta, faces, r, INDEX_CHUNK, &device);
+            let n = depth.dims()[0];
+            (depth + scatter_sorted_chunked(n, &pixel, lin, &device)).reshape(shape)
+        }
+        IndexChunking::Whole => {
+            let (pixel, lin) = linear_term(delta, faces, r, usize::MAX, &device);
+            let n = pixel.len();
+            let pixel = Tensor::<1, Int>::from_data(TensorData::new(pixel, [n]), &device);
+            depth
+                .select_assign(0, pixel, lin, IndexingUpdateOp::Add)
+                .reshape(shape)
+        }
+    }
 }
 
 /// Largest index count of one gather or scatter: Burn 0.22's wgpu
@@ -270,15 +285,15 @@ pub fn render_depth(
 /// a `select_assign`, so every index op here works in chunks of this size.
 const INDEX_CHUNK: usize = 32_768;
 
-/// `t.select(0, idx)` in chunks of at most [`INDEX_CHUNK`] indices (see
-/// there), concatenated.
+/// `t.select(0, idx)` in chunks of at most `chunk` indices (see
+/// [`INDEX_CHUNK`]), concatenated.
 ///
 /// # Shapes
 /// - t: `[R, K]`; idx: `[N]` rows of `t`; returns `[N, K]`.
-fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, device: &Device) -> Tensor<2> {
+fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, chunk: usize, device: &Device) -> Tensor<2> {
     let n = idx.len();
     let parts: Vec<Tensor<2>> = idx
-        .chunks(INDEX_CHUNK)
+        .chunks(chunk)
         .map(|c| {
             let ci = Tensor::<1, Int>::from_data(TensorData::new(c.to_vec(), [c.len()]), device);
             t.clone().select(0, ci)
@@ -293,23 +308,43 @@ fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, device: &Device) -> Tensor<2
     out
 }
 
-/// `t.select_assign(0, idx, values, Add)` in chunks of at most
-/// [`INDEX_CHUNK`] indices (see there).
+/// The dense `[len]` vector that is `values[i]` at `idx[i]` and 0 elsewhere,
+/// for indices sorted ascending and distinct, built without one scatter over
+/// the whole vector: each chunk of at most [`INDEX_CHUNK`] indices (see
+/// there) is scattered into a zero segment spanning its own index range,
+/// and segments and the zero gaps between them are concatenated once.
 ///
 /// # Shapes
-/// - t: `[R]`; idx: `[N]`; values: `[N]`; returns `[R]`.
-fn scatter_add_chunked(
-    mut t: Tensor<1>,
-    idx: Vec<i64>,
+/// - idx: `[N]`, ascending, `< len`; values: `[N]`; returns `[len]`.
+fn scatter_sorted_chunked(
+    len: usize,
+    idx: &[i64],
     values: Tensor<1>,
     device: &Device,
 ) -> Tensor<1> {
+    debug_assert!(idx.windows(2).all(|w| w[0] < w[1]), "indices must ascend");
+    let mut parts = Vec::new();
+    let mut next = 0usize; // first index not yet covered by `parts`
     for (k, c) in idx.chunks(INDEX_CHUNK).enumerate() {
-        let ci = Tensor::<1, Int>::from_data(TensorData::new(c.to_vec(), [c.len()]), device);
+        let (lo, hi) = (c[0] as usize, c[c.len() - 1] as usize + 1);
+        if lo > next {
+            parts.push(Tensor::<1>::zeros([lo - next], device));
+        }
+        let local: Vec<i64> = c.iter().map(|&i| i - lo as i64).collect();
+        let local = Tensor::<1, Int>::from_data(TensorData::new(local, [c.len()]), device);
         let v = values.clone().narrow(0, k * INDEX_CHUNK, c.len());
-        t = t.select_assign(0, ci, v, IndexingUpdateOp::Add);
+        parts.push(Tensor::<1>::zeros([hi - lo], device).select_assign(
+            0,
+            local,
+            v,
+            IndexingUpdateOp::Add,
+        ));
+        next = hi;
     }
-    t
+    if len > next {
+        parts.push(Tensor::<1>::zeros([len - next], device));
+    }
+    Tensor::cat(parts, 0)
 }
 
 /// `(pixel indices [N], Σ_k s_pk n̂_f·Δv_{f,k} [N])` as tensors on `device`.
@@ -317,6 +352,7 @@ fn linear_term(
     delta: Tensor<3>,
     faces: &Faces,
     r: HostRender,
+    chunk: usize,
     device: &Device,
 ) -> (Vec<i64>, Tensor<1>) {
     let [b, v, _] = delta.dims();
@@ -332,13 +368,15 @@ fn linear_term(
     }
     let normal = Tensor::<3>::from_data(TensorData::new(r.normal, [b * nf, 1, 3]), device);
     // a_fk = n̂_f · Δv_{f,k}: [B*F, 3]
-    let a =
-        (select_rows_chunked(delta.reshape([b * v, 3]), corner, device).reshape([b * nf, 3, 3])
-            * normal)
-            .sum_dim(2)
-            .reshape([b * nf, 3]);
+    let a = (select_rows_chunked(delta.reshape([b * v, 3]), corner, chunk, device).reshape([
+        b * nf,
+        3,
+        3,
+    ]) * normal)
+        .sum_dim(2)
+        .reshape([b * nf, 3]);
     let scale = Tensor::<2>::from_data(TensorData::new(r.scale, [n, 3]), device);
-    let lin = (select_rows_chunked(a, r.face_row, device) * scale)
+    let lin = (select_rows_chunked(a, r.face_row, chunk, device) * scale)
         .sum_dim(1)
         .reshape([n]);
     (r.pixel, lin)

@@ -35,6 +35,22 @@ pub enum CullMode {
     Front,
 }
 
+/// How the autodiff graph of [`crate::render_depth`] indexes the covered
+/// pixels and face corners.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum IndexChunking {
+    /// Every gather and scatter in chunks of at most 32,768 indices: correct
+    /// on every backend (Burn 0.22's wgpu `select_assign`, also `select`'s
+    /// backward, drops the indices past 65,535), but each chunk's backward
+    /// adds a full-size gradient (about 2x slower on flex at training size).
+    #[default]
+    Chunked,
+    /// One gather or scatter each: fastest on flex; wrong gradients on wgpu
+    /// beyond 65,535 indices.
+    Whole,
+}
+
 /// Rasterizer settings. Defaults follow the reference renderer.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct RasterConfig {
@@ -45,6 +61,10 @@ pub struct RasterConfig {
     pub near: f32,
     /// Far plane (mm); fragments farther are dropped. Default 99999.
     pub far: f32,
+    /// Index chunking of `render_depth`'s graph; default
+    /// [`IndexChunking::Chunked`] (correct on every backend).
+    #[serde(default)]
+    pub index_chunking: IndexChunking,
 }
 
 impl Default for RasterConfig {
@@ -53,6 +73,7 @@ impl Default for RasterConfig {
             cull: CullMode::Back,
             near: 1.0,
             far: 99999.0,
+            index_chunking: IndexChunking::Chunked,
         }
     }
 }

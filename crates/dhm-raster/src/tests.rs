@@ -454,6 +454,74 @@ fn burn_op_forward_and_gradient_equal_host_analytic() {
     }
 }
 
+/// Past the 32,768-index chunk size in every gather and in the scatter:
+/// both chunkings of `render_depth` against the host vector-Jacobian product.
+#[test]
+fn burn_op_chunked_and_whole_indexing_agree_with_host() {
+    let (unit, f) = icosphere(4);
+    let faces = Faces::new(f, unit.len()).unwrap();
+    let batch = 4;
+    let verts: Vec<[f32; 3]> = (0..batch)
+        .flat_map(|b| {
+            unit.iter()
+                .map(move |p| [p[0] * 50.0 + b as f32, p[1] * 45.0, p[2] * 40.0 - b as f32])
+        })
+        .collect();
+    let cams = vec![
+        look_at([0.0, 20.0, -260.0], [0.0; 3], 300.0, 160, 150),
+        look_at([250.0, -10.0, 40.0], [0.0; 3], 300.0, 160, 150),
+    ];
+    let cameras = vec![cams; batch];
+    let frags = rasterize_batch(&verts, &faces, &cameras, &RasterConfig::default());
+    let covered: usize = frags
+        .iter()
+        .map(|f| f.face.iter().filter(|&&x| x != NO_FACE).count())
+        .sum();
+    assert!(
+        covered > 40_000,
+        "covered {covered}: more than one scatter chunk"
+    );
+    assert!(
+        batch * faces.len() * 3 > 40_000,
+        "more than one gather chunk"
+    );
+    let n = frags.len() * 160 * 150;
+    let mut rng = Rng(9);
+    let r: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let want = depth_vjp(&verts, &faces, &cameras, &frags, &r);
+    let scale = want.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+    let device = Device::flex().autodiff();
+    let r_t = Tensor::<4>::from_data(TensorData::new(r, [batch, 2, 150, 160]), &device);
+    for chunking in [IndexChunking::Chunked, IndexChunking::Whole] {
+        let config = RasterConfig {
+            index_chunking: chunking,
+            ..RasterConfig::default()
+        };
+        let x = to_tensor(&verts, batch, &device).require_grad();
+        let out = render_depth(x.clone(), &faces, &cameras, &config);
+        let depth: Vec<f32> = out.clone().into_data().try_into_vec_as::<f32>().unwrap();
+        let host: Vec<f32> = frags.iter().flat_map(|f| f.depth.iter().copied()).collect();
+        assert_eq!(depth, host, "{chunking:?}: forward equals the host depth");
+        let g: Vec<f32> = x
+            .grad(&(out * r_t.clone()).sum().backward())
+            .unwrap()
+            .into_data()
+            .try_into_vec_as::<f32>()
+            .unwrap();
+        for (i, w) in want.iter().enumerate() {
+            for d in 0..3 {
+                // Tolerance: f32 accumulation, 1e-5 of the largest entry.
+                let got = g[i * 3 + d] as f64;
+                assert!(
+                    (got - w[d]).abs() < 1e-5 * scale + 1e-6,
+                    "{chunking:?}: v{i}.{d}: {got} vs {}",
+                    w[d]
+                );
+            }
+        }
+    }
+}
+
 #[test]
 fn burn_op_without_autodiff_and_empty_views() {
     let (v, faces) = sphere_mesh(2, 30.0, [0.0, 0.0, 0.0]);
