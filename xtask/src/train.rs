@@ -168,6 +168,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             if latest_checkpoint(run)?.is_some() {
                 a.push("--resume".into());
             }
+            if let Some(seed) = args.train_seed {
+                a.push("--train-seed".into());
+                a.push(seed.to_string());
+            }
             if let Some(t) = args.laplacian_target {
                 a.push("--laplacian-target".into());
                 a.push(

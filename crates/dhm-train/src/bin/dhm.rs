@@ -126,6 +126,9 @@ enum Command {
         /// Override the batch size of the preset.
         #[arg(long)]
         batch_size: Option<usize>,
+        /// Override the training seed (initialisation, batches, views).
+        #[arg(long)]
+        train_seed: Option<u64>,
         /// Override the steps between checkpoints.
         #[arg(long)]
         checkpoint_every: Option<u64>,
@@ -273,6 +276,7 @@ fn main() -> Result<()> {
             stop_after,
             epochs,
             batch_size,
+            train_seed,
             checkpoint_every,
             splits,
             pretrained,
@@ -302,6 +306,9 @@ fn main() -> Result<()> {
             }
             if let Some(c) = checkpoint_every {
                 config.checkpoint_every = c;
+            }
+            if let Some(seed) = train_seed {
+                config.seed = seed;
             }
             let summary = dhm_train::train_cmd::train(
                 &config,
