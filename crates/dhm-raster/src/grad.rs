@@ -47,6 +47,15 @@ pub(crate) fn unit_normal(p: [[f64; 3]; 3]) -> [f64; 3] {
     }
 }
 
+/// `1 / (n̂ · (v0 - campos))`, the inverse distance of the face's plane from
+/// the camera centre, or `None` when the plane passes (nearly) through it.
+#[inline]
+fn inverse_plane_distance(normal: [f64; 3], v0: [f64; 3], campos: [f64; 3]) -> Option<f64> {
+    let d = sub3(v0, campos);
+    let denom = dot3(normal, d);
+    (denom * denom >= 1e-18 * dot3(d, d)).then(|| 1.0 / denom)
+}
+
 /// Scalar factors `s_k = w_k D / (n̂ · (v0 - campos))` so that
 /// `∂D/∂v_k = s_k n̂`; zeros when the plane passes (nearly) through the camera.
 #[inline]
@@ -57,12 +66,10 @@ pub(crate) fn jacobian_scales(
     v0: [f64; 3],
     campos: [f64; 3],
 ) -> [f64; 3] {
-    let d = sub3(v0, campos);
-    let denom = dot3(normal, d);
-    if denom * denom < 1e-18 * dot3(d, d) {
+    let Some(inv) = inverse_plane_distance(normal, v0, campos) else {
         return [0.0; 3];
-    }
-    let c = depth / denom;
+    };
+    let c = depth * inv;
     [bary[0] * c, bary[1] * c, bary[2] * c]
 }
 
@@ -80,12 +87,10 @@ pub(crate) fn jacobian_scales_screen(
     v0: [f64; 3],
     campos: [f64; 3],
 ) -> [f64; 3] {
-    let d = sub3(v0, campos);
-    let denom = dot3(normal, d);
-    if denom * denom < 1e-18 * dot3(d, d) {
+    let Some(inv) = inverse_plane_distance(normal, v0, campos) else {
         return [0.0; 3];
-    }
-    let c = depth * depth / denom;
+    };
+    let c = depth * depth * inv;
     let (l0, l1) = (lambda[0] as f64, lambda[1] as f64);
     [
         l0 * inv_z[0] * c,

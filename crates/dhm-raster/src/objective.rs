@@ -21,7 +21,7 @@ use rayon::prelude::*;
 use crate::camera::Camera;
 use crate::grad::jacobian_scales_screen;
 use crate::mesh::Faces;
-use crate::op::{check_cameras, face_unit_normals, host_f32};
+use crate::op::{HostBatch, check_cameras, face_unit_normals, host_f32};
 use crate::raster::{NO_FACE, RasterConfig, SCRATCH, zbuffer_view};
 
 /// A per-pixel objective `φ_p(D_p)` of rendered depth, evaluated on the host.
@@ -88,12 +88,13 @@ pub(crate) fn pixel_objective_host(
     objective: &(impl PixelObjective + ?Sized),
     with_grad: bool,
 ) -> HostObjective {
-    let nv = faces.num_verts();
-    let nf = faces.len();
-    let batch = cameras.len();
-    assert_eq!(verts.len(), batch * nv, "verts: expected [B * V]");
-    let (c, w, h) = check_cameras(cameras, batch);
-    let npix = (w * h) as usize;
+    let HostBatch {
+        nv,
+        nf,
+        batch,
+        views: c,
+        npix,
+    } = HostBatch::new(verts, faces, cameras);
     let normal = if with_grad {
         face_unit_normals(verts, faces, batch)
     } else {

@@ -66,6 +66,35 @@ pub(crate) fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u3
     (c, w, h)
 }
 
+/// Sizes of a host batch render, checked once.
+pub(crate) struct HostBatch {
+    /// Vertices `V` and faces `F` of one mesh.
+    pub nv: usize,
+    pub nf: usize,
+    /// Samples `B` and views per sample `C`.
+    pub batch: usize,
+    pub views: usize,
+    /// Pixels of one view, `H * W`.
+    pub npix: usize,
+}
+
+impl HostBatch {
+    /// Asserts `verts: [B * V]` and `cameras: [B][C]` of one image size.
+    pub fn new(verts: &[[f32; 3]], faces: &Faces, cameras: &[Vec<Camera>]) -> HostBatch {
+        let nv = faces.num_verts();
+        let batch = cameras.len();
+        assert_eq!(verts.len(), batch * nv, "verts: expected [B * V]");
+        let (views, w, h) = check_cameras(cameras, batch);
+        HostBatch {
+            nv,
+            nf: faces.len(),
+            batch,
+            views,
+            npix: (w * h) as usize,
+        }
+    }
+}
+
 /// Unit world normals of every face of every sample, in parallel over samples.
 ///
 /// # Shapes
@@ -100,12 +129,13 @@ pub(crate) fn render_host(
     config: &RasterConfig,
     with_jacobian: bool,
 ) -> HostRender {
-    let nv = faces.num_verts();
-    let nf = faces.len();
-    let batch = cameras.len();
-    assert_eq!(verts.len(), batch * nv, "verts: expected [B * V]");
-    let (c, w, h) = check_cameras(cameras, batch);
-    let npix = (w * h) as usize;
+    let HostBatch {
+        nv,
+        nf,
+        batch,
+        views: c,
+        npix,
+    } = HostBatch::new(verts, faces, cameras);
     let mut depth = vec![0.0f32; batch * c * npix];
 
     let normal: Vec<f32> = if with_jacobian {
