@@ -10,9 +10,10 @@
 //! whose value is exactly `D_host` (the added term is `0·s = 0`) and whose
 //! autodiff gradient is exactly the analytic one. Per face, `a_fk = n̂_f ·
 //! Δv_{f,k}` is formed once (`[B*F, 3]`), so the per-pixel work is one row
-//! gather, a 3-term dot and a scatter (`select`/`select_assign`), each in
-//! chunks of at most 32,768 indices (Burn 0.22's wgpu scatter drops indices
-//! past 65,535; `select`'s backward is such a scatter).
+//! gather, a 3-term dot and a scatter (`select`/`select_assign`); with
+//! [`IndexChunking::Chunked`] (the default) each in chunks of at most 32,768
+//! indices (Burn 0.22's wgpu scatter drops indices past 65,535; `select`'s
+//! backward is such a scatter).
 
 use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData};
 use rayon::prelude::*;
@@ -68,11 +69,13 @@ pub(crate) fn check_cameras(cameras: &[Vec<Camera>], batch: usize) -> (usize, u3
 
 /// Sizes of a host batch render, checked once.
 pub(crate) struct HostBatch {
-    /// Vertices `V` and faces `F` of one mesh.
+    /// Vertices `V` of one mesh.
     pub nv: usize,
+    /// Faces `F` of one mesh.
     pub nf: usize,
-    /// Samples `B` and views per sample `C`.
+    /// Samples `B`.
     pub batch: usize,
+    /// Views per sample `C`.
     pub views: usize,
     /// Pixels of one view, `H * W`.
     pub npix: usize,
@@ -322,6 +325,13 @@ const INDEX_CHUNK: usize = 32_768;
 /// - t: `[R, K]`; idx: `[N]` rows of `t`; returns `[N, K]`.
 fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, chunk: usize, device: &Device) -> Tensor<2> {
     let n = idx.len();
+    if n <= chunk {
+        // One chunk: the index list moves to the device without a copy.
+        return t.select(
+            0,
+            Tensor::<1, Int>::from_data(TensorData::new(idx, [n]), device),
+        );
+    }
     let parts: Vec<Tensor<2>> = idx
         .chunks(chunk)
         .map(|c| {
@@ -329,11 +339,7 @@ fn select_rows_chunked(t: Tensor<2>, idx: Vec<i64>, chunk: usize, device: &Devic
             t.clone().select(0, ci)
         })
         .collect();
-    let out = if parts.len() == 1 {
-        parts.into_iter().next().expect("one chunk")
-    } else {
-        Tensor::cat(parts, 0)
-    };
+    let out = Tensor::cat(parts, 0);
     debug_assert_eq!(out.dims()[0], n);
     out
 }
@@ -377,7 +383,8 @@ fn scatter_sorted_chunked(
     Tensor::cat(parts, 0)
 }
 
-/// `(pixel indices [N], Σ_k s_pk n̂_f·Δv_{f,k} [N])` as tensors on `device`.
+/// `(pixel indices [N] on the host, Σ_k s_pk n̂_f·Δv_{f,k} [N] on `device`)`,
+/// gathering in chunks of at most `chunk` indices.
 fn linear_term(
     delta: Tensor<3>,
     faces: &Faces,

@@ -211,7 +211,10 @@ pub(crate) struct BatchTensors {
 }
 
 /// The Laplacian's input when it smooths the vertex correctives:
-/// `dM = M* - M` (`[B, V, 3]`, rest pose), else `None`.
+/// `dM = M* - M` (rest pose), else `None`.
+///
+/// # Shapes
+/// - hand.rest_vertices: `[B, V, 3]`; returns `[B, V, 3]`.
 pub fn vertex_corrective_input(
     hand: &PosedHand,
     rig: &Rig,
