@@ -5,7 +5,7 @@
 
 use burn::tensor::{DType, Device, DeviceKind, Tensor, TensorData};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
-use dhm_skin::{PoseInput, RootMode, euler_from_theta, pose_hand};
+use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
 
 fn pose(device: &Device, model: &HandModel) -> (Vec<f32>, Vec<f32>) {
     let rig = model.rig(device, DType::F32);
@@ -19,6 +19,7 @@ fn pose(device: &Device, model: &HandModel) -> (Vec<f32>, Vec<f32>) {
             vertex_offset: None,
             skinning_weights: None,
             root: RootMode::Rest,
+            skinning: SkinningPath::Tensor,
         },
     );
     let v = out.vertices.clone().try_into_vec_as::<f32>().unwrap();
@@ -181,6 +182,7 @@ fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec
             vertex_offset: None,
             skinning_weights: None,
             root: RootMode::Rest,
+            skinning: SkinningPath::Tensor,
         },
     );
     let faces = Faces::new(model.faces().to_vec(), nv).unwrap();

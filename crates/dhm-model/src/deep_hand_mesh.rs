@@ -4,7 +4,9 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
-use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, euler_from_theta, pose_hand};
+use dhm_skin::{
+    PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand,
+};
 
 use crate::nn::{
     Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
@@ -80,6 +82,24 @@ impl DeepHandMesh {
         root: RootMode,
         identity: &IdentityCorrectives,
     ) -> HandPrediction {
+        self.decode_with_path(rig, theta, root, identity, SkinningPath::Tensor)
+    }
+
+    /// [`DeepHandMesh::decode_with`] with a choice of LBS implementation.
+    /// With [`SkinningPath::Host`] on an autodiff device, backpropagate
+    /// through [`dhm_skin::StagedBackward`] (the vertices are a leaf).
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]`; identity: as [`IdentityCorrectives`]
+    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
+    pub fn decode_with_path(
+        &self,
+        rig: &Rig,
+        theta: Tensor<2>,
+        root: RootMode,
+        identity: &IdentityCorrectives,
+        skinning: SkinningPath,
+    ) -> HandPrediction {
         let [_, dof] = theta.dims();
         assert_eq!(
             dof,
@@ -109,6 +129,7 @@ impl DeepHandMesh {
                 vertex_offset,
                 skinning_weights: correctives.skinning_weights.clone(),
                 root,
+                skinning,
             },
         );
         HandPrediction {

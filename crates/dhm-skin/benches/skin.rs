@@ -7,7 +7,7 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_skin::reference::{Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
 use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
-use dhm_skin::{PoseInput, Rig, RigData, RootMode, pose_hand};
+use dhm_skin::{PoseInput, Rig, RigData, RootMode, SkinningPath, pose_hand};
 
 const V: usize = 12_553;
 
@@ -34,6 +34,7 @@ fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> 
             vertex_offset: Some(off),
             skinning_weights: None,
             root: RootMode::Rest,
+            skinning: SkinningPath::Tensor,
         },
     )
     .vertices

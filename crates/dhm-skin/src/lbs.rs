@@ -1,7 +1,10 @@
 //! Linear blend skinning.
 
-use burn::tensor::Tensor;
+use std::sync::Arc;
 
+use burn::tensor::{DType, Tensor, TensorData};
+
+use crate::host_lbs::{SparseSkinningWeights, skin_vertices_host};
 use crate::rig::Rig;
 use crate::tensor_util::assert_shape;
 use crate::transforms::RigidTransforms;
@@ -53,7 +56,44 @@ pub fn linear_blend_skinning_with_weights(
         &posed.translation,
         [Some(b), Some(nj), Some(3)],
     );
-    // 1. Skinning transforms T_j = G_j * inverse_bind_j.
+    // 1. Skinning transforms T_j = G_j * inverse_bind_j, as [R | t] rows.
+    let per_joint = skinning_transforms(rig, posed);
+    let [bw, _, _] = weights.dims();
+    assert!(
+        bw == 1 || bw == b,
+        "weights: batch {bw} must be 1 or the vertices' batch {b}"
+    );
+    if bw == 1 {
+        // 2-3. Blend and apply, planar layout.
+        return blend_planar(weights.reshape([nv, nj]), per_joint, vertices);
+    }
+    // 2. Blend the [R | t] rows: [B, V, J] x [B, J, 12] -> [B, V, 3, 4].
+    let blended = weights.matmul(per_joint).reshape([b, nv, 3, 4]);
+    // 3. Apply each vertex's blended matrix to [x; 1].
+    let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
+    let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);
+    (blended * homogeneous).sum_dim(3).reshape([b, nv, 3])
+}
+
+/// The skinning transforms `T_j = G_j global_pose_inv_j` as row-major
+/// `3 x 4` blocks `[R | t]`.
+///
+/// # Shapes
+/// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
+/// - returns: `[B, J, 12]`
+pub fn skinning_transforms(rig: &Rig, posed: &RigidTransforms) -> Tensor<3> {
+    let nj = rig.num_joints();
+    let [b, _, _, _] = posed.rotation.dims();
+    assert_shape(
+        "posed.rotation",
+        &posed.rotation,
+        [Some(b), Some(nj), Some(3), Some(3)],
+    );
+    assert_shape(
+        "posed.translation",
+        &posed.translation,
+        [Some(b), Some(nj), Some(3)],
+    );
     let skin_rot = posed
         .rotation
         .clone()
@@ -64,22 +104,7 @@ pub fn linear_blend_skinning_with_weights(
         .matmul(rig.inverse_bind_translation.clone().reshape([1, nj, 3, 1]))
         .reshape([b, nj, 3])
         + posed.translation.clone();
-    // 2. Blend the [R | t] rows: [1, V, J] x [B, J, 12] -> [B, V, 3, 4].
-    let per_joint =
-        Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12]);
-    let [bw, _, _] = weights.dims();
-    assert!(
-        bw == 1 || bw == b,
-        "weights: batch {bw} must be 1 or the vertices' batch {b}"
-    );
-    if bw == 1 {
-        return blend_planar(weights.reshape([nv, nj]), per_joint, vertices);
-    }
-    let blended = weights.matmul(per_joint).reshape([b, nv, 3, 4]);
-    // 3. Apply each vertex's blended matrix to [x; 1].
-    let ones = Tensor::<3>::ones([b, nv, 1], (&vertices.device(), vertices.dtype()));
-    let homogeneous = Tensor::cat(vec![vertices, ones], 2).reshape([b, nv, 1, 4]);
-    (blended * homogeneous).sum_dim(3).reshape([b, nv, 3])
+    Tensor::cat(vec![skin_rot, skin_tr.unsqueeze_dim::<4>(3)], 3).reshape([b, nj, 12])
 }
 
 /// Steps 2-3 of LBS with weights shared by the batch, in planar layout: the
@@ -110,4 +135,109 @@ fn blend_planar(weights: Tensor<2>, per_joint: Tensor<3>, vertices: Tensor<3>) -
         })
         .collect();
     Tensor::cat(rows, 0).permute([1, 2, 0])
+}
+
+/// Which implementation skins the vertices in [`crate::pose_hand`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum SkinningPath {
+    /// Burn tensor ops: any backend, gradients through a plain `backward()`.
+    #[default]
+    Tensor,
+    /// The sparse host kernel of [`crate::host_lbs`] (~10x faster on CPU
+    /// backends; a download and an upload on GPU ones). On an autodiff
+    /// device the posed vertices are a fresh leaf: their gradient reaches
+    /// the skinning inputs only through [`crate::StagedBackward`]. Used only
+    /// with the rig's own weights (a skinning-weight corrective falls back
+    /// to [`SkinningPath::Tensor`]).
+    Host,
+}
+
+/// Host copies of one host-skinning call, for its backward.
+#[derive(Debug, Clone)]
+pub(crate) enum HostBuffers {
+    F32 { skin: Arc<Vec<f32>>, rest: Arc<Vec<f32>> },
+    F64 { skin: Arc<Vec<f64>>, rest: Arc<Vec<f64>> },
+}
+
+/// What [`crate::StagedBackward`] needs to carry the gradient of
+/// host-skinned vertices back into the skinning inputs.
+#[derive(Debug, Clone)]
+pub struct HostSkinningLink {
+    /// Skinning transforms `[B, J, 12]` (in the upstream graph).
+    pub(crate) skin: Tensor<3>,
+    /// Rest vertices `[B, V, 3]` (in the upstream graph).
+    pub(crate) rest: Tensor<3>,
+    pub(crate) buffers: HostBuffers,
+    /// The posed vertices `[B, V, 3]`: a leaf that requires grad.
+    pub(crate) leaf: Tensor<3>,
+    pub(crate) weights: Arc<SparseSkinningWeights>,
+}
+
+fn host_vec<T: burn::tensor::Element, const D: usize>(t: Tensor<D>) -> Vec<T> {
+    t.try_into_vec_as::<T>()
+        .expect("host_vec: reading a float tensor back to the host")
+}
+
+/// [`linear_blend_skinning`] through the sparse host kernel
+/// ([`SkinningPath::Host`]): downloads the skinning transforms and rest
+/// vertices, skins on the host, uploads the result. On an autodiff graph the
+/// result is a leaf and the [`HostSkinningLink`] carries what
+/// [`crate::StagedBackward`] needs; otherwise the link is `None`.
+///
+/// # Shapes
+/// - posed: rotations `[B, J, 3, 3]`, translations `[B, J, 3]`
+/// - vertices: `[B, V, 3]` rest-pose vertices, mm
+/// - returns: `[B, V, 3]` posed vertices, mm
+pub fn linear_blend_skinning_host(
+    rig: &Rig,
+    posed: &RigidTransforms,
+    vertices: Tensor<3>,
+) -> (Tensor<3>, Option<HostSkinningLink>) {
+    let nv = rig.num_vertices();
+    assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
+    let [b, _, _] = vertices.dims();
+    let skin = skinning_transforms(rig, posed);
+    assert_eq!(skin.dims()[0], b, "posed: batch must match the vertices' {b}");
+    let (device, dtype) = (vertices.device(), vertices.dtype());
+    let weights = rig.sparse_skinning_weights();
+    let (posed_host, buffers) = if dtype == DType::F64 {
+        let (s, r) = (
+            host_vec::<f64, 3>(skin.clone().detach()),
+            host_vec::<f64, 3>(vertices.clone().detach()),
+        );
+        let y = skin_vertices_host(&weights, &s, &r, b);
+        (
+            TensorData::new(y, [b, nv, 3]),
+            HostBuffers::F64 {
+                skin: Arc::new(s),
+                rest: Arc::new(r),
+            },
+        )
+    } else {
+        let (s, r) = (
+            host_vec::<f32, 3>(skin.clone().detach()),
+            host_vec::<f32, 3>(vertices.clone().detach()),
+        );
+        let y = skin_vertices_host(&weights, &s, &r, b);
+        (
+            TensorData::new(y, [b, nv, 3]),
+            HostBuffers::F32 {
+                skin: Arc::new(s),
+                rest: Arc::new(r),
+            },
+        )
+    };
+    let out = Tensor::<3>::from_data(posed_host, (&device, dtype));
+    if !(skin.is_tracked() || vertices.is_tracked()) {
+        return (out, None);
+    }
+    let leaf = out.require_grad();
+    let link = HostSkinningLink {
+        skin,
+        rest: vertices,
+        buffers,
+        leaf: leaf.clone(),
+        weights,
+    };
+    (leaf, Some(link))
 }

@@ -2,26 +2,34 @@
 //! Burn tensors — pose vector to Euler angles, Euler to rotations
 //! (`R = Rz Ry Rx`), forward kinematics with the skeleton corrective, Kabsch
 //! root alignment, and linear blend skinning; batched, any backend, any
-//! float dtype (f32 for training, f64 for checks).
+//! float dtype (f32 for training, f64 for checks). LBS also has a sparse
+//! host kernel ([`host_lbs`], [`SkinningPath::Host`]) whose gradient a
+//! two-stage backward ([`StagedBackward`]) carries upstream.
 //!
 //! It knows nothing of files (`dhm-model` loads them into a [`RigData`]),
 //! networks, rendering or losses. [`reference`] holds slow f64 versions of
 //! the same math that the tests compare against.
 
 pub mod euler;
+pub mod host_lbs;
 pub mod kabsch;
 pub mod lbs;
 pub mod pose;
 pub mod reference;
 pub mod rig;
 pub mod skeleton;
+pub mod staged;
 pub mod synthetic;
 mod tensor_util;
 pub mod transforms;
 
 pub use euler::{euler_from_theta, rotation_from_euler};
 pub use kabsch::kabsch_align;
-pub use lbs::{linear_blend_skinning, linear_blend_skinning_with_weights};
+pub use lbs::{
+    HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
+    linear_blend_skinning_with_weights, skinning_transforms,
+};
+pub use staged::StagedBackward;
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
 pub use rig::{Rig, RigData};
 pub use skeleton::{

@@ -3,7 +3,10 @@
 use burn::tensor::Tensor;
 
 use crate::kabsch::kabsch_align;
-use crate::lbs::{linear_blend_skinning, linear_blend_skinning_with_weights};
+use crate::lbs::{
+    HostBuffers, HostSkinningLink, SkinningPath, linear_blend_skinning,
+    linear_blend_skinning_host, linear_blend_skinning_with_weights, skinning_transforms,
+};
 use crate::rig::Rig;
 use crate::skeleton::ALIGNMENT_JOINTS;
 use crate::tensor_util::{assert_shape, indices_like};
@@ -42,6 +45,8 @@ pub struct PoseInput {
     pub skinning_weights: Option<Tensor<3>>,
     /// Root placement.
     pub root: RootMode,
+    /// Tensor ops or the host kernel for LBS (see [`SkinningPath`]).
+    pub skinning: SkinningPath,
 }
 
 /// The posed hand and the intermediate quantities the losses need.
@@ -59,6 +64,10 @@ pub struct PosedHand {
     pub posed: RigidTransforms,
     /// The skinning weights used (`[1|B, V, J]`), `None` = the rig's.
     pub skinning_weights: Option<Tensor<3>>,
+    /// Set when the vertices were skinned on the host on an autodiff graph:
+    /// `vertices` is then a leaf whose gradient only
+    /// [`crate::StagedBackward`] carries upstream.
+    pub host_skinning: Option<HostSkinningLink>,
 }
 
 impl PosedHand {
@@ -86,6 +95,48 @@ impl PosedHand {
             ),
             None => linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone()),
         }
+    }
+}
+
+impl PosedHand {
+    /// [`PosedHand::rest_pose_vertices`] without gradient (what the sphere
+    /// radii need): on the host kernel when this hand was skinned there,
+    /// else the tensor form, detached.
+    ///
+    /// # Shapes
+    /// - returns: `[B, V, 3]`
+    pub fn rest_pose_vertices_detached(&self, rig: &Rig) -> Tensor<3> {
+        match self.rest_pose_vertices_host(rig) {
+            Some(rest) => rest,
+            None => self.rest_pose_vertices(rig).detach(),
+        }
+    }
+
+    /// The rest-pose mesh from the host buffers of a host-skinned hand
+    /// (the rest vertices are already on the host); `None` otherwise.
+    fn rest_pose_vertices_host(&self, rig: &Rig) -> Option<Tensor<3>> {
+        let link = self.host_skinning.as_ref()?;
+        let [b, nv, _] = self.rest_vertices.dims();
+        let skin = skinning_transforms(rig, &self.rest).detach();
+        let weights = rig.sparse_skinning_weights();
+        let (device, dtype) = (self.rest_vertices.device(), self.rest_vertices.dtype());
+        let data = match &link.buffers {
+            HostBuffers::F32 { rest, .. } => {
+                let s = skin.try_into_vec_as::<f32>().expect("skin transforms to host");
+                burn::tensor::TensorData::new(
+                    crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
+                    [b, nv, 3],
+                )
+            }
+            HostBuffers::F64 { rest, .. } => {
+                let s = skin.try_into_vec_as::<f64>().expect("skin transforms to host");
+                burn::tensor::TensorData::new(
+                    crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
+                    [b, nv, 3],
+                )
+            }
+        };
+        Some(Tensor::from_data(data, (&device, dtype)))
     }
 }
 
@@ -147,11 +198,18 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
         }
         None => template.expand([b, nv, 3]),
     };
-    let vertices = match &input.skinning_weights {
-        Some(w) => {
-            linear_blend_skinning_with_weights(rig, w.clone(), &posed, rest_vertices.clone())
+    let (vertices, host_skinning) = match (&input.skinning_weights, input.skinning) {
+        (Some(w), _) => (
+            linear_blend_skinning_with_weights(rig, w.clone(), &posed, rest_vertices.clone()),
+            None,
+        ),
+        (None, SkinningPath::Tensor) => (
+            linear_blend_skinning(rig, &posed, rest_vertices.clone()),
+            None,
+        ),
+        (None, SkinningPath::Host) => {
+            linear_blend_skinning_host(rig, &posed, rest_vertices.clone())
         }
-        None => linear_blend_skinning(rig, &posed, rest_vertices.clone()),
     };
     PosedHand {
         joints: posed.positions(),
@@ -160,6 +218,7 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
         rest,
         posed,
         skinning_weights: input.skinning_weights,
+        host_skinning,
     }
 }
 
@@ -235,6 +294,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Rest,
+                skinning: SkinningPath::Tensor,
             },
         );
         let j = host(out.joints);
@@ -264,6 +324,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Rest,
+                skinning: SkinningPath::Tensor,
             },
         );
         let j = host(out.joints);
@@ -295,6 +356,7 @@ mod tests {
                     vertex_offset: None,
                     skinning_weights: None,
                     root,
+                    skinning: SkinningPath::Tensor,
                 },
             );
             let v = host(out.vertices);
@@ -381,6 +443,7 @@ mod tests {
                 vertex_offset: Some(inputs[2].clone()),
                 skinning_weights: None,
                 root,
+                skinning: SkinningPath::Tensor,
             },
         );
         (out.joints, out.vertices, inputs)
@@ -441,6 +504,7 @@ mod tests {
                     target_joints: cat(&|c| c.target.clone()),
                     joint_weights: None,
                 },
+                skinning: SkinningPath::Tensor,
             },
         );
         let v = host(out.vertices);
@@ -525,6 +589,112 @@ mod tests {
         }
     }
 
+    /// The host LBS path: the same vertices and rest-pose mesh as the tensor
+    /// path, and through [`crate::StagedBackward`] (joints and vertices
+    /// cut) the same gradients for every input as one plain backward.
+    #[test]
+    fn host_skinning_with_staged_backward_matches_the_tensor_path() {
+        let device = device();
+        let data = random_reference_rig(23, 5000);
+        let rig = Rig::new(&data, &device, DType::F64).unwrap();
+        let mut rng = SplitMix64::new(29);
+        let cases = [random_case(&mut rng, &data), random_case(&mut rng, &data)];
+        let cat = |f: &dyn Fn(&Case) -> Vec<[f64; 3]>| {
+            t3(&[f(&cases[0]), f(&cases[1])].concat(), 2, &device)
+        };
+        let fresh = || {
+            [
+                cat(&|c| c.euler.clone()),
+                cat(&|c| c.ds.clone()),
+                cat(&|c| c.offset.clone()),
+                cat(&|c| c.target.clone()),
+            ]
+            .map(|t| t.require_grad())
+        };
+        let pose = |inputs: &[Tensor<3>; 4], skinning| {
+            pose_hand(
+                &rig,
+                PoseInput {
+                    euler: inputs[0].clone(),
+                    skeleton_corrective: Some(inputs[1].clone()),
+                    vertex_offset: Some(inputs[2].clone()),
+                    skinning_weights: None,
+                    root: RootMode::Aligned {
+                        target_joints: inputs[3].clone(),
+                        joint_weights: None,
+                    },
+                    skinning,
+                },
+            )
+        };
+        let nv = data.template_vertices.len();
+        let rj = t3(&vec![[0.3, -0.2, 0.5]; 2 * rig.num_joints()], 2, &device);
+        let rv: Vec<[f64; 3]> = (0..2 * nv)
+            .map(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)])
+            .collect();
+        let rv = t3(&rv, 2, &device);
+        // A non-linear function of the vertices, so the upstream gradient
+        // differs per vertex.
+        let objective = |j: Tensor<3>, v: Tensor<3>| {
+            (j * rj.clone()).sum() + (v.clone() * rv.clone()).sum() + (v.clone() * v).sum().mul_scalar(1e-3)
+        };
+
+        let tensor_inputs = fresh();
+        let tensor_hand = pose(&tensor_inputs, SkinningPath::Tensor);
+        assert!(tensor_hand.host_skinning.is_none());
+        let tensor_rest = host(tensor_hand.rest_pose_vertices_detached(&rig));
+        let tensor_verts = host(tensor_hand.vertices.clone());
+        let tensor_grads = objective(tensor_hand.joints, tensor_hand.vertices).backward();
+
+        let host_inputs = fresh();
+        let host_hand = pose(&host_inputs, SkinningPath::Host);
+        assert!(host_hand.host_skinning.is_some());
+        for (a, b) in host(host_hand.vertices.clone()).iter().zip(&tensor_verts) {
+            assert!((a - b).abs() < 1e-9, "vertex {a} vs {b}");
+        }
+        let host_rest = host_hand.rest_pose_vertices_detached(&rig);
+        assert!(!host_rest.is_tracked());
+        for (a, b) in host(host_rest).iter().zip(&tensor_rest) {
+            assert!((a - b).abs() < 1e-9, "rest-pose vertex {a} vs {b}");
+        }
+        let mut stage = crate::StagedBackward::new();
+        let joints = stage.cut(host_hand.joints.clone());
+        let verts = stage.cut_vertices(&host_hand);
+        let host_grads = stage.backward(&objective(joints, verts));
+        for (k, (a, b)) in tensor_inputs.iter().zip(&host_inputs).enumerate() {
+            let ga = host(a.grad(&tensor_grads).expect("tensor-path gradient"));
+            let gb = host(b.grad(&host_grads).expect("staged gradient"));
+            let scale = ga.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+            for (x, y) in ga.iter().zip(&gb) {
+                assert!((x - y).abs() < 1e-9 * scale, "input {k}: {x} vs {y}");
+            }
+        }
+    }
+
+    /// Without autodiff the host path returns plain vertices and no link.
+    #[test]
+    fn host_skinning_without_autodiff_has_no_link() {
+        let device = Device::flex();
+        let data = random_reference_rig(7, 100);
+        let rig = Rig::new(&data, &device, DType::F32).unwrap();
+        let mut rng = SplitMix64::new(2);
+        let c = random_case(&mut rng, &data);
+        let input = |skinning| PoseInput {
+            euler: t3(&c.euler, 1, &device).cast(DType::F32),
+            skeleton_corrective: None,
+            vertex_offset: None,
+            skinning_weights: None,
+            root: RootMode::Rest,
+            skinning,
+        };
+        let a = pose_hand(&rig, input(SkinningPath::Tensor));
+        let b = pose_hand(&rig, input(SkinningPath::Host));
+        assert!(b.host_skinning.is_none());
+        for (x, y) in host(a.vertices).iter().zip(&host(b.vertices)) {
+            assert!((x - y).abs() < 1e-3, "{x} vs {y}");
+        }
+    }
+
     /// Given skinning weights: outputs equal the f64 reference run on a rig
     /// holding those weights, and their gradient equals central differences.
     #[test]
@@ -564,6 +734,7 @@ mod tests {
                     target_joints: t3(&c.target, 1, &device),
                     joint_weights: None,
                 },
+                skinning: SkinningPath::Tensor,
             },
         );
         let v_ref = reference(&weights);
@@ -621,6 +792,7 @@ mod tests {
                     target_joints: t3(&c.target, 1, &device),
                     joint_weights: None,
                 },
+                skinning: SkinningPath::Tensor,
             },
         );
         let zero = vec![[0.0; 3]; 22];
@@ -653,6 +825,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Identity,
+                skinning: SkinningPath::Tensor,
             },
         );
         let g = out.vertices.sum().backward();

@@ -1,8 +1,11 @@
 //! The constant data of a rigged template hand, on the host (f64) and as
 //! tensors ready for batched kinematics.
 
+use std::sync::Arc;
+
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 
+use crate::host_lbs::SparseSkinningWeights;
 use crate::reference::{Mat4, transform_point};
 use crate::skeleton::{Skeleton, SkeletonError};
 
@@ -50,6 +53,8 @@ pub struct Rig {
     pub(crate) inverse_bind_translation: Tensor<2>,
     pub(crate) template_vertices: Tensor<2>,
     pub(crate) skinning_weights: Tensor<2>,
+    /// The same weights on the host, non-zeros only (the host LBS kernel).
+    sparse_skinning_weights: Arc<SparseSkinningWeights>,
     num_vertices: usize,
 }
 
@@ -149,6 +154,11 @@ impl Rig {
                 float(data.skinning_weights.clone(), vec![nv, nj]),
                 opts,
             ),
+            sparse_skinning_weights: Arc::new(SparseSkinningWeights::from_dense(
+                &data.skinning_weights,
+                nv,
+                nj,
+            )),
             skeleton,
             num_vertices: nv,
         })
@@ -183,6 +193,12 @@ impl Rig {
     /// - returns: `[V, J]`
     pub fn skinning_weights(&self) -> Tensor<2> {
         self.skinning_weights.clone()
+    }
+
+    /// The skinning weights on the host, non-zeros only (shared, cheap to
+    /// clone).
+    pub fn sparse_skinning_weights(&self) -> Arc<SparseSkinningWeights> {
+        Arc::clone(&self.sparse_skinning_weights)
     }
 
     /// The device the rig lives on.

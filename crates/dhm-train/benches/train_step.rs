@@ -17,16 +17,16 @@
 use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::ImageSize;
-use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget, Term};
+use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{DeepHandMesh, HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::synthetic::SplitMix64;
-use dhm_skin::{Rig, RootMode};
+use dhm_skin::{Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{depth_pixel_sum, vertex_corrective_input};
+use dhm_train::train_cmd::{DepthInputs, StepInputs, StepTimes, step_losses};
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -111,6 +111,16 @@ fn random_theta(b: usize, device: &Device) -> Tensor<2> {
 
 #[divan::bench(sample_count = 10)]
 fn decoder_path(bencher: divan::Bencher) {
+    decoder_path_with(bencher, SkinningPath::Host);
+}
+
+/// [`decoder_path`] with LBS in Burn tensor ops (what wgpu runs).
+#[divan::bench(sample_count = 10)]
+fn decoder_path_tensor_lbs(bencher: divan::Bencher) {
+    decoder_path_with(bencher, SkinningPath::Tensor);
+}
+
+fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
     let b = 32;
     let device = Device::flex().autodiff();
     let f = fixture(&device, b, false);
@@ -125,49 +135,46 @@ fn decoder_path(bencher: divan::Bencher) {
             encoder: model.encoder.clone(),
             decoder: decoder.take().expect("decoder"),
         };
-        let pred = m.decode(
-            &f.rig,
-            theta.clone(),
-            RootMode::Aligned {
-                target_joints: f.target.clone(),
-                joint_weights: Some(f.valid.clone()),
-            },
-        );
-        let terms = f
-            .losses
-            .forward(LossInputs {
-                joints: pred.hand.joints.clone(),
-                verts: pred.hand.vertices.clone(),
-                rest_joints: pred.hand.rest_joints(),
-                rest_verts: pred.hand.rest_pose_vertices(&f.rig),
-                pose: Some(PoseTarget {
-                    joints: f.target.clone(),
-                    valid: f.valid.clone(),
-                }),
-                depth: None,
-                vertex_corrective: vertex_corrective_input(
-                    &pred.hand,
-                    &f.rig,
-                    &f.losses.config().laplacian,
-                ),
-            })
-            .unwrap();
-        let grads = GradientsParams::from_grads(terms.total.backward(), &m.decoder);
+        let inputs = StepInputs {
+            rig: &f.rig,
+            losses: &f.losses,
+            joints: f.target.clone(),
+            valid: f.valid.clone(),
+            depth: None,
+            skinning,
+        };
+        let (terms, stage) =
+            step_losses(&m, theta.clone(), &inputs, &mut StepTimes::default()).unwrap();
+        let grads = GradientsParams::from_grads(stage.backward(&terms.total), &m.decoder);
         decoder = Some(optim.step(1e-4, m.decoder, grads));
     });
 }
 
 #[divan::bench(args = [1, 32], sample_count = 20)]
 fn decode_inference(bencher: divan::Bencher, b: usize) {
+    decode_inference_with(bencher, b, SkinningPath::Host);
+}
+
+/// [`decode_inference`] with LBS in Burn tensor ops.
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn decode_inference_tensor_lbs(bencher: divan::Bencher, b: usize) {
+    decode_inference_with(bencher, b, SkinningPath::Tensor);
+}
+
+fn decode_inference_with(bencher: divan::Bencher, b: usize, skinning: SkinningPath) {
     let device = Device::flex();
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
     // The beta-only correctives are computed once, as `dhm infer` does.
     let identity = f.model.decoder.identity_correctives();
     bencher.bench_local(|| {
-        let pred = f
-            .model
-            .decode_with(&f.rig, theta.clone(), RootMode::Identity, &identity);
+        let pred = f.model.decode_with_path(
+            &f.rig,
+            theta.clone(),
+            RootMode::Identity,
+            &identity,
+            skinning,
+        );
         divan::black_box(pred.hand.vertices.into_data());
     });
 }
@@ -242,42 +249,23 @@ fn default_preset_step(bencher: divan::Bencher) {
     bencher.bench_local(|| {
         let m = model.clone();
         let theta = m.encoder.forward(images.clone());
-        let pred = m.decode(
-            &f.rig,
-            theta,
-            RootMode::Aligned {
-                target_joints: f.target.clone(),
-                joint_weights: Some(f.valid.clone()),
-            },
-        );
-        let depth = depth_pixel_sum(
-            pred.hand.vertices.clone(),
-            &f.faces,
-            &cameras,
-            &raster,
-            &gt_depth,
-            1.0,
-        );
-        let terms = f
-            .losses
-            .forward(LossInputs {
-                joints: pred.hand.joints.clone(),
-                verts: pred.hand.vertices.clone(),
-                rest_joints: pred.hand.rest_joints(),
-                rest_verts: pred.hand.rest_pose_vertices(&f.rig),
-                pose: Some(PoseTarget {
-                    joints: f.target.clone(),
-                    valid: f.valid.clone(),
-                }),
-                depth: Some(depth),
-                vertex_corrective: vertex_corrective_input(
-                    &pred.hand,
-                    &f.rig,
-                    &f.losses.config().laplacian,
-                ),
-            })
-            .unwrap();
-        let grads = GradientsParams::from_grads(terms.total.backward(), &m);
+        let inputs = StepInputs {
+            rig: &f.rig,
+            losses: &f.losses,
+            joints: f.target.clone(),
+            valid: f.valid.clone(),
+            depth: Some(DepthInputs {
+                faces: &f.faces,
+                cameras: &cameras,
+                raster: &raster,
+                target: &gt_depth,
+                beta_mm: 1.0,
+            }),
+            skinning: SkinningPath::Host,
+        };
+        let (terms, stage) =
+            step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
+        let grads = GradientsParams::from_grads(stage.backward(&terms.total), &m);
         model = optim.step(1e-3, m, grads);
     });
 }

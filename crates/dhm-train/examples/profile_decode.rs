@@ -11,7 +11,7 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget, Term};
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::synthetic::SplitMix64;
-use dhm_skin::{PoseInput, RootMode, euler_from_theta, pose_hand};
+use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 
@@ -86,6 +86,7 @@ fn main() {
                     vertex_offset: off,
                     skinning_weights: None,
                     root: RootMode::Identity,
+                    skinning: SkinningPath::Tensor,
                 },
             );
             sync(&hand.joints);

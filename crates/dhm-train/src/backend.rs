@@ -45,6 +45,16 @@ impl BackendKind {
         }
     }
 
+    /// The LBS implementation for this backend: the sparse host kernel on
+    /// the CPU backends (with [`dhm_skin::StagedBackward`] in training),
+    /// tensor ops on GPUs (no round trip through host memory).
+    pub fn skinning_path(self) -> dhm_skin::SkinningPath {
+        match self {
+            BackendKind::Wgpu => dhm_skin::SkinningPath::Tensor,
+            BackendKind::Cpu | BackendKind::Ndarray => dhm_skin::SkinningPath::Host,
+        }
+    }
+
     /// The most precise float dtype this backend computes in: f64 on the
     /// CPU backends, f32 on GPUs (wgpu has no portable f64).
     pub fn precise_dtype(self) -> DType {

@@ -67,6 +67,8 @@ pub struct LoadedRun {
     pub checkpoint: PathBuf,
     /// The device.
     pub device: Device,
+    /// The LBS implementation for this backend.
+    pub skinning: dhm_skin::SkinningPath,
 }
 
 impl LoadedRun {
@@ -103,6 +105,7 @@ impl LoadedRun {
             identity,
             checkpoint,
             device,
+            skinning: backend.skinning_path(),
         })
     }
 
@@ -138,7 +141,7 @@ impl LoadedRun {
         let theta = self.model.encoder.forward(images);
         let pred = self
             .model
-            .decode_with(&self.setup.rig, theta, root, &self.identity);
+            .decode_with_path(&self.setup.rig, theta, root, &self.identity, self.skinning);
         let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
             let [_, n, _] = t.dims();
             let v = t.into_data().try_into_vec_as::<f64>().expect("float data");
@@ -357,7 +360,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
         let theta = Tensor::<2>::from_data(TensorData::new(theta, [1, dhm_skin::NUM_DOF]), opts);
         let joints: Vec<f32> = f.joints_world.iter().flatten().map(|&x| x as f32).collect();
         let target = Tensor::<3>::from_data(TensorData::new(joints, [1, nj, 3]), opts);
-        let pred = loaded.model.decode_with(
+        let pred = loaded.model.decode_with_path(
             &loaded.setup.rig,
             theta,
             RootMode::Aligned {
@@ -365,6 +368,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
                 joint_weights: None,
             },
             &loaded.identity,
+            loaded.skinning,
         );
         let pj = pred
             .hand

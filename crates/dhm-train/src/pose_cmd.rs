@@ -7,7 +7,9 @@ use anyhow::{Context, Result, bail};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, PoseTarget};
 use dhm_model::{HandModel, write_obj_mm};
-use dhm_skin::{NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, euler_from_theta, pose_hand};
+use dhm_skin::{
+    NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, SkinningPath, euler_from_theta, pose_hand,
+};
 use serde::{Deserialize, Serialize};
 
 /// The input of `dhm pose` (mm, radians, joint order = skeleton ids).
@@ -165,6 +167,7 @@ pub fn pose_request(
                 .map(|o| rows_tensor(o, device, dtype)),
             skinning_weights: None,
             root,
+            skinning: SkinningPath::Tensor,
         },
     )
 }

@@ -19,14 +19,14 @@ use dhm_data::batch::{Batch, BatchPlan, ExampleLoader, PrefetchLoader};
 use dhm_data::krt::read_krt;
 use dhm_data::layout::{DatasetLayout, SampleRequirements, SplitPart};
 use dhm_losses::{
-    DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossInputs, LossValues,
-    PoseTarget, smooth_l1_and_derivative,
+    DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossError, LossInputs,
+    LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
-use dhm_model::HandModel;
+use dhm_model::{DeepHandMesh, HandModel};
 use dhm_model::io::write_atomic;
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
-use dhm_skin::{PosedHand, Rig, RootMode};
+use dhm_skin::{PosedHand, Rig, RootMode, SkinningPath, StagedBackward};
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
@@ -226,6 +226,100 @@ pub fn vertex_corrective_input(
             Some(hand.rest_vertices.clone() - rig.template_vertices().unsqueeze_dim::<3>(0))
         }
     }
+}
+
+/// The depth term's inputs of one batch.
+pub struct DepthInputs<'a> {
+    /// Mesh triangles.
+    pub faces: &'a Faces,
+    /// `[B][C]` cameras, all `W x H`.
+    pub cameras: &'a [Vec<Camera>],
+    /// Rasterizer settings.
+    pub raster: &'a RasterConfig,
+    /// `[B * C * H * W]` target depth (mm, 0 = none).
+    pub target: &'a [f32],
+    /// Smooth-L1 beta (mm).
+    pub beta_mm: f64,
+}
+
+/// Everything but the networks that one training step's losses need.
+pub struct StepInputs<'a> {
+    /// The rig (template, skeleton, weights).
+    pub rig: &'a Rig,
+    /// The configured losses.
+    pub losses: &'a DeepHandMeshLoss,
+    /// `[B, J, 3]` target joints (world, mm): pose loss and Kabsch root.
+    pub joints: Tensor<3>,
+    /// `[B, J]` joint validity (1 or 0).
+    pub valid: Tensor<2>,
+    /// The depth term's inputs, `None` when it is disabled.
+    pub depth: Option<DepthInputs<'a>>,
+    /// LBS implementation.
+    pub skinning: SkinningPath,
+}
+
+/// The forward half of a training step after the encoder: decoder, Kabsch
+/// root, FK and LBS, then all losses on the hand behind a graph cut
+/// ([`StagedBackward`]: host LBS in the middle). Backpropagate with
+/// `stage.backward(&terms.total)`. Fills the decoder, render and loss times.
+///
+/// # Shapes
+/// - theta: `[B, 28]`; inputs as documented on [`StepInputs`]
+pub fn step_losses(
+    model: &DeepHandMesh,
+    theta: Tensor<2>,
+    inputs: &StepInputs,
+    times: &mut StepTimes,
+) -> Result<(LossTerms, StagedBackward), LossError> {
+    let t = Instant::now();
+    let pred = model.decode_with_path(
+        inputs.rig,
+        theta,
+        RootMode::Aligned {
+            target_joints: inputs.joints.clone(),
+            joint_weights: Some(inputs.valid.clone()),
+        },
+        &model.decoder.identity_correctives(),
+        inputs.skinning,
+    );
+    let mut stage = StagedBackward::new();
+    let joints = stage.cut(pred.hand.joints.clone());
+    let verts = stage.cut_vertices(&pred.hand);
+    let vertex_corrective = vertex_corrective_input(
+        &pred.hand,
+        inputs.rig,
+        &inputs.losses.config().laplacian,
+    )
+    .map(|t| stage.cut(t));
+    times.decoder_ms = ms(t);
+    let t = Instant::now();
+    let depth = inputs.depth.as_ref().map(|d| {
+        depth_pixel_sum(
+            verts.clone(),
+            d.faces,
+            d.cameras,
+            d.raster,
+            d.target,
+            d.beta_mm,
+        )
+    });
+    times.render_ms = ms(t);
+    let t = Instant::now();
+    // The sphere radii only read the rest quantities (detached).
+    let terms = inputs.losses.forward(LossInputs {
+        joints,
+        verts,
+        rest_joints: pred.hand.rest_joints().detach(),
+        rest_verts: pred.hand.rest_pose_vertices_detached(inputs.rig),
+        pose: Some(PoseTarget {
+            joints: inputs.joints.clone(),
+            valid: inputs.valid.clone(),
+        }),
+        depth,
+        vertex_corrective,
+    })?;
+    times.losses_ms = ms(t);
+    Ok((terms, stage))
 }
 
 /// The depth-loss input of one batch through the renderer's host pass:
@@ -476,6 +570,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     }
     // The same Adam update either way; fused on the host for the CPU
     // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
+    let skinning = options.backend.skinning_path();
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
         BackendKind::Wgpu => AdamConfig::new().init(),
@@ -541,54 +636,27 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let t = Instant::now();
         let theta = model.encoder.forward(bt.images.clone());
         times.encoder_ms = ms(t);
-        let t = Instant::now();
-        let pred = model.decode(
-            &s.rig,
-            theta,
-            RootMode::Aligned {
-                target_joints: bt.joints.clone(),
-                joint_weights: Some(bt.valid.clone()),
-            },
-        );
-        times.decoder_ms = ms(t);
-        let t = Instant::now();
-        let depth = config.losses.depth.term.is_enabled().then(|| {
-            depth_pixel_sum(
-                pred.hand.vertices.clone(),
-                &s.faces,
-                &bt.cameras,
-                &raster,
-                &bt.depth,
-                config.losses.depth.beta_mm,
-            )
-        });
-        times.render_ms = ms(t);
-        let t = Instant::now();
-        let rest_joints = pred.hand.rest_joints();
-        let rest_verts = pred.hand.rest_pose_vertices(&s.rig);
-        let terms = s.losses.forward(LossInputs {
-            joints: pred.hand.joints.clone(),
-            verts: pred.hand.vertices.clone(),
-            rest_joints,
-            rest_verts,
-            pose: Some(PoseTarget {
-                joints: bt.joints.clone(),
-                valid: bt.valid.clone(),
+        let step_inputs = StepInputs {
+            rig: &s.rig,
+            losses: &s.losses,
+            joints: bt.joints.clone(),
+            valid: bt.valid.clone(),
+            depth: config.losses.depth.term.is_enabled().then_some(DepthInputs {
+                faces: &s.faces,
+                cameras: &bt.cameras,
+                raster: &raster,
+                target: &bt.depth,
+                beta_mm: config.losses.depth.beta_mm,
             }),
-            depth,
-            vertex_corrective: vertex_corrective_input(
-                &pred.hand,
-                &s.rig,
-                &config.losses.laplacian,
-            ),
-        })?;
+            skinning,
+        };
+        let (terms, stage) = step_losses(&model, theta, &step_inputs, &mut times)?;
         let values = terms.values();
-        times.losses_ms = ms(t);
         let finite = guard.check(values.total)?;
         state.skipped_steps = guard.skipped;
         if finite {
             let t = Instant::now();
-            let grads = terms.total.backward();
+            let grads = stage.backward(&terms.total);
             let grads = if epoch < config.optim.decoder_warmup_epochs {
                 // Warm-up: only the encoder's parameters get an update.
                 GradientsParams::from_grads(grads, &model.encoder)
