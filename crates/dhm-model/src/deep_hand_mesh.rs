@@ -10,8 +10,18 @@ use dhm_skin::{
 
 use crate::nn::{
     Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
-    PoseEncoderConfig,
+    PoseEncoderConfig, VertexCorrectiveTape,
 };
+
+fn check_theta(theta: &Tensor<2>) {
+    let [_, dof] = theta.dims();
+    assert_eq!(
+        dof,
+        dhm_skin::NUM_DOF,
+        "theta: expected [B, 28], got {:?}",
+        theta.dims()
+    );
+}
 
 /// Configuration of a [`DeepHandMesh`].
 #[derive(Config, Debug)]
@@ -100,19 +110,54 @@ impl DeepHandMesh {
         identity: &IdentityCorrectives,
         skinning: SkinningPath,
     ) -> HandPrediction {
-        let [_, dof] = theta.dims();
-        assert_eq!(
-            dof,
-            dhm_skin::NUM_DOF,
-            "theta: expected [B, 28], got {:?}",
-            theta.dims()
-        );
+        check_theta(&theta);
         // 1. Euler angles.
         let euler = euler_from_theta(theta.clone());
         // 2. Correctives.
         let correctives = self
             .decoder
             .forward_with(theta.clone(), euler.clone(), identity);
+        // 3. Skeleton, root, FK, LBS.
+        self.pose(rig, theta, euler, correctives, root, skinning)
+    }
+
+    /// [`DeepHandMesh::decode_with_path`] for training: the vertex
+    /// correctives take the decoder's hand-written backward
+    /// ([`crate::nn::HandDecoder::forward_with_tape`]); after the backward,
+    /// call [`VertexCorrectiveTape::register_grads`] to add their parameter
+    /// gradients.
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]`
+    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
+    pub fn decode_for_training(
+        &self,
+        rig: &Rig,
+        theta: Tensor<2>,
+        root: RootMode,
+        skinning: SkinningPath,
+    ) -> (HandPrediction, VertexCorrectiveTape) {
+        check_theta(&theta);
+        let euler = euler_from_theta(theta.clone());
+        let (correctives, tape) = self
+            .decoder
+            .forward_with_tape(theta.clone(), euler.clone());
+        (
+            self.pose(rig, theta, euler, correctives, root, skinning),
+            tape,
+        )
+    }
+
+    /// Step 3 of decoding: the correctives applied and the hand posed.
+    fn pose(
+        &self,
+        rig: &Rig,
+        theta: Tensor<2>,
+        euler: Tensor<3>,
+        correctives: Correctives,
+        root: RootMode,
+        skinning: SkinningPath,
+    ) -> HandPrediction {
         let vertex_offset = match (
             correctives.identity_vertex.clone(),
             correctives.pose_vertex.clone(),
@@ -120,7 +165,6 @@ impl DeepHandMesh {
             (Some(a), Some(b)) => Some(a + b),
             (a, b) => a.or(b),
         };
-        // 3. Skeleton, root, FK, LBS.
         let hand = pose_hand(
             rig,
             PoseInput {

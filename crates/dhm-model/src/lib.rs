@@ -21,5 +21,5 @@ pub use hand_model::{
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
     IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,
-    ResNetConfig, ResNetDepth,
+    ResNetConfig, ResNetDepth, VertexCorrectiveTape,
 };

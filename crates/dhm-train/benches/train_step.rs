@@ -14,7 +14,7 @@
 //!
 //! Run: `cargo bench -p dhm-train --bench train_step`
 
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::ImageSize;
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
@@ -26,7 +26,7 @@ use dhm_skin::{Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{DepthInputs, StepInputs, StepTimes, step_losses};
+use dhm_train::train_cmd::{DepthInputs, StepInputs, StepTimes, TrainedPart, step_losses};
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -143,9 +143,10 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
             depth: None,
             skinning,
         };
-        let (terms, stage) =
+        let (terms, step_backward) =
             step_losses(&m, theta.clone(), &inputs, &mut StepTimes::default()).unwrap();
-        let grads = GradientsParams::from_grads(stage.backward(&terms.total), &m.decoder);
+        // theta is a constant here: the gradients are the decoder's.
+        let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
         decoder = Some(optim.step(1e-4, m.decoder, grads));
     });
 }
@@ -263,9 +264,9 @@ fn default_preset_step(bencher: divan::Bencher) {
             }),
             skinning: SkinningPath::Host,
         };
-        let (terms, stage) =
+        let (terms, step_backward) =
             step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
-        let grads = GradientsParams::from_grads(stage.backward(&terms.total), &m);
+        let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
         model = optim.step(1e-3, m, grads);
     });
 }

@@ -6,13 +6,14 @@
 
 use std::time::Instant;
 
-use burn::optim::{GradientsParams, ModuleOptimizer};
+use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
-use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget, Term};
+use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::synthetic::SplitMix64;
 use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
+use dhm_train::train_cmd::{StepInputs, StepTimes, TrainedPart, step_losses};
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 
 fn ms(t: Instant) -> f64 {
@@ -147,46 +148,28 @@ fn train_path(hm: &HandModel, config: &RunConfig, weights: &[f32], lc: &LossConf
             decoder: decoder.take().expect("decoder"),
         };
         let t0 = Instant::now();
-        let pred = m.decode(
-            &rig,
-            theta.clone(),
-            RootMode::Aligned {
-                target_joints: target.clone(),
-                joint_weights: Some(valid.clone()),
-            },
-        );
-        sync(&pred.hand.vertices);
-        let t_dec = ms(t0);
-        let t1 = Instant::now();
-        let rest_verts = pred.hand.rest_pose_vertices(&rig);
-        sync(&rest_verts);
-        let t_rest = ms(t1);
-        let t2 = Instant::now();
-        let inputs = LossInputs {
-            joints: pred.hand.joints.clone(),
-            verts: pred.hand.vertices.clone(),
-            rest_joints: pred.hand.rest_joints(),
-            rest_verts,
-            pose: Some(PoseTarget {
-                joints: target.clone(),
-                valid: valid.clone(),
-            }),
+        // The trainer's forward (host LBS behind a graph cut).
+        let inputs = StepInputs {
+            rig: &rig,
+            losses: &losses,
+            joints: target.clone(),
+            valid: valid.clone(),
             depth: None,
-            vertex_corrective: None,
+            skinning: SkinningPath::Host,
         };
-        let terms = losses.forward(inputs).unwrap();
-        sync(&terms.total);
-        let t_loss = ms(t2);
+        let mut times = StepTimes::default();
+        let (terms, step_backward) = step_losses(&m, theta.clone(), &inputs, &mut times).unwrap();
+        let (t_dec, t_loss) = (times.decoder_ms, times.losses_ms);
         let t3 = Instant::now();
-        let g = terms.total.backward();
+        let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
         let t_bwd = ms(t3);
         let t4 = Instant::now();
-        let grads = GradientsParams::from_grads(g, &m.decoder);
+
         decoder = Some(optim.step(1e-4, m.decoder, grads));
         let t_adam = ms(t4);
         if rep > 0 {
             println!(
-                "{name}: decode {t_dec:.1} ms, rest-pose LBS {t_rest:.1} ms, losses {t_loss:.1} ms, backward {t_bwd:.1} ms, Adam {t_adam:.1} ms, total {:.1} ms",
+                "{name}: decode {t_dec:.1} ms, losses (rest-pose LBS included) {t_loss:.1} ms, backward {t_bwd:.1} ms, Adam {t_adam:.1} ms, total {:.1} ms",
                 ms(t0)
             );
         }

@@ -22,7 +22,7 @@ use dhm_losses::{
     DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossError, LossInputs,
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
-use dhm_model::{DeepHandMesh, HandModel};
+use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_model::io::write_atomic;
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
@@ -270,16 +270,15 @@ pub fn step_losses(
     theta: Tensor<2>,
     inputs: &StepInputs,
     times: &mut StepTimes,
-) -> Result<(LossTerms, StagedBackward), LossError> {
+) -> Result<(LossTerms, StepBackward), LossError> {
     let t = Instant::now();
-    let pred = model.decode_with_path(
+    let (pred, tape) = model.decode_for_training(
         inputs.rig,
         theta,
         RootMode::Aligned {
             target_joints: inputs.joints.clone(),
             joint_weights: Some(inputs.valid.clone()),
         },
-        &model.decoder.identity_correctives(),
         inputs.skinning,
     );
     let mut stage = StagedBackward::new();
@@ -319,7 +318,48 @@ pub fn step_losses(
         vertex_corrective,
     })?;
     times.losses_ms = ms(t);
-    Ok((terms, stage))
+    Ok((terms, StepBackward { stage, tape }))
+}
+
+/// Which parameters a step trains.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TrainedPart {
+    /// Only the encoder (the decoder warm-up epochs).
+    Encoder,
+    /// Encoder and decoder.
+    Whole,
+}
+
+/// The backward half of [`step_losses`]: the two-stage backward across the
+/// graph cut plus the decoder's hand-written vertex-corrective gradients.
+pub struct StepBackward {
+    stage: StagedBackward,
+    tape: VertexCorrectiveTape,
+}
+
+impl StepBackward {
+    /// Parameter gradients of `loss` (the step's total) for `part` of
+    /// `model` (the model [`step_losses`] ran).
+    ///
+    /// # Shapes
+    /// - loss: `[1]`
+    pub fn gradients(
+        self,
+        loss: &Tensor<1>,
+        model: &DeepHandMesh,
+        part: TrainedPart,
+    ) -> GradientsParams {
+        let mut grads = self.stage.backward(loss);
+        match part {
+            TrainedPart::Encoder => GradientsParams::from_module(&mut grads, &model.encoder),
+            TrainedPart::Whole => {
+                let mut params = GradientsParams::from_module(&mut grads, model);
+                self.tape
+                    .register_grads(&model.decoder, &grads, &mut params);
+                params
+            }
+        }
+    }
 }
 
 /// The depth-loss input of one batch through the renderer's host pass:
@@ -650,19 +690,19 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             }),
             skinning,
         };
-        let (terms, stage) = step_losses(&model, theta, &step_inputs, &mut times)?;
+        let (terms, step_backward) = step_losses(&model, theta, &step_inputs, &mut times)?;
         let values = terms.values();
         let finite = guard.check(values.total)?;
         state.skipped_steps = guard.skipped;
         if finite {
             let t = Instant::now();
-            let grads = stage.backward(&terms.total);
-            let grads = if epoch < config.optim.decoder_warmup_epochs {
+            let part = if epoch < config.optim.decoder_warmup_epochs {
                 // Warm-up: only the encoder's parameters get an update.
-                GradientsParams::from_grads(grads, &model.encoder)
+                TrainedPart::Encoder
             } else {
-                GradientsParams::from_grads(grads, &model)
+                TrainedPart::Whole
             };
+            let grads = step_backward.gradients(&terms.total, &model, part);
             times.backward_ms = ms(t);
             let t = Instant::now();
             model = optimizer.step(lr, model, grads);

@@ -20,9 +20,12 @@ use std::f64::consts::TAU;
 
 use burn::config::Config;
 use burn::module::{Module, RunningState};
+use burn::optim::GradientsParams;
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape};
+use burn::tensor::{
+    Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape,
+};
 use dhm_skin::NUM_DOF;
 use dhm_skin::synthetic::SplitMix64;
 use serde::{Deserialize, Serialize};
@@ -232,6 +235,90 @@ impl TwoLayerMlp {
     }
 }
 
+/// What the hand-written backward of a [`TwoLayerMlp`] keeps from its
+/// forward (all outside autodiff, on the inner backend).
+#[derive(Debug, Clone)]
+struct MlpTape {
+    /// `[N, d_in]` input.
+    input: Tensor<2>,
+    /// `[N, hidden]` `fc1` output before the ReLU.
+    pre: Tensor<2>,
+    /// `[N, hidden]` after the ReLU.
+    hidden: Tensor<2>,
+}
+
+/// Parameter gradients of a [`TwoLayerMlp`], `[d_in, hidden]`, `[hidden]`,
+/// `[hidden, d_out]`, `[d_out]` (inner backend).
+struct MlpGrads {
+    fc1_weight: Tensor<2>,
+    fc1_bias: Tensor<1>,
+    fc2_weight: Tensor<2>,
+    fc2_bias: Tensor<1>,
+}
+
+/// The value of a `Linear` computed on the inner backend (no graph).
+fn linear_detached(linear: &Linear, x: Tensor<2>) -> Tensor<2> {
+    let y = x.matmul(linear.weight.val().inner());
+    match &linear.bias {
+        Some(b) => y + b.val().inner().unsqueeze_dim::<2>(0),
+        None => y,
+    }
+}
+
+impl TwoLayerMlp {
+    /// [`TwoLayerMlp::forward`] outside autodiff, keeping what
+    /// [`TwoLayerMlp::backward_by_hand`] needs.
+    ///
+    /// # Shapes
+    /// - `x`: `[N, d_in]` -> `[N, d_out]` (inner backend)
+    fn forward_taped(&self, x: Tensor<2>) -> (Tensor<2>, MlpTape) {
+        let input = x.detach().inner();
+        let pre = linear_detached(&self.fc1, input.clone());
+        let hidden = relu(pre.clone());
+        let out = linear_detached(&self.fc2, hidden.clone());
+        (out, MlpTape { input, pre, hidden })
+    }
+
+    /// The parameter gradients for `g = dL/dy`:
+    /// `dW2 = h^T g`, `db2 = sum_n g`, `dh = (W2 g^T)^T`,
+    /// `da = dh [a > 0]`, `dW1 = x^T da`, `db1 = sum_n da`
+    /// (`dh` as `W2 g^T`: a product whose operands flex's gemm packs
+    /// cheaply, unlike autodiff's `g W2^T`).
+    ///
+    /// # Shapes
+    /// - `g`: `[N, d_out]` (inner backend)
+    fn backward_by_hand(&self, tape: &MlpTape, g: Tensor<2>) -> MlpGrads {
+        let [_, d_out] = g.dims();
+        let [_, hidden] = tape.hidden.dims();
+        let fc2_weight = tape.hidden.clone().transpose().matmul(g.clone());
+        let fc2_bias = g.clone().sum_dim(0).reshape([d_out]);
+        let w2 = self.fc2.weight.val().inner();
+        let dh = w2.matmul(g.transpose()).transpose();
+        let da = dh.mask_fill(tape.pre.clone().lower_equal_elem(0.0), 0.0);
+        let fc1_weight = tape.input.clone().transpose().matmul(da.clone());
+        let fc1_bias = da.sum_dim(0).reshape([hidden]);
+        MlpGrads {
+            fc1_weight,
+            fc1_bias,
+            fc2_weight,
+            fc2_bias,
+        }
+    }
+}
+
+impl MlpGrads {
+    fn register(self, mlp: &TwoLayerMlp, params: &mut GradientsParams) {
+        params.register(mlp.fc1.weight.id, self.fc1_weight);
+        params.register(mlp.fc2.weight.id, self.fc2_weight);
+        if let Some(b) = &mlp.fc1.bias {
+            params.register(b.id, self.fc1_bias);
+        }
+        if let Some(b) = &mlp.fc2.bias {
+            params.register(b.id, self.fc2_bias);
+        }
+    }
+}
+
 /// A `Linear` with N(0, std) weights and zero bias.
 fn normal_linear(d_in: usize, d_out: usize, std: f64, device: &Device) -> Linear {
     let mut linear = LinearConfig::new(d_in, d_out)
@@ -311,6 +398,44 @@ impl SkinningWeightCorrective {
         normalised
             .mask_where(dead, scatter(template_nz))
             .reshape([1, v, j])
+    }
+}
+
+/// The forward record of [`HandDecoder::forward_with_tape`]: per vertex
+/// corrective, its MLP tape and its output leaf (`[1, V, 3]` identity,
+/// `[B, V, 3]` pose).
+#[derive(Debug, Clone, Default)]
+pub struct VertexCorrectiveTape {
+    identity: Option<(MlpTape, Tensor<3>)>,
+    pose: Option<(MlpTape, Tensor<3>)>,
+}
+
+impl VertexCorrectiveTape {
+    /// Registers in `params` the gradients of the vertex correctives'
+    /// parameters of `decoder` (the one that recorded this tape), from the
+    /// gradients of their output leaves in `grads`. A leaf the loss did not
+    /// reach registers nothing.
+    pub fn register_grads(
+        &self,
+        decoder: &HandDecoder,
+        grads: &Gradients,
+        params: &mut GradientsParams,
+    ) {
+        let parts = [
+            (&self.identity, decoder.identity_vertex.as_ref()),
+            (&self.pose, decoder.pose_vertex.as_ref()),
+        ];
+        for (part, mlp) in parts {
+            let (Some((tape, leaf)), Some(mlp)) = (part, mlp) else {
+                continue;
+            };
+            let Some(g) = leaf.grad(grads) else {
+                continue;
+            };
+            let [n, v, _] = g.dims();
+            mlp.backward_by_hand(tape, g.reshape([n, 3 * v]))
+                .register(mlp, params);
+        }
     }
 }
 
@@ -452,6 +577,60 @@ impl HandDecoder {
             pose_vertex,
             skinning_weights: identity.skinning_weights.clone(),
         }
+    }
+
+    /// [`HandDecoder::forward`] for training with a hand-written backward of
+    /// the two vertex correctives (the decoder's largest layers): they are
+    /// computed outside the autodiff graph and enter it as leaves; after
+    /// the backward, [`VertexCorrectiveTape::register_grads`] turns the
+    /// leaves' gradients into their parameter gradients. The skeleton and
+    /// skinning-weight correctives stay on the graph. Off an autodiff
+    /// device this is [`HandDecoder::forward`] with an empty tape.
+    ///
+    /// # Shapes
+    /// - `theta`: `[B, 28]`, `euler`: `[B, J, 3]`
+    /// - returns [`Correctives`] (shapes there)
+    pub fn forward_with_tape(
+        &self,
+        theta: Tensor<2>,
+        euler: Tensor<3>,
+    ) -> (Correctives, VertexCorrectiveTape) {
+        let code = self.identity_code.value();
+        if !code.is_autodiff() {
+            return (self.forward(theta, euler), VertexCorrectiveTape::default());
+        }
+        let [b, _] = theta.dims();
+        let (v, j) = (self.num_vertices, self.num_joints);
+        assert_shape!(theta, [b, NUM_DOF]);
+        assert_shape!(euler, [b, j, 3]);
+        let [d] = code.dims();
+        let beta = code.reshape([1, d]);
+        let leaf = |y: Tensor<2>, n: usize| Tensor::from_inner(y.reshape([n, v, 3])).require_grad();
+        let identity = self.identity_vertex.as_ref().map(|mlp| {
+            let (y, tape) = mlp.forward_taped(beta.clone());
+            (tape, leaf(y, 1))
+        });
+        let pose = self.pose_vertex.as_ref().map(|mlp| {
+            let input = match self.layout {
+                DecoderLayout::Paper => theta.clone(),
+                DecoderLayout::Reference => euler.clone().reshape([b, 3 * j]),
+            };
+            let (y, tape) = mlp.forward_taped(input);
+            (tape, leaf(y, b))
+        });
+        let correctives = Correctives {
+            skeleton: self
+                .skeleton
+                .as_ref()
+                .map(|mlp| mlp.forward(beta.clone()).reshape([1, j, 3]).expand([b, j, 3])),
+            identity_vertex: identity.as_ref().map(|(_, l)| l.clone().expand([b, v, 3])),
+            pose_vertex: pose.as_ref().map(|(_, l)| l.clone()),
+            skinning_weights: self
+                .skinning_weight
+                .as_ref()
+                .map(|corrective| corrective.forward(beta, v, j)),
+        };
+        (correctives, VertexCorrectiveTape { identity, pose })
     }
 
     /// The identity code beta.
@@ -867,6 +1046,95 @@ mod tests {
             });
         }
         total.unwrap()
+    }
+
+    /// `sum(r * c) + 0.1 sum(c^2)` over all corrective outputs (seeded `r`).
+    fn nonlinear_loss(out: Correctives) -> Tensor<1> {
+        let mut rng = SplitMix64::new(78);
+        let parts: [Option<Tensor<3>>; 4] = [
+            out.skeleton,
+            out.identity_vertex,
+            out.pose_vertex,
+            out.skinning_weights,
+        ];
+        parts
+            .into_iter()
+            .flatten()
+            .map(|part| {
+                let shape = part.shape();
+                let r: Vec<f64> = (0..shape.num_elements())
+                    .map(|_| rng.uniform(-1.0, 1.0))
+                    .collect();
+                let r = Tensor::<3>::from_data(TensorData::new(r, shape), (&part.device(), DType::F64));
+                (part.clone() * r).sum() + part.square().sum().mul_scalar(0.1)
+            })
+            .reduce(|a, b| a + b)
+            .unwrap()
+    }
+
+    /// The hand-written backward of the vertex correctives gives the same
+    /// parameter gradients (all four MLPs) as autodiff through
+    /// `forward`, both layouts, f64, with hidden units on both sides of
+    /// the ReLU; the same outputs too.
+    #[test]
+    fn hand_written_vertex_backward_equals_autodiff() {
+        let device = Device::flex().autodiff();
+        let t = template(V, J);
+        for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {
+            let decoder = config(layout, CorrectiveSwitches::all())
+                .with_init_std(0.3)
+                .init(&t, &device)
+                .map(&mut ToF64);
+            let mut rng = SplitMix64::new(5);
+            let mut rand =
+                |n: usize| -> Vec<f64> { (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect() };
+            let theta = Tensor::<2>::from_data(
+                TensorData::new(rand(3 * NUM_DOF), [3, NUM_DOF]),
+                (&device, DType::F64),
+            );
+            let euler = Tensor::<3>::from_data(
+                TensorData::new(rand(3 * J * 3), [3, J, 3]),
+                (&device, DType::F64),
+            );
+            let plain = decoder.forward(theta.clone(), euler.clone());
+            let want = GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
+            let (taped, tape) = decoder.forward_with_tape(theta.clone(), euler.clone());
+            for (a, b) in [
+                (plain.identity_vertex.clone(), taped.identity_vertex.clone()),
+                (plain.pose_vertex.clone(), taped.pose_vertex.clone()),
+            ] {
+                for (x, y) in values(a.unwrap()).iter().zip(&values(b.unwrap())) {
+                    assert!((x - y).abs() < 1e-12, "{layout:?}: outputs {x} vs {y}");
+                }
+            }
+            let mut grads = nonlinear_loss(taped).backward();
+            let mut got = GradientsParams::from_module(&mut grads, &decoder);
+            tape.register_grads(&decoder, &grads, &mut got);
+            let mut compared = 0;
+            for linear in linears(&decoder) {
+                let mut ids = vec![(linear.weight.id, true)];
+                if let Some(b) = &linear.bias {
+                    ids.push((b.id, false));
+                }
+                for (id, is_weight) in ids {
+                    let host = |g: &GradientsParams| -> Vec<f64> {
+                        if is_weight {
+                            values(g.get::<2>(id).expect("weight gradient").reshape([-1]))
+                        } else {
+                            values(g.get::<1>(id).expect("bias gradient"))
+                        }
+                    };
+                    let (w, g) = (host(&want), host(&got));
+                    assert_eq!(w.len(), g.len());
+                    let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+                    for (x, y) in w.iter().zip(&g) {
+                        assert!((x - y).abs() < 1e-10 * scale, "{layout:?}: {x} vs {y}");
+                    }
+                    compared += 1;
+                }
+            }
+            assert_eq!(compared, 16, "four MLPs x (2 weights + 2 biases)");
+        }
     }
 
     /// Central differences (f64, h = 1e-6) against autodiff for three

@@ -14,7 +14,7 @@ pub mod resnet;
 
 pub use decoder::{
     CorrectiveSwitches, Correctives, DECODER_HIDDEN, DecoderLayout, HandDecoder, HandDecoderConfig,
-    IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, identity_code_from_seed,
+    IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape, identity_code_from_seed,
 };
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
 pub use pretrained::{NetworkError, PretrainedReport};
