@@ -424,6 +424,71 @@ impl PenetrationLoss {
         (radius_sum - distance).clamp_min(0.0).mean()
     }
 
+    /// [`Self::rigid`] as one f64 host pass: the value and its joint
+    /// gradient are computed on the host (per sample in parallel, summed in
+    /// sample order) and joined to the graph as
+    /// `value + sum((joints - detach(joints)) * g)`, so the backward has no
+    /// gather or scatter. Same value and gradient as [`Self::rigid`] (the
+    /// tensor form, kept as the reference); where a sphere pair touches
+    /// exactly (`r1 + r2 = |c1 - c2|`) or coincides, the gradient is 0.
+    ///
+    /// # Shapes
+    /// - `posed_joints`: `[B, J, 3]` (mm, with gradient)
+    /// - output: `[1]`
+    pub fn rigid_host_pass(&self, posed_joints: Tensor<3>, radii: &SphereRadii) -> Tensor<1> {
+        let batch = self.check_joints("posed_joints", &posed_joints);
+        let (s, j) = (self.spheres.len(), self.num_joints);
+        assert_eq!(radii.batch, batch, "PenetrationLoss::rigid_host_pass: radii batch");
+        assert_eq!(
+            radii.values.len(),
+            batch * s,
+            "PenetrationLoss::rigid_host_pass: radii length"
+        );
+        let n = self.pair_spheres_a.len();
+        if n == 0 || batch == 0 {
+            return posed_joints.sum().mul_scalar(0.0);
+        }
+        let joints = to_points(&host_f64(&posed_joints));
+        let scale = 1.0 / (batch * n) as f64;
+        let per_sample: Vec<(f64, Vec<DVec3>)> = (0..batch)
+            .into_par_iter()
+            .map(|b| {
+                let r = &radii.values[b * s..(b + 1) * s];
+                let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
+                let mut value = 0.0;
+                let mut grad_centre = vec![DVec3::ZERO; s];
+                for (&a, &c) in self.pair_spheres_a.iter().zip(&self.pair_spheres_b) {
+                    let delta = centres[a] - centres[c];
+                    let d = delta.length();
+                    let overlap = r[a] + r[c] - d;
+                    if overlap > 0.0 {
+                        value += overlap;
+                        if d > 0.0 {
+                            let u = delta / d * scale;
+                            grad_centre[a] -= u;
+                            grad_centre[c] += u;
+                        }
+                    }
+                }
+                let mut grad_joint = vec![DVec3::ZERO; j];
+                for (sphere, g) in grad_centre.iter().enumerate() {
+                    let t = self.spheres.t[sphere];
+                    grad_joint[self.spheres.start[sphere]] += *g * (1.0 - t);
+                    grad_joint[self.spheres.end[sphere]] += *g * t;
+                }
+                (value, grad_joint)
+            })
+            .collect();
+        let value = per_sample.iter().map(|(v, _)| v).sum::<f64>() * scale;
+        let grad: Vec<f64> = per_sample
+            .iter()
+            .flat_map(|(_, g)| g.iter().flat_map(|p| p.to_array()))
+            .collect();
+        let g = float_like(grad, [batch, j, 3], &posed_joints);
+        let linear = ((posed_joints.clone() - posed_joints.detach()) * g).sum();
+        float_like(vec![value], [1], &linear) + linear
+    }
+
     /// Host search of the non-rigid term: for every sample, palm skin and
     /// fingertip bone, the closest skin vertex of each sphere and the first
     /// sphere with `d_k < r_k`.
@@ -633,7 +698,7 @@ impl PenetrationLoss {
         posed_verts: Tensor<3>,
     ) -> PenetrationTerms {
         let radii = self.sphere_radii(rest_joints, rest_verts);
-        let rigid = self.rigid(posed_joints.clone(), &radii);
+        let rigid = self.rigid_host_pass(posed_joints.clone(), &radii);
         let non_rigid = self.non_rigid(posed_joints, posed_verts, &radii);
         let total = rigid.clone().mul_scalar(self.config.rigid_weight)
             + non_rigid.clone().mul_scalar(self.config.non_rigid_weight);
@@ -965,6 +1030,17 @@ mod tests {
             let value = scalar(loss.rigid(tensor(&posed, [1, 6, 3]), &radii));
             assert!(value > 0.0, "test must exercise overlaps");
             check_gradient(&posed, [1, 6, 3], |j| loss.rigid(j, &radii), 1e-6, 1e-6);
+            // The host pass: the same value, and its gradient also matches
+            // finite differences.
+            let host = scalar(loss.rigid_host_pass(tensor(&posed, [1, 6, 3]), &radii));
+            assert!((host - value).abs() < 1e-12, "host pass {host} vs tensor {value}");
+            check_gradient(
+                &posed,
+                [1, 6, 3],
+                |j| loss.rigid_host_pass(j, &radii),
+                1e-6,
+                1e-6,
+            );
         }
     }
 
@@ -992,6 +1068,41 @@ mod tests {
                 let want = nearest_point_brute_force(&cloud, c.to_array()).unwrap();
                 assert_eq!(radii.values[bi * s + si], want.distance_squared.sqrt());
             }
+        }
+    }
+
+    /// The host pass equals the tensor form of the rigid term on the
+    /// 22-joint skeleton (210 spheres), three samples with many overlaps:
+    /// value and every joint gradient entry.
+    #[test]
+    fn rigid_host_pass_equals_the_tensor_form() {
+        let parents = crate::skeleton::dhm_parents();
+        let mut rng = Rng::new(12);
+        let (v, b) = (600, 3);
+        let joints: Vec<f64> = rng.vec(b * 22 * 3, -30.0, 30.0);
+        let verts: Vec<f64> = rng.vec(b * v * 3, -40.0, 40.0);
+        let segmentation: Vec<usize> = (0..v).map(|i| i % 22).collect();
+        let loss = PenetrationLoss::new(&parents, &segmentation, &Default::default()).unwrap();
+        let radii = loss.sphere_radii(&tensor(&joints, [b, 22, 3]), &tensor(&verts, [b, v, 3]));
+        let posed: Vec<f64> = joints.iter().map(|c| c + rng.uniform(-5.0, 5.0)).collect();
+        let run = |host: bool| {
+            let x = tensor(&posed, [b, 22, 3]).require_grad();
+            let out = if host {
+                loss.rigid_host_pass(x.clone(), &radii)
+            } else {
+                loss.rigid(x.clone(), &radii)
+            };
+            let value = scalar(out.clone());
+            (value, values(x.grad(&out.backward()).unwrap()))
+        };
+        let (want, want_grad) = run(false);
+        let (got, got_grad) = run(true);
+        assert!(want > 0.01, "the test needs overlaps: {want}");
+        assert!((want - got).abs() < 1e-12 * want.max(1.0), "{want} vs {got}");
+        let nonzero = want_grad.iter().filter(|g| g.abs() > 0.0).count();
+        assert!(nonzero > 30, "only {nonzero} non-zero gradient entries");
+        for (i, (w, g)) in want_grad.iter().zip(&got_grad).enumerate() {
+            assert!((w - g).abs() < 1e-12, "entry {i}: tensor {w} vs host {g}");
         }
     }
 

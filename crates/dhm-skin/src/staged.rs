@@ -92,9 +92,7 @@ impl StagedBackward {
     /// If `loss` is not on an autodiff graph, or reached the upstream graph
     /// without the cut (see the [module docs](self)).
     pub fn backward(self, loss: &Tensor<1>) -> Gradients {
-        let t0 = std::time::Instant::now();
         let downstream = loss.backward();
-        let t_down = t0.elapsed().as_secs_f64()*1e3;
         let mut surrogate: Option<Tensor<1>> = None;
         let mut add = |term: Tensor<1>| {
             surrogate = Some(match surrogate.take() {
@@ -119,14 +117,11 @@ impl StagedBackward {
                 }
             }
         }
-        let t_vjp = t0.elapsed().as_secs_f64()*1e3 - t_down;
-        let r = match surrogate {
+        match surrogate {
             Some(s) if s.is_tracked() => s.backward(),
             // Nothing upstream received a gradient: no parameter gets one.
             _ => downstream,
-        };
-        eprintln!("PROFILE staged: down {t_down:.1} vjp {t_vjp:.1} up {:.1}", t0.elapsed().as_secs_f64()*1e3 - t_down - t_vjp);
-        r
+        }
     }
 }
 
