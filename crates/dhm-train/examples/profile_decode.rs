@@ -87,7 +87,7 @@ fn main() {
                     vertex_offset: off,
                     skinning_weights: None,
                     root: RootMode::Identity,
-                    skinning: SkinningPath::Tensor,
+                    skinning: SkinningPath::Host,
                 },
             );
             sync(&hand.joints);
