@@ -157,3 +157,51 @@ fn skinning_vjp(link: &HostSkinningLink, g: Tensor<3>) -> (Tensor<3>, Tensor<3>)
         Tensor::from_data(rest_grad, (&device, dtype)),
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use burn::tensor::{DType, Device};
+
+    fn input(device: &Device) -> Tensor<3> {
+        let v: Vec<f64> = (0..12).map(|i| 0.5 * i as f64 - 2.0).collect();
+        Tensor::<3>::from_data(TensorData::new(v, [2, 2, 3]), (device, DType::F64)).require_grad()
+    }
+
+    fn host(t: Tensor<3>) -> Vec<f64> {
+        t.try_into_vec_as::<f64>().unwrap()
+    }
+
+    /// `L = sum(leaf^2) + sum(3 leaf)` behind a cut of `u = 2 x`: the
+    /// gradient of `x` is `2 (2 u + 3)`, as without the cut.
+    #[test]
+    fn gradient_through_a_cut_equals_the_uncut_gradient() {
+        let device = Device::flex().autodiff();
+        let loss_of = |t: Tensor<3>| t.clone().square().sum() + t.mul_scalar(3.0).sum();
+        let x = input(&device);
+        let want = host(x.grad(&loss_of(x.clone().mul_scalar(2.0)).backward()).unwrap());
+        let x = input(&device);
+        let mut stage = StagedBackward::new();
+        let leaf = stage.cut(x.clone().mul_scalar(2.0));
+        let grads = stage.backward(&loss_of(leaf));
+        let got = host(x.grad(&grads).unwrap());
+        for ((w, g), xi) in want.iter().zip(&got).zip(host(x.clone())) {
+            assert!((w - g).abs() < 1e-12, "{w} vs {g}");
+            assert!((w - 2.0 * (4.0 * xi + 3.0)).abs() < 1e-12);
+        }
+    }
+
+    /// A loss that also uses the upstream tensor directly (bypassing the
+    /// cut) consumes the upstream graph in the first stage: the second
+    /// stage is rejected loudly instead of dropping that gradient.
+    #[test]
+    #[should_panic(expected = "already been consumed")]
+    fn a_loss_that_bypasses_the_cut_is_rejected() {
+        let device = Device::flex().autodiff();
+        let x = input(&device);
+        let u = x.mul_scalar(2.0);
+        let mut stage = StagedBackward::new();
+        let leaf = stage.cut(u.clone());
+        let _ = stage.backward(&(leaf.sum() + u.sum()));
+    }
+}
