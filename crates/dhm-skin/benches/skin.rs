@@ -7,7 +7,10 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_skin::reference::{Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
 use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
-use dhm_skin::{PoseInput, Rig, RigData, RootMode, SkinningPath, pose_hand};
+use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertices_host_vjp};
+use dhm_skin::{
+    PoseInput, PosedHand, Rig, RigData, RootMode, SkinningPath, StagedBackward, pose_hand,
+};
 
 const V: usize = 12_553;
 
@@ -26,6 +29,16 @@ fn inputs(b: usize, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
 }
 
 fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> {
+    run_with(rig, euler, ds, off, SkinningPath::Tensor).vertices
+}
+
+fn run_with(
+    rig: &Rig,
+    euler: Tensor<3>,
+    ds: Tensor<3>,
+    off: Tensor<3>,
+    skinning: SkinningPath,
+) -> PosedHand {
     pose_hand(
         rig,
         PoseInput {
@@ -34,10 +47,9 @@ fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> 
             vertex_offset: Some(off),
             skinning_weights: None,
             root: RootMode::Rest,
-            skinning: SkinningPath::Tensor,
+            skinning,
         },
     )
-    .vertices
 }
 
 #[divan::bench(args = [1, 32], sample_count = 20)]
@@ -67,6 +79,61 @@ fn fk_lbs_forward_backward(bencher: divan::Bencher, b: usize) {
         let grads = (v * up.clone()).sum().backward();
         let _ = divan::black_box(o.grad(&grads).unwrap().into_data());
         let _ = divan::black_box(e.grad(&grads).unwrap().into_data());
+    });
+}
+
+/// [`fk_lbs_forward`] with the sparse host LBS kernel (`SkinningPath::Host`).
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn fk_lbs_forward_host(bencher: divan::Bencher, b: usize) {
+    let device = Device::flex();
+    let rig = Rig::new(&random_reference_rig(3, V), &device, DType::F32).unwrap();
+    let (e, d, o) = inputs(b, &device);
+    bencher.bench_local(|| {
+        let v = run_with(&rig, e.clone(), d.clone(), o.clone(), SkinningPath::Host).vertices;
+        let _ = divan::black_box(v.into_data());
+    });
+}
+
+/// [`fk_lbs_forward_backward`] with the host kernel and its VJP through
+/// `StagedBackward` (what training does).
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn fk_lbs_forward_backward_host(bencher: divan::Bencher, b: usize) {
+    let device = Device::flex().autodiff();
+    let rig = Rig::new(&random_reference_rig(3, V), &device, DType::F32).unwrap();
+    let (e, d, o) = inputs(b, &device);
+    let up = Tensor::<3>::ones([b, V, 3], &device);
+    bencher.bench_local(|| {
+        let (e, d, o) = (
+            e.clone().require_grad(),
+            d.clone().require_grad(),
+            o.clone().require_grad(),
+        );
+        let hand = run_with(&rig, e.clone(), d.clone(), o.clone(), SkinningPath::Host);
+        let mut stage = StagedBackward::new();
+        let v = stage.cut_vertices(&hand);
+        let grads = stage.backward(&(v * up.clone()).sum());
+        let _ = divan::black_box(o.grad(&grads).unwrap().into_data());
+        let _ = divan::black_box(e.grad(&grads).unwrap().into_data());
+    });
+}
+
+/// The host kernels alone (no tensors), B = 32: forward and VJP.
+#[divan::bench(args = ["forward", "vjp"], sample_count = 20)]
+fn host_lbs_kernel_b32(bencher: divan::Bencher, which: &str) {
+    let data = random_reference_rig(3, V);
+    let weights = SparseSkinningWeights::from_dense(&data.skinning_weights, V, 22);
+    let b = 32;
+    let mut rng = SplitMix64::new(2);
+    let skin: Vec<f32> = (0..b * 22 * 12).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let rest: Vec<f32> = (0..b * V * 3).map(|_| rng.uniform(-50.0, 50.0) as f32).collect();
+    let g: Vec<f32> = (0..b * V * 3).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    bencher.bench_local(|| match which {
+        "forward" => {
+            divan::black_box(skin_vertices_host(&weights, &skin, &rest, b));
+        }
+        _ => {
+            divan::black_box(skin_vertices_host_vjp(&weights, &skin, &rest, &g, b));
+        }
     });
 }
 

@@ -38,23 +38,37 @@ pub trait HostFloat:
     fn from_f64(v: f64) -> Self;
     /// To an f64 (exact).
     fn to_f64(self) -> f64;
+    /// Entry `i` of a table stored in both precisions.
+    fn pick(f32s: &[f32], f64s: &[f64], i: usize) -> Self;
 }
 
 impl HostFloat for f32 {
+    #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v as f32
     }
+    #[inline(always)]
     fn to_f64(self) -> f64 {
         f64::from(self)
+    }
+    #[inline(always)]
+    fn pick(f32s: &[f32], _: &[f64], i: usize) -> Self {
+        f32s[i]
     }
 }
 
 impl HostFloat for f64 {
+    #[inline(always)]
     fn from_f64(v: f64) -> Self {
         v
     }
+    #[inline(always)]
     fn to_f64(self) -> f64 {
         self
+    }
+    #[inline(always)]
+    fn pick(_: &[f32], f64s: &[f64], i: usize) -> Self {
+        f64s[i]
     }
 }
 
@@ -67,6 +81,8 @@ pub struct SparseSkinningWeights {
     offsets: Vec<usize>,
     joints: Vec<usize>,
     weights: Vec<f64>,
+    /// `weights` rounded to f32 (read by the f32 kernels).
+    weights_f32: Vec<f32>,
 }
 
 impl SparseSkinningWeights {
@@ -101,12 +117,14 @@ impl SparseSkinningWeights {
         } else {
             offsets.resize(num_vertices + 1, 0);
         }
+        let weights_f32 = weights.iter().map(|&w| w as f32).collect();
         Self {
             num_vertices,
             num_joints,
             offsets,
             joints,
             weights,
+            weights_f32,
         }
     }
 
@@ -126,12 +144,10 @@ impl SparseSkinningWeights {
     }
 
     /// `(joint, weight)` entries of vertex `v`.
+    #[inline(always)]
     fn row<T: HostFloat>(&self, v: usize) -> impl Iterator<Item = (usize, T)> + '_ {
-        let range = self.offsets[v]..self.offsets[v + 1];
-        self.joints[range.clone()]
-            .iter()
-            .zip(&self.weights[range])
-            .map(|(&j, &w)| (j, T::from_f64(w)))
+        (self.offsets[v]..self.offsets[v + 1])
+            .map(|i| (self.joints[i], T::pick(&self.weights_f32, &self.weights, i)))
     }
 
     fn check<T>(&self, name: &str, skin: &[T], rest: &[T], batch: usize) {
@@ -162,13 +178,15 @@ fn work_items(batch: usize, num_vertices: usize) -> Vec<(usize, usize, usize)> {
 }
 
 /// `M = sum_j w_j A_j` for vertex `v` of one sample.
-#[inline]
+#[inline(always)]
 fn blended<T: HostFloat>(weights: &SparseSkinningWeights, skin_b: &[T], v: usize) -> [T; 12] {
     let mut m = [T::default(); TRANSFORM_LEN];
     for (j, w) in weights.row::<T>(v) {
-        let a = &skin_b[j * TRANSFORM_LEN..(j + 1) * TRANSFORM_LEN];
-        for (mi, &ai) in m.iter_mut().zip(a) {
-            *mi += w * ai;
+        let a: &[T; TRANSFORM_LEN] = skin_b[j * TRANSFORM_LEN..(j + 1) * TRANSFORM_LEN]
+            .try_into()
+            .expect("12 entries");
+        for k in 0..TRANSFORM_LEN {
+            m[k] += w * a[k];
         }
     }
     m
@@ -203,12 +221,15 @@ pub fn skin_vertices_host<T: HostFloat>(
         .zip(chunks.into_par_iter())
         .for_each(|(&(b, s, e), out)| {
             let skin_b = &skin[b * nj * TRANSFORM_LEN..(b + 1) * nj * TRANSFORM_LEN];
-            for (i, v) in (s..e).enumerate() {
+            let rest_b = &rest[(b * nv + s) * 3..(b * nv + e) * 3];
+            for ((x, y), v) in rest_b
+                .chunks_exact(3)
+                .zip(out.chunks_exact_mut(3))
+                .zip(s..e)
+            {
                 let m = blended(weights, skin_b, v);
-                let x = &rest[(b * nv + v) * 3..(b * nv + v) * 3 + 3];
                 for r in 0..3 {
-                    out[i * 3 + r] =
-                        m[4 * r] * x[0] + m[4 * r + 1] * x[1] + m[4 * r + 2] * x[2] + m[4 * r + 3];
+                    y[r] = m[4 * r] * x[0] + m[4 * r + 1] * x[1] + m[4 * r + 2] * x[2] + m[4 * r + 3];
                 }
             }
         });
