@@ -182,7 +182,19 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     };
     let (terms, backward) = step_losses(&model, theta, &inputs, &mut StepTimes::default()).unwrap();
     let fast_values = terms.values();
-    let got = backward.gradients(&terms.total, &model, TrainedPart::Whole);
+    let split = backward.gradients(&terms.total, &model, TrainedPart::Whole);
+    let mut got = split.encoder;
+    let decoder = split.decoder.expect("the decoder trains");
+    // Merge the two sets (disjoint parameters) for the comparison.
+    struct Merge<'a>(&'a mut GradientsParams, GradientsParams);
+    impl ModuleVisitor for Merge<'_> {
+        fn visit_float<const D: usize>(&mut self, param: &Param<Tensor<D>>) {
+            if let Some(g) = self.1.remove::<D>(param.id) {
+                self.0.register::<D>(param.id, g);
+            }
+        }
+    }
+    burn::module::Module::visit(&model.decoder, &mut Merge(&mut got, decoder));
 
     for (name, a, b) in [
         ("total", Some(plain_values.total), Some(fast_values.total)),

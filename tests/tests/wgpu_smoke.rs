@@ -359,3 +359,120 @@ fn wgpu_render_depth_matches_flex() {
         bad.join("\n")
     );
 }
+
+/// The trainer's decoder step on one device: `step_losses` + `StepBackward`
+/// with the backend's LBS path (host kernel on flex, tensor ops on wgpu),
+/// theta given (no encoder): the loss terms and the gradients of the
+/// decoder's parameters (visit order).
+fn decoder_step_probe(
+    device: &Device,
+    model: &HandModel,
+    skinning: SkinningPath,
+) -> Vec<(String, Vec<f32>)> {
+    use burn::module::{Module, ModuleVisitor, Param};
+    use burn::optim::GradientsParams;
+    use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
+    use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+    use dhm_train::train_cmd::{StepInputs, StepTimes, TrainedPart, step_losses};
+    let b = 2;
+    let nv = model.num_vertices();
+    let data = DataConfig {
+        root: "unused".into(),
+        subject: 1,
+        split_file: None,
+        krt: dhm_data::KrtReadConfig::default(),
+    };
+    let mut config = RunConfig::preset(
+        TrainPreset::Default,
+        ModelVariant::Full,
+        data,
+        dhm_model::bundled_low_res_hand_model_dir(),
+        nv,
+    );
+    config.network.decoder.init_std = 0.05;
+    let weights: Vec<f32> = model
+        .rig_data()
+        .skinning_weights
+        .iter()
+        .map(|&w| w as f32)
+        .collect();
+    // The same initial weights on both devices: initialised on flex, moved.
+    let flex = Device::flex().autodiff();
+    flex.seed(5);
+    let net = config.network.init(&weights, &flex).fork(device);
+    let rig = model.rig(device, DType::F32);
+    let mut lc = LossConfig::default();
+    lc.depth.term = Term::Disabled;
+    let losses = DeepHandMeshLoss::new(model.parents(), model.segmentation(), model.faces(), &lc)
+        .unwrap();
+    let theta: Vec<f32> = (0..b * 28)
+        .map(|k| 0.05 * ((k % 28) as f32 - 14.0) * if k < 28 { 1.0 } else { -0.6 })
+        .collect();
+    let theta = Tensor::<2>::from_data(TensorData::new(theta, [b, 28]), device);
+    let rest = model.rig_data().rest_joint_positions();
+    let joints: Vec<f32> = (0..b)
+        .flat_map(|_| rest.iter().flat_map(|p| [p[0] as f32 + 20.0, p[1] as f32, p[2] as f32]))
+        .collect();
+    let inputs = StepInputs {
+        rig: &rig,
+        losses: &losses,
+        joints: Tensor::from_data(TensorData::new(joints, [b, 22, 3]), device),
+        valid: Tensor::ones([b, 22], (device, DType::F32)),
+        depth: None,
+        skinning,
+    };
+    let (terms, backward) = step_losses(&net, theta, &inputs, &mut StepTimes::default()).unwrap();
+    let v = terms.values();
+    let mut out = vec![
+        ("pose loss".to_string(), vec![v.pose.unwrap() as f32]),
+        ("penetration loss".to_string(), vec![v.penetration.unwrap() as f32]),
+        ("laplacian loss".to_string(), vec![v.laplacian.unwrap() as f32]),
+    ];
+    let grads = backward
+        .gradients(&terms.total, &net, TrainedPart::Whole)
+        .decoder
+        .expect("the decoder trains");
+    struct Collect<'a>(&'a GradientsParams, Vec<(String, Vec<f32>)>);
+    impl ModuleVisitor for Collect<'_> {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            if let Some(g) = self.0.get::<D>(p.id) {
+                let n = self.1.len();
+                self.1.push((
+                    format!("decoder parameter gradient #{n}"),
+                    g.try_into_vec_as::<f32>().unwrap(),
+                ));
+            }
+        }
+    }
+    let mut collect = Collect(&grads, Vec::new());
+    net.decoder.visit(&mut collect);
+    assert!(collect.1.len() >= 12, "three correctives x 4 tensors");
+    out.extend(collect.1);
+    out
+}
+
+#[test]
+fn wgpu_decoder_step_matches_flex() {
+    let model = HandModel::load(&bundled_low_res_hand_model_dir()).unwrap();
+    let cpu = decoder_step_probe(&Device::flex().autodiff(), &model, SkinningPath::Host);
+    let gpu = decoder_step_probe(
+        &Device::wgpu(DeviceKind::DefaultDevice).autodiff(),
+        &model,
+        SkinningPath::Tensor,
+    );
+    assert_eq!(cpu.len(), gpu.len());
+    let mut failures = Vec::new();
+    for ((what, a), (_, b)) in cpu.iter().zip(&gpu) {
+        let scale = a.iter().fold(0.0f32, |m, x| m.max(x.abs())).max(1e-6);
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            if (x - y).abs() > 2e-3 * scale {
+                failures.push(format!("{what}[{i}]: flex {x} vs wgpu {y} (scale {scale})"));
+            }
+        }
+    }
+    assert!(
+        failures.is_empty(),
+        "flex and wgpu disagree:\n{}",
+        failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n")
+    );
+}

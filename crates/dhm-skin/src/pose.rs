@@ -96,9 +96,7 @@ impl PosedHand {
             None => linear_blend_skinning(rig, &self.rest, self.rest_vertices.clone()),
         }
     }
-}
 
-impl PosedHand {
     /// [`PosedHand::rest_pose_vertices`] without gradient (what the sphere
     /// radii need): on the host kernel when this hand was skinned there,
     /// else the tensor form, detached.

@@ -26,7 +26,9 @@ use dhm_skin::{Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{DepthInputs, StepInputs, StepTimes, TrainedPart, step_losses};
+use dhm_train::train_cmd::{
+    DepthInputs, StepInputs, StepTimes, TrainedPart, apply_step, step_losses,
+};
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -147,6 +149,7 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
             step_losses(&m, theta.clone(), &inputs, &mut StepTimes::default()).unwrap();
         // theta is a constant here: the gradients are the decoder's.
         let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
+        let grads = grads.decoder.expect("the decoder trains");
         decoder = Some(optim.step(1e-4, m.decoder, grads));
     });
 }
@@ -267,6 +270,6 @@ fn default_preset_step(bencher: divan::Bencher) {
         let (terms, step_backward) =
             step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
         let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
-        model = optim.step(1e-3, m, grads);
+        model = apply_step(&mut optim, m, grads, 1e-3, f.config.optim.decoder_lr_factor);
     });
 }

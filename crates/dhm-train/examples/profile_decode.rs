@@ -161,7 +161,10 @@ fn train_path(hm: &HandModel, config: &RunConfig, weights: &[f32], lc: &LossConf
         let (terms, step_backward) = step_losses(&m, theta.clone(), &inputs, &mut times).unwrap();
         let (t_dec, t_loss) = (times.decoder_ms, times.losses_ms);
         let t3 = Instant::now();
-        let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
+        let grads = step_backward
+            .gradients(&terms.total, &m, TrainedPart::Whole)
+            .decoder
+            .expect("the decoder trains");
         let t_bwd = ms(t3);
         let t4 = Instant::now();
 

@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 pub enum TrainPreset {
     /// CPU-sized (the embedded `cargo xtask train`): ResNet-18 at 1/4 width
     /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 7
-    /// epochs, x0.1 at epoch 6, the decoder held for the first 2 epochs.
+    /// epochs, x0.1 at epoch 6, the decoder held for the first 2 epochs and
+    /// then trained at a tenth of the encoder's learning rate.
     #[default]
     Default,
     /// The paper: ResNet-50 on 256 x 256, 6 views of 256 x 256, batch 32,
@@ -79,6 +80,14 @@ pub struct OptimConfig {
     /// paper and the reference train everything from the start).
     #[serde(default)]
     pub decoder_warmup_epochs: u64,
+    /// The decoder's learning rate relative to the encoder's (1 = one
+    /// learning rate for everything, as the paper and the reference).
+    #[serde(default = "one")]
+    pub decoder_lr_factor: f64,
+}
+
+fn one() -> f64 {
+    1.0
 }
 
 impl OptimConfig {
@@ -237,6 +246,7 @@ impl RunConfig {
                     lr_milestones: vec![6],
                     lr_gamma: 0.1,
                     decoder_warmup_epochs: 2,
+                    decoder_lr_factor: 0.1,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
@@ -264,6 +274,7 @@ impl RunConfig {
                     lr_milestones: vec![30, 32],
                     lr_gamma: 0.1,
                     decoder_warmup_epochs: 0,
+                    decoder_lr_factor: 1.0,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
@@ -314,6 +325,11 @@ impl RunConfig {
             "optim.learning_rate must be finite and > 0"
         );
         anyhow::ensure!(self.optim.epochs > 0, "optim.epochs must be > 0");
+        anyhow::ensure!(
+            self.optim.decoder_lr_factor.is_finite() && self.optim.decoder_lr_factor > 0.0,
+            "optim.decoder_lr_factor must be finite and > 0, got {}",
+            self.optim.decoder_lr_factor
+        );
         anyhow::ensure!(self.checkpoint_every > 0, "checkpoint_every must be > 0");
         self.losses
             .validate()

@@ -337,9 +337,19 @@ pub struct StepBackward {
     tape: VertexCorrectiveTape,
 }
 
+/// The parameter gradients of one step, per network (see
+/// [`StepBackward::gradients`]).
+pub struct StepGradients {
+    /// The encoder's.
+    pub encoder: GradientsParams,
+    /// The decoder's (`None` when only the encoder trains).
+    pub decoder: Option<GradientsParams>,
+}
+
 impl StepBackward {
     /// Parameter gradients of `loss` (the step's total) for `part` of
-    /// `model` (the model [`step_losses`] ran).
+    /// `model` (the model [`step_losses`] ran), per network so that each can
+    /// take its own learning rate.
     ///
     /// # Shapes
     /// - loss: `[1]`
@@ -348,17 +358,35 @@ impl StepBackward {
         loss: &Tensor<1>,
         model: &DeepHandMesh,
         part: TrainedPart,
-    ) -> GradientsParams {
+    ) -> StepGradients {
         let mut grads = self.stage.backward(loss);
-        match part {
-            TrainedPart::Encoder => GradientsParams::from_module(&mut grads, &model.encoder),
+        let encoder = GradientsParams::from_module(&mut grads, &model.encoder);
+        let decoder = match part {
+            TrainedPart::Encoder => None,
             TrainedPart::Whole => {
-                let mut params = GradientsParams::from_module(&mut grads, model);
+                let mut params = GradientsParams::from_module(&mut grads, &model.decoder);
                 self.tape
                     .register_grads(&model.decoder, &grads, &mut params);
-                params
+                Some(params)
             }
-        }
+        };
+        StepGradients { encoder, decoder }
+    }
+}
+
+/// One Adam update of `model` from a step's gradients: the encoder at `lr`,
+/// the decoder at `lr * decoder_lr_factor`.
+pub fn apply_step(
+    optimizer: &mut ModuleOptimizer,
+    model: DeepHandMesh,
+    grads: StepGradients,
+    lr: f64,
+    decoder_lr_factor: f64,
+) -> DeepHandMesh {
+    let model = optimizer.step(lr, model, grads.encoder);
+    match grads.decoder {
+        Some(decoder) => optimizer.step(lr * decoder_lr_factor, model, decoder),
+        None => model,
     }
 }
 
@@ -705,7 +733,13 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             let grads = step_backward.gradients(&terms.total, &model, part);
             times.backward_ms = ms(t);
             let t = Instant::now();
-            model = optimizer.step(lr, model, grads);
+            model = apply_step(
+                &mut optimizer,
+                model,
+                grads,
+                lr,
+                config.optim.decoder_lr_factor,
+            );
             times.optimizer_ms = ms(t);
         } else {
             bar.println(format!(
