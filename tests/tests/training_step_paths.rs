@@ -56,7 +56,11 @@ impl ModuleVisitor for Compare<'_> {
             .map(|(w, g)| (w - g).abs())
             .fold(0.0, f64::max)
             / scale;
-        assert!(err < 2e-3, "parameter {:?}: relative error {err:e}", param.id);
+        assert!(
+            err < 2e-3,
+            "parameter {:?}: relative error {err:e}",
+            param.id
+        );
         self.worst = self.worst.max(err);
         self.compared += 1;
     }
@@ -84,12 +88,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
     let losses =
         DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &config.losses).unwrap();
-    let weights: Vec<f32> = hm
-        .rig_data()
-        .skinning_weights
-        .iter()
-        .map(|&w| w as f32)
-        .collect();
+    let weights = dhm_train::train_cmd::template_weights(&hm);
     device.seed(3);
     // Larger decoder weights than the N(0, 0.01) init, so that the
     // correctives move the mesh by millimetres and the ReLUs split.
@@ -200,7 +199,11 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
         ("total", Some(plain_values.total), Some(fast_values.total)),
         ("pose", plain_values.pose, fast_values.pose),
         ("depth", plain_values.depth, fast_values.depth),
-        ("penetration", plain_values.penetration, fast_values.penetration),
+        (
+            "penetration",
+            plain_values.penetration,
+            fast_values.penetration,
+        ),
         ("laplacian", plain_values.laplacian, fast_values.laplacian),
     ] {
         let (a, b) = (a.expect(name), b.expect(name));
@@ -218,7 +221,11 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     };
     burn::module::Module::visit(&model, &mut compare);
     // Encoder (ResNet + head) and the decoder's three corrective MLPs.
-    assert!(compare.compared > 40, "only {} parameters compared", compare.compared);
+    assert!(
+        compare.compared > 40,
+        "only {} parameters compared",
+        compare.compared
+    );
     eprintln!(
         "{} parameter gradients compared, worst relative error {:e}",
         compare.compared, compare.worst

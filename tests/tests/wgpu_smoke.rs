@@ -390,12 +390,7 @@ fn decoder_step_probe(
         nv,
     );
     config.network.decoder.init_std = 0.05;
-    let weights: Vec<f32> = model
-        .rig_data()
-        .skinning_weights
-        .iter()
-        .map(|&w| w as f32)
-        .collect();
+    let weights = dhm_train::train_cmd::template_weights(&model);
     // The same initial weights on both devices: initialised on flex, moved.
     let flex = Device::flex().autodiff();
     flex.seed(5);
@@ -403,15 +398,18 @@ fn decoder_step_probe(
     let rig = model.rig(device, DType::F32);
     let mut lc = LossConfig::default();
     lc.depth.term = Term::Disabled;
-    let losses = DeepHandMeshLoss::new(model.parents(), model.segmentation(), model.faces(), &lc)
-        .unwrap();
+    let losses =
+        DeepHandMeshLoss::new(model.parents(), model.segmentation(), model.faces(), &lc).unwrap();
     let theta: Vec<f32> = (0..b * 28)
         .map(|k| 0.05 * ((k % 28) as f32 - 14.0) * if k < 28 { 1.0 } else { -0.6 })
         .collect();
     let theta = Tensor::<2>::from_data(TensorData::new(theta, [b, 28]), device);
     let rest = model.rig_data().rest_joint_positions();
     let joints: Vec<f32> = (0..b)
-        .flat_map(|_| rest.iter().flat_map(|p| [p[0] as f32 + 20.0, p[1] as f32, p[2] as f32]))
+        .flat_map(|_| {
+            rest.iter()
+                .flat_map(|p| [p[0] as f32 + 20.0, p[1] as f32, p[2] as f32])
+        })
         .collect();
     let inputs = StepInputs {
         rig: &rig,
@@ -425,8 +423,14 @@ fn decoder_step_probe(
     let v = terms.values();
     let mut out = vec![
         ("pose loss".to_string(), vec![v.pose.unwrap() as f32]),
-        ("penetration loss".to_string(), vec![v.penetration.unwrap() as f32]),
-        ("laplacian loss".to_string(), vec![v.laplacian.unwrap() as f32]),
+        (
+            "penetration loss".to_string(),
+            vec![v.penetration.unwrap() as f32],
+        ),
+        (
+            "laplacian loss".to_string(),
+            vec![v.laplacian.unwrap() as f32],
+        ),
     ];
     let grads = backward
         .gradients(&terms.total, &net, TrainedPart::Whole)
@@ -473,6 +477,11 @@ fn wgpu_decoder_step_matches_flex() {
     assert!(
         failures.is_empty(),
         "flex and wgpu disagree:\n{}",
-        failures.iter().take(20).cloned().collect::<Vec<_>>().join("\n")
+        failures
+            .iter()
+            .take(20)
+            .cloned()
+            .collect::<Vec<_>>()
+            .join("\n")
     );
 }

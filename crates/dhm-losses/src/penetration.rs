@@ -438,7 +438,10 @@ impl PenetrationLoss {
     pub fn rigid_host_pass(&self, posed_joints: Tensor<3>, radii: &SphereRadii) -> Tensor<1> {
         let batch = self.check_joints("posed_joints", &posed_joints);
         let (s, j) = (self.spheres.len(), self.num_joints);
-        assert_eq!(radii.batch, batch, "PenetrationLoss::rigid_host_pass: radii batch");
+        assert_eq!(
+            radii.batch, batch,
+            "PenetrationLoss::rigid_host_pass: radii batch"
+        );
         assert_eq!(
             radii.values.len(),
             batch * s,
@@ -1033,7 +1036,10 @@ mod tests {
             // The host pass: the same value, and its gradient also matches
             // finite differences.
             let host = scalar(loss.rigid_host_pass(tensor(&posed, [1, 6, 3]), &radii));
-            assert!((host - value).abs() < 1e-12, "host pass {host} vs tensor {value}");
+            assert!(
+                (host - value).abs() < 1e-12,
+                "host pass {host} vs tensor {value}"
+            );
             check_gradient(
                 &posed,
                 [1, 6, 3],
@@ -1098,7 +1104,10 @@ mod tests {
         let (want, want_grad) = run(false);
         let (got, got_grad) = run(true);
         assert!(want > 0.01, "the test needs overlaps: {want}");
-        assert!((want - got).abs() < 1e-12 * want.max(1.0), "{want} vs {got}");
+        assert!(
+            (want - got).abs() < 1e-12 * want.max(1.0),
+            "{want} vs {got}"
+        );
         let nonzero = want_grad.iter().filter(|g| g.abs() > 0.0).count();
         assert!(nonzero > 30, "only {nonzero} non-zero gradient entries");
         for (i, (w, g)) in want_grad.iter().zip(&got_grad).enumerate() {

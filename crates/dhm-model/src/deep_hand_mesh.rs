@@ -4,9 +4,7 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
-use dhm_skin::{
-    PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand,
-};
+use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
 
 use crate::nn::{
     Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
@@ -139,9 +137,7 @@ impl DeepHandMesh {
     ) -> (HandPrediction, VertexCorrectiveTape) {
         check_theta(&theta);
         let euler = euler_from_theta(theta.clone());
-        let (correctives, tape) = self
-            .decoder
-            .forward_with_tape(theta.clone(), euler.clone());
+        let (correctives, tape) = self.decoder.forward_with_tape(theta.clone(), euler.clone());
         (
             self.pose(rig, theta, euler, correctives, root, skinning),
             tape,

@@ -5,9 +5,9 @@
 //! Run: `cargo bench -p dhm-skin --bench skin`
 
 use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertices_host_vjp};
 use dhm_skin::reference::{Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
 use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
-use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertices_host_vjp};
 use dhm_skin::{
     PoseInput, PosedHand, Rig, RigData, RootMode, SkinningPath, StagedBackward, pose_hand,
 };
@@ -124,9 +124,15 @@ fn host_lbs_kernel_b32(bencher: divan::Bencher, which: &str) {
     let weights = SparseSkinningWeights::from_dense(&data.skinning_weights, V, 22);
     let b = 32;
     let mut rng = SplitMix64::new(2);
-    let skin: Vec<f32> = (0..b * 22 * 12).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
-    let rest: Vec<f32> = (0..b * V * 3).map(|_| rng.uniform(-50.0, 50.0) as f32).collect();
-    let g: Vec<f32> = (0..b * V * 3).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+    let skin: Vec<f32> = (0..b * 22 * 12)
+        .map(|_| rng.uniform(-1.0, 1.0) as f32)
+        .collect();
+    let rest: Vec<f32> = (0..b * V * 3)
+        .map(|_| rng.uniform(-50.0, 50.0) as f32)
+        .collect();
+    let g: Vec<f32> = (0..b * V * 3)
+        .map(|_| rng.uniform(-1.0, 1.0) as f32)
+        .collect();
     bencher.bench_local(|| match which {
         "forward" => {
             divan::black_box(skin_vertices_host(&weights, &skin, &rest, b));

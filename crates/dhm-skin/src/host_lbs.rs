@@ -229,7 +229,8 @@ pub fn skin_vertices_host<T: HostFloat>(
             {
                 let m = blended(weights, skin_b, v);
                 for r in 0..3 {
-                    y[r] = m[4 * r] * x[0] + m[4 * r + 1] * x[1] + m[4 * r + 2] * x[2] + m[4 * r + 3];
+                    y[r] =
+                        m[4 * r] * x[0] + m[4 * r + 1] * x[1] + m[4 * r + 2] * x[2] + m[4 * r + 3];
                 }
             }
         });
@@ -352,8 +353,12 @@ mod tests {
                 dense[v * nj + j] /= total;
             }
         }
-        let skin = (0..batch * nj * 12).map(|_| rng.uniform(-2.0, 2.0)).collect();
-        let rest = (0..batch * nv * 3).map(|_| rng.uniform(-50.0, 50.0)).collect();
+        let skin = (0..batch * nj * 12)
+            .map(|_| rng.uniform(-2.0, 2.0))
+            .collect();
+        let rest = (0..batch * nv * 3)
+            .map(|_| rng.uniform(-50.0, 50.0))
+            .collect();
         Problem {
             weights: SparseSkinningWeights::from_dense(&dense, nv, nj),
             dense,
@@ -376,7 +381,9 @@ mod tests {
                     let x = &rest[(b * p.nv + v) * 3..(b * p.nv + v) * 3 + 3];
                     for r in 0..3 {
                         out[(b * p.nv + v) * 3 + r] += w
-                            * (a[4 * r] * x[0] + a[4 * r + 1] * x[1] + a[4 * r + 2] * x[2]
+                            * (a[4 * r] * x[0]
+                                + a[4 * r + 1] * x[1]
+                                + a[4 * r + 2] * x[2]
                                 + a[4 * r + 3]);
                     }
                 }
@@ -390,7 +397,10 @@ mod tests {
         let dense = [0.5, 0.0, 0.5, 0.0, 1.0, 0.0];
         let w = SparseSkinningWeights::from_dense(&dense, 2, 3);
         assert_eq!(w.nnz(), 3);
-        assert_eq!(w.row::<f64>(0).collect::<Vec<_>>(), vec![(0, 0.5), (2, 0.5)]);
+        assert_eq!(
+            w.row::<f64>(0).collect::<Vec<_>>(),
+            vec![(0, 0.5), (2, 0.5)]
+        );
         assert_eq!(w.row::<f64>(1).collect::<Vec<_>>(), vec![(1, 1.0)]);
     }
 
@@ -457,7 +467,11 @@ mod tests {
             down[i] -= h;
             let fd = (loss(&up, &p.rest) - loss(&down, &p.rest)) / (2.0 * h);
             let tol = 1e-6 * (1.0 + fd.abs());
-            assert!((fd - g.skin[i]).abs() < tol, "skin[{i}]: fd {fd}, vjp {}", g.skin[i]);
+            assert!(
+                (fd - g.skin[i]).abs() < tol,
+                "skin[{i}]: fd {fd}, vjp {}",
+                g.skin[i]
+            );
         }
         for i in (0..p.rest.len()).step_by(97) {
             let (mut up, mut down) = (p.rest.clone(), p.rest.clone());
@@ -465,14 +479,20 @@ mod tests {
             down[i] -= h;
             let fd = (loss(&p.skin, &up) - loss(&p.skin, &down)) / (2.0 * h);
             let tol = 1e-6 * (1.0 + fd.abs());
-            assert!((fd - g.rest[i]).abs() < tol, "rest[{i}]: fd {fd}, vjp {}", g.rest[i]);
+            assert!(
+                (fd - g.rest[i]).abs() < tol,
+                "rest[{i}]: fd {fd}, vjp {}",
+                g.rest[i]
+            );
         }
     }
 
     #[test]
     fn vjp_does_not_depend_on_the_thread_count() {
         let p = problem(4, 3 * VERTEX_BLOCK, 6, 4);
-        let g: Vec<f64> = (0..p.batch * p.nv * 3).map(|i| (i % 13) as f64 - 6.0).collect();
+        let g: Vec<f64> = (0..p.batch * p.nv * 3)
+            .map(|i| (i % 13) as f64 - 6.0)
+            .collect();
         let all = skin_vertices_host_vjp(&p.weights, &p.skin, &p.rest, &g, p.batch);
         let one = rayon::ThreadPoolBuilder::new()
             .num_threads(1)

@@ -4,7 +4,7 @@ use std::sync::Arc;
 
 use burn::tensor::{DType, Tensor, TensorData};
 
-use crate::host_lbs::{SparseSkinningWeights, skin_vertices_host};
+use crate::host_lbs::{HostFloat, SparseSkinningWeights, skin_vertices_host};
 use crate::rig::Rig;
 use crate::tensor_util::assert_shape;
 use crate::transforms::RigidTransforms;
@@ -155,8 +155,14 @@ pub enum SkinningPath {
 /// Host copies of one host-skinning call, for its backward.
 #[derive(Debug, Clone)]
 pub(crate) enum HostBuffers {
-    F32 { skin: Arc<Vec<f32>>, rest: Arc<Vec<f32>> },
-    F64 { skin: Arc<Vec<f64>>, rest: Arc<Vec<f64>> },
+    F32 {
+        skin: Arc<Vec<f32>>,
+        rest: Arc<Vec<f32>>,
+    },
+    F64 {
+        skin: Arc<Vec<f64>>,
+        rest: Arc<Vec<f64>>,
+    },
 }
 
 /// What [`crate::StagedBackward`] needs to carry the gradient of
@@ -197,35 +203,38 @@ pub fn linear_blend_skinning_host(
     assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
     let [b, _, _] = vertices.dims();
     let skin = skinning_transforms(rig, posed);
-    assert_eq!(skin.dims()[0], b, "posed: batch must match the vertices' {b}");
+    assert_eq!(
+        skin.dims()[0],
+        b,
+        "posed: batch must match the vertices' {b}"
+    );
     let (device, dtype) = (vertices.device(), vertices.dtype());
     let weights = rig.sparse_skinning_weights();
+    // Skins in the tensors' own precision; `wrap` keeps the host copies.
+    fn run<T: HostFloat + burn::tensor::Element>(
+        weights: &SparseSkinningWeights,
+        skin: &Tensor<3>,
+        rest: &Tensor<3>,
+        b: usize,
+        wrap: impl FnOnce(Arc<Vec<T>>, Arc<Vec<T>>) -> HostBuffers,
+    ) -> (TensorData, HostBuffers) {
+        let nv = weights.num_vertices();
+        let s = host_vec::<T, 3>(skin.clone().detach());
+        let r = host_vec::<T, 3>(rest.clone().detach());
+        let y = skin_vertices_host(weights, &s, &r, b);
+        (
+            TensorData::new(y, [b, nv, 3]),
+            wrap(Arc::new(s), Arc::new(r)),
+        )
+    }
     let (posed_host, buffers) = if dtype == DType::F64 {
-        let (s, r) = (
-            host_vec::<f64, 3>(skin.clone().detach()),
-            host_vec::<f64, 3>(vertices.clone().detach()),
-        );
-        let y = skin_vertices_host(&weights, &s, &r, b);
-        (
-            TensorData::new(y, [b, nv, 3]),
-            HostBuffers::F64 {
-                skin: Arc::new(s),
-                rest: Arc::new(r),
-            },
-        )
+        run::<f64>(&weights, &skin, &vertices, b, |skin, rest| {
+            HostBuffers::F64 { skin, rest }
+        })
     } else {
-        let (s, r) = (
-            host_vec::<f32, 3>(skin.clone().detach()),
-            host_vec::<f32, 3>(vertices.clone().detach()),
-        );
-        let y = skin_vertices_host(&weights, &s, &r, b);
-        (
-            TensorData::new(y, [b, nv, 3]),
-            HostBuffers::F32 {
-                skin: Arc::new(s),
-                rest: Arc::new(r),
-            },
-        )
+        run::<f32>(&weights, &skin, &vertices, b, |skin, rest| {
+            HostBuffers::F32 { skin, rest }
+        })
     };
     let out = Tensor::<3>::from_data(posed_host, (&device, dtype));
     if !(skin.is_tracked() || vertices.is_tracked()) {

@@ -29,10 +29,10 @@ pub use lbs::{
     HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
 };
-pub use staged::StagedBackward;
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
 pub use rig::{Rig, RigData};
 pub use skeleton::{
     ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint,
 };
+pub use staged::StagedBackward;
 pub use transforms::{RigidTransforms, RootTransform, forward_kinematics};

@@ -4,8 +4,8 @@ use burn::tensor::Tensor;
 
 use crate::kabsch::kabsch_align;
 use crate::lbs::{
-    HostBuffers, HostSkinningLink, SkinningPath, linear_blend_skinning,
-    linear_blend_skinning_host, linear_blend_skinning_with_weights, skinning_transforms,
+    HostBuffers, HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
+    linear_blend_skinning_with_weights, skinning_transforms,
 };
 use crate::rig::Rig;
 use crate::skeleton::ALIGNMENT_JOINTS;
@@ -120,14 +120,18 @@ impl PosedHand {
         let (device, dtype) = (self.rest_vertices.device(), self.rest_vertices.dtype());
         let data = match &link.buffers {
             HostBuffers::F32 { rest, .. } => {
-                let s = skin.try_into_vec_as::<f32>().expect("skin transforms to host");
+                let s = skin
+                    .try_into_vec_as::<f32>()
+                    .expect("skin transforms to host");
                 burn::tensor::TensorData::new(
                     crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
                     [b, nv, 3],
                 )
             }
             HostBuffers::F64 { rest, .. } => {
-                let s = skin.try_into_vec_as::<f64>().expect("skin transforms to host");
+                let s = skin
+                    .try_into_vec_as::<f64>()
+                    .expect("skin transforms to host");
                 burn::tensor::TensorData::new(
                     crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
                     [b, nv, 3],
@@ -628,13 +632,21 @@ mod tests {
         let nv = data.template_vertices.len();
         let rj = t3(&vec![[0.3, -0.2, 0.5]; 2 * rig.num_joints()], 2, &device);
         let rv: Vec<[f64; 3]> = (0..2 * nv)
-            .map(|_| [rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0), rng.uniform(-1.0, 1.0)])
+            .map(|_| {
+                [
+                    rng.uniform(-1.0, 1.0),
+                    rng.uniform(-1.0, 1.0),
+                    rng.uniform(-1.0, 1.0),
+                ]
+            })
             .collect();
         let rv = t3(&rv, 2, &device);
         // A non-linear function of the vertices, so the upstream gradient
         // differs per vertex.
         let objective = |j: Tensor<3>, v: Tensor<3>| {
-            (j * rj.clone()).sum() + (v.clone() * rv.clone()).sum() + (v.clone() * v).sum().mul_scalar(1e-3)
+            (j * rj.clone()).sum()
+                + (v.clone() * rv.clone()).sum()
+                + (v.clone() * v).sum().mul_scalar(1e-3)
         };
 
         let tensor_inputs = fresh();

@@ -137,9 +137,7 @@ fn skinning_vjp(link: &HostSkinningLink, g: Tensor<3>) -> (Tensor<3>, Tensor<3>)
         g: Tensor<3>,
         b: usize,
     ) -> (TensorData, TensorData) {
-        let g = g
-            .try_into_vec_as::<T>()
-            .expect("vertex gradient to host");
+        let g = g.try_into_vec_as::<T>().expect("vertex gradient to host");
         let grad = skin_vertices_host_vjp(&link.weights, skin, rest, &g, b);
         let skin_dims = link.skin.dims();
         let rest_dims = link.rest.dims();
@@ -179,7 +177,10 @@ mod tests {
         let device = Device::flex().autodiff();
         let loss_of = |t: Tensor<3>| t.clone().square().sum() + t.mul_scalar(3.0).sum();
         let x = input(&device);
-        let want = host(x.grad(&loss_of(x.clone().mul_scalar(2.0)).backward()).unwrap());
+        let want = host(
+            x.grad(&loss_of(x.clone().mul_scalar(2.0)).backward())
+                .unwrap(),
+        );
         let x = input(&device);
         let mut stage = StagedBackward::new();
         let leaf = stage.cut(x.clone().mul_scalar(2.0));

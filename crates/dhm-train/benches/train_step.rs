@@ -76,12 +76,7 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
     };
     let losses =
         DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &loss_config).unwrap();
-    let weights: Vec<f32> = hm
-        .rig_data()
-        .skinning_weights
-        .iter()
-        .map(|&w| w as f32)
-        .collect();
+    let weights = dhm_train::train_cmd::template_weights(&hm);
     device.seed(1);
     let model = config.network.init(&weights, device);
     // Targets: the rest joints moved by 100 mm.

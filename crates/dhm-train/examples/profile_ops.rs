@@ -148,22 +148,33 @@ fn main() {
         hid.clone().matmul(lin_w.clone())
     });
     let g_out = Tensor::<2>::random([b, 3 * v], u, &device);
-    time("matmul [B,3V] x [3V,256] rhs = W^T view (fc2 input grad, as autodiff)", || {
-        g_out.clone().matmul(lin_w.clone().transpose()).into_data()
-    });
-    time("matmul [256,3V] x [3V,B] rhs = g^T view, then ^T (same product)", || {
-        lin_w.clone().matmul(g_out.clone().transpose()).transpose().into_data()
-    });
-    time("matmul [256,B] x [B,3V] lhs = h^T view (fc2 weight grad)", || {
-        hid.clone().transpose().matmul(g_out.clone()).into_data()
-    });
+    time(
+        "matmul [B,3V] x [3V,256] rhs = W^T view (fc2 input grad, as autodiff)",
+        || g_out.clone().matmul(lin_w.clone().transpose()).into_data(),
+    );
+    time(
+        "matmul [256,3V] x [3V,B] rhs = g^T view, then ^T (same product)",
+        || {
+            lin_w
+                .clone()
+                .matmul(g_out.clone().transpose())
+                .transpose()
+                .into_data()
+        },
+    );
+    time(
+        "matmul [256,B] x [B,3V] lhs = h^T view (fc2 weight grad)",
+        || hid.clone().transpose().matmul(g_out.clone()).into_data(),
+    );
     let lin_wt = Tensor::<2>::random([3 * v, 256], u, &device);
-    time("matmul [B,256] x [256,3V] rhs = col-major view (fc2 fwd, Col layout)", || {
-        hid.clone().matmul(lin_wt.clone().transpose()).into_data()
-    });
-    time("matmul [B,3V] x [3V,256] rhs contiguous (fc2 input grad, Col layout)", || {
-        g_out.clone().matmul(lin_wt.clone()).into_data()
-    });
+    time(
+        "matmul [B,256] x [256,3V] rhs = col-major view (fc2 fwd, Col layout)",
+        || hid.clone().matmul(lin_wt.clone().transpose()).into_data(),
+    );
+    time(
+        "matmul [B,3V] x [3V,256] rhs contiguous (fc2 input grad, Col layout)",
+        || g_out.clone().matmul(lin_wt.clone()).into_data(),
+    );
     time("transpose copy [256,3V] -> contiguous", || {
         lin_w.clone().transpose().into_data()
     });

@@ -139,9 +139,13 @@ impl LoadedRun {
             None => RootMode::Identity,
         };
         let theta = self.model.encoder.forward(images);
-        let pred = self
-            .model
-            .decode_with_path(&self.setup.rig, theta, root, &self.identity, self.skinning);
+        let pred = self.model.decode_with_path(
+            &self.setup.rig,
+            theta,
+            root,
+            &self.identity,
+            self.skinning,
+        );
         let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
             let [_, n, _] = t.dims();
             let v = t.into_data().try_into_vec_as::<f64>().expect("float data");

@@ -22,8 +22,8 @@ use dhm_losses::{
     DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossError, LossInputs,
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
-use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_model::io::write_atomic;
+use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{PosedHand, Rig, RootMode, SkinningPath, StagedBackward};
@@ -186,7 +186,7 @@ pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
 }
 
 /// The rig's skinning weights as `[V * J]` f32 (decoder input).
-pub(crate) fn template_weights(hand_model: &HandModel) -> Vec<f32> {
+pub fn template_weights(hand_model: &HandModel) -> Vec<f32> {
     hand_model
         .rig_data()
         .skinning_weights
@@ -284,12 +284,9 @@ pub fn step_losses(
     let mut stage = StagedBackward::new();
     let joints = stage.cut(pred.hand.joints.clone());
     let verts = stage.cut_vertices(&pred.hand);
-    let vertex_corrective = vertex_corrective_input(
-        &pred.hand,
-        inputs.rig,
-        &inputs.losses.config().laplacian,
-    )
-    .map(|t| stage.cut(t));
+    let vertex_corrective =
+        vertex_corrective_input(&pred.hand, inputs.rig, &inputs.losses.config().laplacian)
+            .map(|t| stage.cut(t));
     times.decoder_ms = ms(t);
     let t = Instant::now();
     let depth = inputs.depth.as_ref().map(|d| {
@@ -709,13 +706,18 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             losses: &s.losses,
             joints: bt.joints.clone(),
             valid: bt.valid.clone(),
-            depth: config.losses.depth.term.is_enabled().then_some(DepthInputs {
-                faces: &s.faces,
-                cameras: &bt.cameras,
-                raster: &raster,
-                target: &bt.depth,
-                beta_mm: config.losses.depth.beta_mm,
-            }),
+            depth: config
+                .losses
+                .depth
+                .term
+                .is_enabled()
+                .then_some(DepthInputs {
+                    faces: &s.faces,
+                    cameras: &bt.cameras,
+                    raster: &raster,
+                    target: &bt.depth,
+                    beta_mm: config.losses.depth.beta_mm,
+                }),
             skinning,
         };
         let (terms, step_backward) = step_losses(&model, theta, &step_inputs, &mut times)?;

@@ -20,12 +20,10 @@ use std::f64::consts::TAU;
 
 use burn::config::Config;
 use burn::module::{Module, RunningState};
-use burn::optim::GradientsParams;
 use burn::nn::{Initializer, Linear, LinearConfig};
+use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
-use burn::tensor::{
-    Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape,
-};
+use burn::tensor::{Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape};
 use dhm_skin::NUM_DOF;
 use dhm_skin::synthetic::SplitMix64;
 use serde::{Deserialize, Serialize};
@@ -619,10 +617,11 @@ impl HandDecoder {
             (tape, leaf(y, b))
         });
         let correctives = Correctives {
-            skeleton: self
-                .skeleton
-                .as_ref()
-                .map(|mlp| mlp.forward(beta.clone()).reshape([1, j, 3]).expand([b, j, 3])),
+            skeleton: self.skeleton.as_ref().map(|mlp| {
+                mlp.forward(beta.clone())
+                    .reshape([1, j, 3])
+                    .expand([b, j, 3])
+            }),
             identity_vertex: identity.as_ref().map(|(_, l)| l.clone().expand([b, v, 3])),
             pose_vertex: pose.as_ref().map(|(_, l)| l.clone()),
             skinning_weights: self
@@ -1065,7 +1064,8 @@ mod tests {
                 let r: Vec<f64> = (0..shape.num_elements())
                     .map(|_| rng.uniform(-1.0, 1.0))
                     .collect();
-                let r = Tensor::<3>::from_data(TensorData::new(r, shape), (&part.device(), DType::F64));
+                let r =
+                    Tensor::<3>::from_data(TensorData::new(r, shape), (&part.device(), DType::F64));
                 (part.clone() * r).sum() + part.square().sum().mul_scalar(0.1)
             })
             .reduce(|a, b| a + b)
@@ -1097,7 +1097,8 @@ mod tests {
                 (&device, DType::F64),
             );
             let plain = decoder.forward(theta.clone(), euler.clone());
-            let want = GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
+            let want =
+                GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
             let (taped, tape) = decoder.forward_with_tape(theta.clone(), euler.clone());
             for (a, b) in [
                 (plain.identity_vertex.clone(), taped.identity_vertex.clone()),
