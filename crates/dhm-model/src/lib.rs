@@ -10,6 +10,7 @@ pub mod deep_hand_mesh;
 pub mod error;
 pub mod files;
 pub mod hand_model;
+pub mod host_decoder;
 pub mod io;
 pub mod nn;
 
@@ -18,6 +19,7 @@ pub use error::HandModelError;
 pub use hand_model::{
     HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
 };
+pub use host_decoder::{HostDecoder, HostHand};
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
     IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,

@@ -11,6 +11,7 @@
 //! the same math that the tests compare against.
 
 pub mod euler;
+pub mod host_fk;
 pub mod host_lbs;
 pub mod kabsch;
 pub mod lbs;
@@ -24,6 +25,7 @@ mod tensor_util;
 pub mod transforms;
 
 pub use euler::{euler_from_theta, rotation_from_euler};
+pub use host_fk::{HostRoot, HostSkeleton};
 pub use kabsch::kabsch_align;
 pub use lbs::{
     HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,

@@ -4,7 +4,8 @@
 //!   penetration and Laplacian losses; forward, backward and Adam step
 //!   (the 140 ms target);
 //! - `decode_inference` (B = 1, 32): decoder + FK + LBS forward, no autodiff,
-//!   beta-only correctives computed once (`_uncached`: every call);
+//!   beta-only correctives computed once (`_uncached`: every call; `_host`:
+//!   `dhm_model::HostDecoder`, the whole decode on host buffers);
 //! - `encoder_inference` (B = 1): the default preset's encoder;
 //! - `default_preset_step` (B = 8): one whole training step of the default
 //!   preset (encoder, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
@@ -18,11 +19,11 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::ImageSize;
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
-use dhm_model::{DeepHandMesh, HandModel, bundled_hand_model_dir};
+use dhm_model::{DeepHandMesh, HandModel, HostDecoder, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::synthetic::SplitMix64;
-use dhm_skin::{Rig, RootMode, SkinningPath};
+use dhm_skin::{HostRoot, Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
@@ -188,6 +189,18 @@ fn decode_inference_uncached(bencher: divan::Bencher, b: usize) {
         let pred = f.model.decode(&f.rig, theta.clone(), RootMode::Identity);
         divan::black_box(pred.hand.vertices.into_data());
     });
+}
+
+/// [`decode_inference`] through [`HostDecoder`]: the pose corrective, FK
+/// and LBS on host buffers (identity correctives folded in once).
+#[divan::bench(args = [1, 32], sample_count = 20)]
+fn decode_inference_host(bencher: divan::Bencher, b: usize) {
+    let device = Device::flex();
+    let f = fixture(&device, b, false);
+    let theta = random_theta(b, &device).try_into_vec_as::<f32>().unwrap();
+    let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
+    let host = HostDecoder::new(&f.model.decoder, hm.rig_data());
+    bencher.bench_local(|| divan::black_box(host.decode(&theta, b, HostRoot::Identity)));
 }
 
 #[divan::bench(sample_count = 20)]

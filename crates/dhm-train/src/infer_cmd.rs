@@ -8,7 +8,9 @@ use burn::tensor::{DType, Tensor, TensorData};
 use dhm_data::ImageSize;
 use dhm_data::crop::warp_rgb_f32;
 use dhm_data::layout::read_rgb_image;
+use dhm_model::HostDecoder;
 use dhm_model::io::write_atomic;
+use dhm_skin::{HostRoot, SkinningPath};
 use serde::Serialize;
 
 use crate::BackendKind;
@@ -57,7 +59,30 @@ pub fn run_infer(
         TensorData::new(chw, [1, 3, size.height as usize, size.width as usize]),
         (&loaded.device, DType::F32),
     );
-    let (joints, verts, theta) = loaded.predict(images, None);
+    let (joints, verts, theta) = match loaded.skinning {
+        // CPU backends: the decoder half on host buffers (`HostDecoder`,
+        // tested against the tensor path), the encoder in Burn.
+        SkinningPath::Host => {
+            let theta = loaded.model.encoder.forward(images);
+            let theta = theta.try_into_vec_as::<f32>().context("theta to host")?;
+            let decoder =
+                HostDecoder::new(&loaded.model.decoder, loaded.setup.hand_model.rig_data());
+            let hand = decoder.decode(&theta, 1, HostRoot::Identity);
+            let rows = |v: &[f32]| -> Vec<Vec<[f64; 3]>> {
+                vec![
+                    v.chunks_exact(3)
+                        .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+                        .collect(),
+                ]
+            };
+            (
+                rows(&hand.joints),
+                rows(&hand.vertices),
+                vec![theta.iter().map(|&t| t as f64).collect()],
+            )
+        }
+        SkinningPath::Tensor => loaded.predict(images, None),
+    };
     write_obj_with_colors(out, &verts[0], loaded.faces(), None)?;
     let output = InferOutput {
         theta: theta[0].clone(),

@@ -1,0 +1,517 @@
+//! The decoder half of DeepHandMesh for inference on the CPU, outside Burn:
+//! pose corrective, forward kinematics and LBS on host buffers.
+//!
+//! At inference the identity-only parts of the decoder (skeleton corrective,
+//! identity vertex corrective, corrected skinning weights) are constants of
+//! the subject, so [`HostDecoder::new`] evaluates them once and folds them
+//! into a refined skeleton ([`dhm_skin::HostSkeleton`]) and a rest-mesh base
+//! `M + dM_beta + b2` (`b2` the pose corrective's output bias). Per call only
+//! the pose corrective `dM_theta = relu(x W1 + b1) W2` runs, then host FK
+//! and the sparse host LBS kernel ([`dhm_skin::host_lbs`]).
+//!
+//! `W2` (`256 x 3V`, 38.6 MB for the 12.5k-vertex template) dominates: it is
+//! repacked once into column tiles `[T][256][64]` so that one tile streams
+//! through the cache contiguously, and the product runs as a register-blocked
+//! kernel (4 samples x 64 columns of accumulators) compiled for the CPU's
+//! widest vector unit at run time (`pulp`). For one sample the kernel skips
+//! the hidden units the ReLU zeroed, which skips their rows of `W2`.
+//!
+//! The tensor path ([`crate::DeepHandMesh::decode_with_path`]) is the
+//! reference; `tests::matches_the_tensor_decoder` compares the two.
+
+use std::sync::Arc;
+
+use burn::nn::Linear;
+use dhm_skin::host_lbs::{SparseSkinningWeights, TRANSFORM_LEN, skin_vertices_host};
+use dhm_skin::reference::{euler_from_theta_f64, translation};
+use dhm_skin::{HostRoot, HostSkeleton, NUM_DOF, RigData};
+use rayon::prelude::*;
+
+use crate::nn::{DecoderLayout, HandDecoder};
+
+/// Columns per packed tile of `W2` (four 16-lane vectors).
+const TILE: usize = 64;
+/// Samples per register block of the tile kernel.
+const ROWS: usize = 4;
+/// Tiles per parallel work item.
+const TILES_PER_ITEM: usize = 8;
+
+fn host_f32<const D: usize>(t: burn::tensor::Tensor<D>) -> Vec<f32> {
+    t.try_into_vec_as::<f32>().expect("float tensor data")
+}
+
+/// A `Linear`'s weight and bias on the host: weight row-major `[K, N]`.
+fn linear_to_host(linear: &Linear) -> (Vec<f32>, Vec<f32>, usize, usize) {
+    let [k, n] = linear.weight.dims();
+    let w = host_f32(linear.weight.val());
+    let b = linear
+        .bias
+        .as_ref()
+        .map(|b| host_f32(b.val()))
+        .unwrap_or_else(|| vec![0.0; n]);
+    (w, b, k, n)
+}
+
+/// A weight matrix `[K, N]` repacked as zero-padded column tiles
+/// `[T][K][TILE]`, `T = ceil(N / TILE)`.
+#[derive(Debug, Clone)]
+struct PackedMatrix {
+    k: usize,
+    n: usize,
+    tiles: usize,
+    packed: Vec<f32>,
+}
+
+impl PackedMatrix {
+    /// # Shapes
+    /// - w: row-major `[K, N]`
+    fn pack(w: &[f32], k: usize, n: usize) -> Self {
+        assert_eq!(w.len(), k * n, "PackedMatrix::pack: expected K * N values");
+        let tiles = n.div_ceil(TILE);
+        let mut packed = vec![0.0f32; tiles * k * TILE];
+        for (t, tile) in packed.chunks_exact_mut(k * TILE).enumerate() {
+            let (c0, c1) = (t * TILE, ((t + 1) * TILE).min(n));
+            for (i, dst) in tile.chunks_exact_mut(TILE).enumerate() {
+                dst[..c1 - c0].copy_from_slice(&w[i * n + c0..i * n + c1]);
+            }
+        }
+        Self {
+            k,
+            n,
+            tiles,
+            packed,
+        }
+    }
+
+    /// `y_b = base + x_b W` for every sample `b`.
+    ///
+    /// # Shapes
+    /// - x: `[B, K]`; base: `[N]`
+    /// - returns: `[B, N]`
+    fn affine(&self, x: &[f32], batch: usize, base: &[f32]) -> Vec<f32> {
+        let (k, n) = (self.k, self.n);
+        assert_eq!(x.len(), batch * k, "affine: x must be [B, K]");
+        assert_eq!(base.len(), n, "affine: base must be [N]");
+        // Tile-major partial results `[T][B][TILE]`, then scattered to rows.
+        let mut tiled = vec![0.0f32; self.tiles * batch * TILE];
+        let arch = pulp::Arch::new();
+        tiled
+            .par_chunks_mut(TILES_PER_ITEM * batch * TILE)
+            .enumerate()
+            .for_each(|(item, out)| {
+                let t0 = item * TILES_PER_ITEM;
+                let tiles = out.len() / (batch * TILE);
+                arch.dispatch(TileProducts {
+                    x,
+                    batch,
+                    k,
+                    w: &self.packed[t0 * k * TILE..(t0 + tiles) * k * TILE],
+                    out,
+                });
+            });
+        let mut y = vec![0.0f32; batch * n];
+        y.par_chunks_mut(n).enumerate().for_each(|(b, row)| {
+            for (t, chunk) in row.chunks_mut(TILE).enumerate() {
+                let part = &tiled[(t * batch + b) * TILE..][..chunk.len()];
+                for ((y, p), c) in chunk.iter_mut().zip(part).zip(&base[t * TILE..]) {
+                    *y = p + c;
+                }
+            }
+        });
+        y
+    }
+}
+
+/// Consecutive tiles of `x W`, compiled per instruction set: `pulp`
+/// monomorphises `with_simd` inside a function with that set's target
+/// features, and everything below is `inline(always)` so that the loops are
+/// vectorised (and `mul_add` is one FMA) there. (A closure would not do: its
+/// body stays a separate function compiled for the baseline CPU.)
+struct TileProducts<'a> {
+    x: &'a [f32],
+    batch: usize,
+    k: usize,
+    /// `[n, K, TILE]`.
+    w: &'a [f32],
+    /// `[n, B, TILE]`.
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for TileProducts<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let (batch, k) = (self.batch, self.k);
+        for (w, out) in self
+            .w
+            .chunks_exact(k * TILE)
+            .zip(self.out.chunks_exact_mut(batch * TILE))
+        {
+            tile_product(self.x, batch, k, w, out);
+        }
+    }
+}
+
+/// One tile of `x W`: `out[b][c] = sum_i x[b][i] w[i][c]`.
+///
+/// # Shapes
+/// - x: `[B, K]`; w: `[K, TILE]`; out: `[B, TILE]`
+#[inline(always)]
+fn tile_product(x: &[f32], batch: usize, k: usize, w: &[f32], out: &mut [f32]) {
+    let mut r0 = 0;
+    while r0 + ROWS <= batch {
+        // Four named accumulator rows (16 vector registers with AVX-512):
+        // with constant indices only, they stay in registers.
+        let (mut a0, mut a1, mut a2, mut a3) = (
+            [0.0f32; TILE],
+            [0.0f32; TILE],
+            [0.0f32; TILE],
+            [0.0f32; TILE],
+        );
+        let (x0, x1, x2, x3) = (
+            &x[r0 * k..(r0 + 1) * k],
+            &x[(r0 + 1) * k..(r0 + 2) * k],
+            &x[(r0 + 2) * k..(r0 + 3) * k],
+            &x[(r0 + 3) * k..(r0 + 4) * k],
+        );
+        for (i, wi) in w.chunks_exact(TILE).enumerate() {
+            let wi: &[f32; TILE] = wi.try_into().expect("TILE columns");
+            let (s0, s1, s2, s3) = (x0[i], x1[i], x2[i], x3[i]);
+            for c in 0..TILE {
+                a0[c] = s0.mul_add(wi[c], a0[c]);
+                a1[c] = s1.mul_add(wi[c], a1[c]);
+                a2[c] = s2.mul_add(wi[c], a2[c]);
+                a3[c] = s3.mul_add(wi[c], a3[c]);
+            }
+        }
+        for (r, acc) in [a0, a1, a2, a3].iter().enumerate() {
+            out[(r0 + r) * TILE..(r0 + r + 1) * TILE].copy_from_slice(acc);
+        }
+        r0 += ROWS;
+    }
+    // Leftover samples one at a time, over the hidden units left by the ReLU.
+    for r in r0..batch {
+        let xr = &x[r * k..(r + 1) * k];
+        let mut a0 = [0.0f32; TILE];
+        for (&s0, wi) in xr.iter().zip(w.chunks_exact(TILE)) {
+            if s0 == 0.0 {
+                continue;
+            }
+            let wi: &[f32; TILE] = wi.try_into().expect("TILE columns");
+            for c in 0..TILE {
+                a0[c] = s0.mul_add(wi[c], a0[c]);
+            }
+        }
+        out[r * TILE..(r + 1) * TILE].copy_from_slice(&a0);
+    }
+}
+
+/// The pose corrective `dM_theta = relu(x W1 + b1) W2 (+ b2, folded into the
+/// rest base)` on the host.
+#[derive(Debug, Clone)]
+struct HostPoseCorrective {
+    /// `[d_in, H]` row-major.
+    w1: Vec<f32>,
+    /// `[H]`.
+    b1: Vec<f32>,
+    d_in: usize,
+    hidden: usize,
+    w2: PackedMatrix,
+}
+
+/// The posed hands of one [`HostDecoder::decode`] call (mm).
+#[derive(Debug, Clone, PartialEq)]
+pub struct HostHand {
+    /// Samples `B`.
+    pub batch: usize,
+    /// `[B, J, 3]` joint positions, row-major.
+    pub joints: Vec<f32>,
+    /// `[B, V, 3]` vertices, row-major.
+    pub vertices: Vec<f32>,
+}
+
+/// The trained decoder of one subject, ready for inference on the host.
+/// See the [module docs](self).
+#[derive(Debug, Clone)]
+pub struct HostDecoder {
+    layout: DecoderLayout,
+    num_vertices: usize,
+    pose: Option<HostPoseCorrective>,
+    /// `M + dM_beta + b2`, `[3V]`.
+    rest_base: Vec<f32>,
+    skeleton: HostSkeleton,
+    weights: Arc<SparseSkinningWeights>,
+}
+
+impl HostDecoder {
+    /// Evaluates the identity-only correctives of `decoder` once and copies
+    /// its pose corrective to the host. `rig` is the template the decoder
+    /// was built for (`HandModel::rig_data`).
+    ///
+    /// # Panics
+    /// If `rig` has other vertex or joint counts than the decoder.
+    pub fn new(decoder: &HandDecoder, rig: &RigData) -> Self {
+        let (nv, nj) = (decoder.num_vertices(), decoder.num_joints());
+        assert_eq!(
+            rig.template_vertices.len(),
+            nv,
+            "HostDecoder::new: the rig has {} vertices, the decoder {nv}",
+            rig.template_vertices.len()
+        );
+        assert_eq!(
+            rig.parents.len(),
+            nj,
+            "HostDecoder::new: the rig has {} joints, the decoder {nj}",
+            rig.parents.len()
+        );
+        let identity = decoder.identity_correctives();
+        let skeleton_corrective: Option<Vec<[f64; 3]>> = identity.skeleton.map(|s| {
+            host_f32(s)
+                .chunks_exact(3)
+                .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
+                .collect()
+        });
+        let skeleton = HostSkeleton::new(rig, skeleton_corrective.as_deref());
+        let mut rest_base: Vec<f32> = rig
+            .template_vertices
+            .iter()
+            .flat_map(|p| p.map(|c| c as f32))
+            .collect();
+        if let Some(m) = identity.identity_vertex {
+            for (r, d) in rest_base.iter_mut().zip(host_f32(m)) {
+                *r += d;
+            }
+        }
+        let weights = match identity.skinning_weights {
+            Some(w) => {
+                let dense: Vec<f64> = host_f32(w).into_iter().map(f64::from).collect();
+                Arc::new(SparseSkinningWeights::from_dense(&dense, nv, nj))
+            }
+            None => Arc::new(SparseSkinningWeights::from_dense(
+                &rig.skinning_weights,
+                nv,
+                nj,
+            )),
+        };
+        let pose = decoder.pose_vertex.as_ref().map(|mlp| {
+            let (w1, b1, d_in, hidden) = linear_to_host(&mlp.fc1);
+            let (w2, b2, k2, n2) = linear_to_host(&mlp.fc2);
+            assert_eq!((k2, n2), (hidden, 3 * nv), "pose corrective shapes");
+            for (r, b) in rest_base.iter_mut().zip(&b2) {
+                *r += b;
+            }
+            HostPoseCorrective {
+                w1,
+                b1,
+                d_in,
+                hidden,
+                w2: PackedMatrix::pack(&w2, hidden, n2),
+            }
+        });
+        Self {
+            layout: decoder.layout(),
+            num_vertices: nv,
+            pose,
+            rest_base,
+            skeleton,
+            weights,
+        }
+    }
+
+    /// Number of template vertices `V`.
+    pub fn num_vertices(&self) -> usize {
+        self.num_vertices
+    }
+
+    /// Number of joints `J`.
+    pub fn num_joints(&self) -> usize {
+        self.skeleton.num_joints()
+    }
+
+    /// Poses the refined hand for `batch` pose vectors.
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]` row-major (radians)
+    /// - returns: [`HostHand`] (joints `[B, J, 3]`, vertices `[B, V, 3]`, mm)
+    pub fn decode(&self, theta: &[f32], batch: usize, root: HostRoot) -> HostHand {
+        assert!(batch > 0, "decode: batch must be at least 1");
+        assert_eq!(
+            theta.len(),
+            batch * NUM_DOF,
+            "theta: expected [B, 28] = {} values, got {}",
+            batch * NUM_DOF,
+            theta.len()
+        );
+        let (nv, nj) = (self.num_vertices, self.num_joints());
+        // 1. Euler angles.
+        let euler: Vec<Vec<[f64; 3]>> = theta
+            .chunks_exact(NUM_DOF)
+            .map(|t| euler_from_theta_f64(&t.iter().map(|&a| a as f64).collect::<Vec<_>>()))
+            .collect();
+        // 2. Rest mesh M + dM_beta + dM_theta.
+        let rest = match &self.pose {
+            Some(p) => {
+                let x: Vec<f32> = match self.layout {
+                    DecoderLayout::Paper => theta.to_vec(),
+                    DecoderLayout::Reference => euler
+                        .iter()
+                        .flat_map(|e| e.iter().flat_map(|a| a.map(|v| v as f32)))
+                        .collect(),
+                };
+                assert_eq!(x.len(), batch * p.d_in, "pose corrective input");
+                let mut h = vec![0.0f32; batch * p.hidden];
+                for (xb, hb) in x.chunks_exact(p.d_in).zip(h.chunks_exact_mut(p.hidden)) {
+                    hb.copy_from_slice(&p.b1);
+                    for (&xi, wi) in xb.iter().zip(p.w1.chunks_exact(p.hidden)) {
+                        for (hc, &w) in hb.iter_mut().zip(wi) {
+                            *hc += xi * w;
+                        }
+                    }
+                    for hc in hb.iter_mut() {
+                        *hc = hc.max(0.0);
+                    }
+                }
+                p.w2.affine(&h, batch, &self.rest_base)
+            }
+            None => self.rest_base.repeat(batch),
+        };
+        // 3. Forward kinematics and the skinning transforms.
+        let mut skin = vec![0.0f32; batch * nj * TRANSFORM_LEN];
+        let mut joints = Vec::with_capacity(batch * nj * 3);
+        for (e, a) in euler.iter().zip(skin.chunks_exact_mut(nj * TRANSFORM_LEN)) {
+            let posed = self.skeleton.posed_transforms(e, root);
+            self.skeleton.write_skinning_transforms(&posed, a);
+            joints.extend(posed.iter().flat_map(|g| translation(g).map(|c| c as f32)));
+        }
+        // 4. LBS.
+        let vertices = skin_vertices_host(&self.weights, &skin, &rest, batch);
+        debug_assert_eq!(vertices.len(), batch * nv * 3);
+        HostHand {
+            batch,
+            joints,
+            vertices,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::nn::{CorrectiveSwitches, HandDecoderConfig};
+    use burn::tensor::{DType, Device, Tensor, TensorData};
+    use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
+    use dhm_skin::{PoseInput, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
+
+    /// The tensor decoder and `pose_hand`, as `DeepHandMesh::decode_with_path`.
+    fn tensor_decode(
+        decoder: &HandDecoder,
+        rig: &Rig,
+        theta: &[f32],
+        b: usize,
+        root: RootMode,
+    ) -> (Vec<f32>, Vec<f32>) {
+        let device = Device::flex();
+        let theta = Tensor::<2>::from_data(TensorData::new(theta.to_vec(), [b, NUM_DOF]), &device);
+        let euler = euler_from_theta(theta.clone());
+        let c = decoder.forward(theta, euler.clone());
+        let vertex_offset = match (c.identity_vertex, c.pose_vertex) {
+            (Some(a), Some(p)) => Some(a + p),
+            (a, p) => a.or(p),
+        };
+        let hand = pose_hand(
+            rig,
+            PoseInput {
+                euler,
+                skeleton_corrective: c.skeleton,
+                vertex_offset,
+                skinning_weights: c.skinning_weights,
+                root,
+                skinning: SkinningPath::Tensor,
+            },
+        );
+        (host_f32(hand.joints), host_f32(hand.vertices))
+    }
+
+    fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f32::max)
+    }
+
+    #[test]
+    fn matches_the_tensor_decoder() {
+        let nv = 150;
+        let data = random_reference_rig(5, nv);
+        let device = Device::flex();
+        let rig = Rig::new(&data, &device, DType::F32).unwrap();
+        let template: Vec<f32> = data.skinning_weights.iter().map(|&w| w as f32).collect();
+        let mut rng = SplitMix64::new(9);
+        for (layout, switches) in [
+            (DecoderLayout::Paper, CorrectiveSwitches::paper()),
+            (DecoderLayout::Reference, CorrectiveSwitches::all()),
+            (DecoderLayout::Paper, CorrectiveSwitches::none()),
+        ] {
+            device.seed(4);
+            // Larger weights than the N(0, 0.01) init, so that every
+            // corrective moves the mesh by millimetres.
+            let decoder = HandDecoderConfig::new(layout, nv, 32)
+                .with_correctives(switches)
+                .with_init_std(0.05)
+                .init(&template, &device);
+            let host = HostDecoder::new(&decoder, &data);
+            // B = 6: one register block of 4 and two single samples.
+            for b in [1usize, 6] {
+                let theta: Vec<f32> = (0..b * NUM_DOF)
+                    .map(|_| rng.uniform(-1.2, 1.2) as f32)
+                    .collect();
+                for (root, mode) in [
+                    (HostRoot::Identity, RootMode::Identity),
+                    (HostRoot::Rest, RootMode::Rest),
+                ] {
+                    let got = host.decode(&theta, b, root);
+                    let (joints, vertices) = tensor_decode(&decoder, &rig, &theta, b, mode);
+                    let (dj, dv) = (
+                        max_abs_diff(&got.joints, &joints),
+                        max_abs_diff(&got.vertices, &vertices),
+                    );
+                    assert!(
+                        dj < 2e-3 && dv < 2e-3,
+                        "{layout:?} {switches:?} B = {b} {root:?}: joints {dj} mm, vertices {dv} mm"
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn packed_product_equals_the_plain_loop() {
+        // N not a multiple of the tile, B with a remainder, zeros in x.
+        let (k, n, b) = (37, 200, 7);
+        let mut rng = SplitMix64::new(1);
+        let w: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let base: Vec<f32> = (0..n).map(|_| rng.uniform(-5.0, 5.0) as f32).collect();
+        let x: Vec<f32> = (0..b * k)
+            .map(|i| {
+                if i % 3 == 0 {
+                    0.0
+                } else {
+                    rng.uniform(-1.0, 1.0) as f32
+                }
+            })
+            .collect();
+        let got = PackedMatrix::pack(&w, k, n).affine(&x, b, &base);
+        for r in 0..b {
+            for c in 0..n {
+                let want: f64 = base[c] as f64
+                    + (0..k)
+                        .map(|i| x[r * k + i] as f64 * w[i * n + c] as f64)
+                        .sum::<f64>();
+                let g = got[r * n + c] as f64;
+                assert!((g - want).abs() < 1e-4, "[{r}, {c}]: {g} vs {want}");
+            }
+        }
+    }
+}
