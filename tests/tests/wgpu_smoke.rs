@@ -392,9 +392,20 @@ fn decoder_step_probe(
     config.network.decoder.init_std = 0.05;
     let weights = dhm_train::train_cmd::template_weights(&model);
     // The same initial weights on both devices: initialised on flex, moved.
+    // Burn initialises parameters lazily, on the device they are on at first
+    // use, so `fork` alone would sample them again on wgpu's RNG:
+    // materialise them on flex first.
+    struct Materialise;
+    impl ModuleVisitor for Materialise {
+        fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
+            let _ = p.val();
+        }
+    }
     let flex = Device::flex().autodiff();
     flex.seed(5);
-    let net = config.network.init(&weights, &flex).fork(device);
+    let net = config.network.init(&weights, &flex);
+    net.visit(&mut Materialise);
+    let net = net.fork(device);
     let rig = model.rig(device, DType::F32);
     let mut lc = LossConfig::default();
     lc.depth.term = Term::Disabled;
