@@ -44,6 +44,10 @@ pub struct TrainArgs {
     /// default: the preset's. Different seeds show the run-to-run spread.
     #[arg(long)]
     pub train_seed: Option<u64>,
+    /// The decoder's learning rate relative to the encoder's (full model);
+    /// default: the preset's (1).
+    #[arg(long)]
+    pub decoder_lr_factor: Option<f64>,
     /// Skip the LBS-only baseline.
     #[arg(long)]
     pub no_baseline: bool,
@@ -172,6 +176,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 a.push("--train-seed".into());
                 a.push(seed.to_string());
             }
+            if let Some(f) = args.decoder_lr_factor {
+                a.push("--decoder-lr-factor".into());
+                a.push(f.to_string());
+            }
             if let Some(t) = args.laplacian_target {
                 a.push("--laplacian-target".into());
                 a.push(
@@ -201,6 +209,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv);
         if let Some(seed) = args.train_seed {
             config.seed = seed;
+        }
+        if let Some(f) = args.decoder_lr_factor {
+            config.optim.decoder_lr_factor = f;
         }
         if let Some(t) = args.laplacian_target {
             config.losses.laplacian.target = t.into();

@@ -129,6 +129,10 @@ enum Command {
         /// Override the training seed (initialisation, batches, views).
         #[arg(long)]
         train_seed: Option<u64>,
+        /// Override the decoder's learning rate relative to the encoder's
+        /// (presets: 1).
+        #[arg(long)]
+        decoder_lr_factor: Option<f64>,
         /// Override the steps between checkpoints.
         #[arg(long)]
         checkpoint_every: Option<u64>,
@@ -277,6 +281,7 @@ fn main() -> Result<()> {
             epochs,
             batch_size,
             train_seed,
+            decoder_lr_factor,
             checkpoint_every,
             splits,
             pretrained,
@@ -309,6 +314,9 @@ fn main() -> Result<()> {
             }
             if let Some(seed) = train_seed {
                 config.seed = seed;
+            }
+            if let Some(f) = decoder_lr_factor {
+                config.optim.decoder_lr_factor = f;
             }
             let summary = dhm_train::train_cmd::train(
                 &config,
