@@ -116,7 +116,7 @@ impl DeepHandMesh {
             .decoder
             .forward_with(theta.clone(), euler.clone(), identity);
         // 3. Skeleton, root, FK, LBS.
-        self.pose(rig, theta, euler, correctives, root, skinning)
+        Self::pose_with(rig, theta, euler, correctives, root, skinning)
     }
 
     /// [`DeepHandMesh::decode_with_path`] for training: the vertex
@@ -139,14 +139,16 @@ impl DeepHandMesh {
         let euler = euler_from_theta(theta.clone());
         let (correctives, tape) = self.decoder.forward_with_tape(theta.clone(), euler.clone());
         (
-            self.pose(rig, theta, euler, correctives, root, skinning),
+            Self::pose_with(rig, theta, euler, correctives, root, skinning),
             tape,
         )
     }
 
     /// Step 3 of decoding: the correctives applied and the hand posed.
-    fn pose(
-        &self,
+    ///
+    /// # Shapes
+    /// - theta: `[B, 28]`, euler: `[B, J, 3]`; correctives as [`Correctives`]
+    pub(crate) fn pose_with(
         rig: &Rig,
         theta: Tensor<2>,
         euler: Tensor<3>,

@@ -58,7 +58,6 @@ fn linear_to_host(linear: &Linear) -> (Vec<f32>, Vec<f32>, usize, usize) {
 struct PackedMatrix {
     k: usize,
     n: usize,
-    tiles: usize,
     packed: Vec<f32>,
 }
 
@@ -75,12 +74,7 @@ impl PackedMatrix {
                 dst[..c1 - c0].copy_from_slice(&w[i * n + c0..i * n + c1]);
             }
         }
-        Self {
-            k,
-            n,
-            tiles,
-            packed,
-        }
+        Self { k, n, packed }
     }
 
     /// `y_b = base + x_b W` for every sample `b`.
@@ -93,7 +87,7 @@ impl PackedMatrix {
         assert_eq!(x.len(), batch * k, "affine: x must be [B, K]");
         assert_eq!(base.len(), n, "affine: base must be [N]");
         // Tile-major partial results `[T][B][TILE]`, then scattered to rows.
-        let mut tiled = vec![0.0f32; self.tiles * batch * TILE];
+        let mut tiled = vec![0.0f32; n.div_ceil(TILE) * batch * TILE];
         let arch = pulp::Arch::new();
         tiled
             .par_chunks_mut(TILES_PER_ITEM * batch * TILE)
@@ -216,7 +210,6 @@ struct HostPoseCorrective {
     /// `[H]`.
     b1: Vec<f32>,
     d_in: usize,
-    hidden: usize,
     w2: PackedMatrix,
 }
 
@@ -305,7 +298,6 @@ impl HostDecoder {
                 w1,
                 b1,
                 d_in,
-                hidden,
                 w2: PackedMatrix::pack(&w2, hidden, n2),
             }
         });
@@ -360,10 +352,11 @@ impl HostDecoder {
                         .collect(),
                 };
                 assert_eq!(x.len(), batch * p.d_in, "pose corrective input");
-                let mut h = vec![0.0f32; batch * p.hidden];
-                for (xb, hb) in x.chunks_exact(p.d_in).zip(h.chunks_exact_mut(p.hidden)) {
+                let hidden = p.b1.len();
+                let mut h = vec![0.0f32; batch * hidden];
+                for (xb, hb) in x.chunks_exact(p.d_in).zip(h.chunks_exact_mut(hidden)) {
                     hb.copy_from_slice(&p.b1);
-                    for (&xi, wi) in xb.iter().zip(p.w1.chunks_exact(p.hidden)) {
+                    for (&xi, wi) in xb.iter().zip(p.w1.chunks_exact(hidden)) {
                         for (hc, &w) in hb.iter_mut().zip(wi) {
                             *hc += xi * w;
                         }
@@ -398,12 +391,13 @@ impl HostDecoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::DeepHandMesh;
     use crate::nn::{CorrectiveSwitches, HandDecoderConfig};
     use burn::tensor::{DType, Device, Tensor, TensorData};
     use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
-    use dhm_skin::{PoseInput, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
+    use dhm_skin::{Rig, RootMode, SkinningPath, euler_from_theta};
 
-    /// The tensor decoder and `pose_hand`, as `DeepHandMesh::decode_with_path`.
+    /// The tensor decoder and `pose_hand` (`DeepHandMesh::decode_with_path`).
     fn tensor_decode(
         decoder: &HandDecoder,
         rig: &Rig,
@@ -414,23 +408,10 @@ mod tests {
         let device = Device::flex();
         let theta = Tensor::<2>::from_data(TensorData::new(theta.to_vec(), [b, NUM_DOF]), &device);
         let euler = euler_from_theta(theta.clone());
-        let c = decoder.forward(theta, euler.clone());
-        let vertex_offset = match (c.identity_vertex, c.pose_vertex) {
-            (Some(a), Some(p)) => Some(a + p),
-            (a, p) => a.or(p),
-        };
-        let hand = pose_hand(
-            rig,
-            PoseInput {
-                euler,
-                skeleton_corrective: c.skeleton,
-                vertex_offset,
-                skinning_weights: c.skinning_weights,
-                root,
-                skinning: SkinningPath::Tensor,
-            },
-        );
-        (host_f32(hand.joints), host_f32(hand.vertices))
+        let correctives = decoder.forward(theta.clone(), euler.clone());
+        let pred =
+            DeepHandMesh::pose_with(rig, theta, euler, correctives, root, SkinningPath::Tensor);
+        (host_f32(pred.hand.joints), host_f32(pred.hand.vertices))
     }
 
     fn max_abs_diff(a: &[f32], b: &[f32]) -> f32 {

@@ -46,18 +46,14 @@ pub fn linear_blend_skinning_with_weights(
     assert_shape("vertices", &vertices, [None, Some(nv), Some(3)]);
     assert_shape("weights", &weights, [None, Some(nv), Some(nj)]);
     let [b, _, _] = vertices.dims();
-    assert_shape(
-        "posed.rotation",
-        &posed.rotation,
-        [Some(b), Some(nj), Some(3), Some(3)],
-    );
-    assert_shape(
-        "posed.translation",
-        &posed.translation,
-        [Some(b), Some(nj), Some(3)],
-    );
-    // 1. Skinning transforms T_j = G_j * inverse_bind_j, as [R | t] rows.
+    // 1. Skinning transforms T_j = G_j * inverse_bind_j, as [R | t] rows
+    //    (`posed` is shape-checked there).
     let per_joint = skinning_transforms(rig, posed);
+    assert_eq!(
+        per_joint.dims()[0],
+        b,
+        "posed: batch must match the vertices' {b}"
+    );
     let [bw, _, _] = weights.dims();
     assert!(
         bw == 1 || bw == b,
@@ -182,6 +178,30 @@ pub struct HostSkinningLink {
 fn host_vec<T: burn::tensor::Element, const D: usize>(t: Tensor<D>) -> Vec<T> {
     t.try_into_vec_as::<T>()
         .expect("host_vec: reading a float tensor back to the host")
+}
+
+impl HostBuffers {
+    /// These buffers' rest vertices skinned by other transforms `skin`
+    /// (downloaded in the buffers' precision).
+    ///
+    /// # Shapes
+    /// - skin: `[B, J, 12]`; returns `[B, V, 3]`
+    pub(crate) fn skin_rest(&self, weights: &SparseSkinningWeights, skin: Tensor<3>) -> TensorData {
+        fn run<T: HostFloat + burn::tensor::Element>(
+            weights: &SparseSkinningWeights,
+            skin: Tensor<3>,
+            rest: &[T],
+        ) -> TensorData {
+            let b = skin.dims()[0];
+            let s = host_vec::<T, 3>(skin);
+            let y = skin_vertices_host(weights, &s, rest, b);
+            TensorData::new(y, [b, weights.num_vertices(), 3])
+        }
+        match self {
+            Self::F32 { rest, .. } => run::<f32>(weights, skin, rest),
+            Self::F64 { rest, .. } => run::<f64>(weights, skin, rest),
+        }
+    }
 }
 
 /// [`linear_blend_skinning`] through the sparse host kernel

@@ -4,7 +4,7 @@ use burn::tensor::Tensor;
 
 use crate::kabsch::kabsch_align;
 use crate::lbs::{
-    HostBuffers, HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
+    HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
 };
 use crate::rig::Rig;
@@ -114,30 +114,9 @@ impl PosedHand {
     /// (the rest vertices are already on the host); `None` otherwise.
     fn rest_pose_vertices_host(&self, rig: &Rig) -> Option<Tensor<3>> {
         let link = self.host_skinning.as_ref()?;
-        let [b, nv, _] = self.rest_vertices.dims();
         let skin = skinning_transforms(rig, &self.rest).detach();
-        let weights = rig.sparse_skinning_weights();
+        let data = link.buffers.skin_rest(&rig.sparse_skinning_weights(), skin);
         let (device, dtype) = (self.rest_vertices.device(), self.rest_vertices.dtype());
-        let data = match &link.buffers {
-            HostBuffers::F32 { rest, .. } => {
-                let s = skin
-                    .try_into_vec_as::<f32>()
-                    .expect("skin transforms to host");
-                burn::tensor::TensorData::new(
-                    crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
-                    [b, nv, 3],
-                )
-            }
-            HostBuffers::F64 { rest, .. } => {
-                let s = skin
-                    .try_into_vec_as::<f64>()
-                    .expect("skin transforms to host");
-                burn::tensor::TensorData::new(
-                    crate::host_lbs::skin_vertices_host(&weights, &s, rest, b),
-                    [b, nv, 3],
-                )
-            }
-        };
         Some(Tensor::from_data(data, (&device, dtype)))
     }
 }

@@ -261,7 +261,7 @@ pub struct StepInputs<'a> {
 /// The forward half of a training step after the encoder: decoder, Kabsch
 /// root, FK and LBS, then all losses on the hand behind a graph cut
 /// ([`StagedBackward`]: host LBS in the middle). Backpropagate with
-/// `stage.backward(&terms.total)`. Fills the decoder, render and loss times.
+/// [`StepBackward::gradients`]. Fills the decoder, render and loss times.
 ///
 /// # Shapes
 /// - theta: `[B, 28]`; inputs as documented on [`StepInputs`]

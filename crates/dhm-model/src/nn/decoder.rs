@@ -1072,6 +1072,31 @@ mod tests {
             .unwrap()
     }
 
+    /// An f64 decoder with every corrective and weights large enough for
+    /// the ReLUs to split, and `b` random pose inputs.
+    fn f64_problem(
+        layout: DecoderLayout,
+        seed: u64,
+        b: usize,
+        device: &Device,
+    ) -> (HandDecoder, Tensor<2>, Tensor<3>) {
+        let decoder = config(layout, CorrectiveSwitches::all())
+            .with_init_std(0.3)
+            .init(&template(V, J), device)
+            .map(&mut ToF64);
+        let mut rng = SplitMix64::new(seed);
+        let mut rand = |n: usize| -> Vec<f64> { (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect() };
+        let theta = Tensor::<2>::from_data(
+            TensorData::new(rand(b * NUM_DOF), [b, NUM_DOF]),
+            (device, DType::F64),
+        );
+        let euler = Tensor::<3>::from_data(
+            TensorData::new(rand(b * J * 3), [b, J, 3]),
+            (device, DType::F64),
+        );
+        (decoder, theta, euler)
+    }
+
     /// The hand-written backward of the vertex correctives gives the same
     /// parameter gradients (all four MLPs) as autodiff through
     /// `forward`, both layouts, f64, with hidden units on both sides of
@@ -1079,23 +1104,8 @@ mod tests {
     #[test]
     fn hand_written_vertex_backward_equals_autodiff() {
         let device = Device::flex().autodiff();
-        let t = template(V, J);
         for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {
-            let decoder = config(layout, CorrectiveSwitches::all())
-                .with_init_std(0.3)
-                .init(&t, &device)
-                .map(&mut ToF64);
-            let mut rng = SplitMix64::new(5);
-            let mut rand =
-                |n: usize| -> Vec<f64> { (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect() };
-            let theta = Tensor::<2>::from_data(
-                TensorData::new(rand(3 * NUM_DOF), [3, NUM_DOF]),
-                (&device, DType::F64),
-            );
-            let euler = Tensor::<3>::from_data(
-                TensorData::new(rand(3 * J * 3), [3, J, 3]),
-                (&device, DType::F64),
-            );
+            let (decoder, theta, euler) = f64_problem(layout, 5, 3, &device);
             let plain = decoder.forward(theta.clone(), euler.clone());
             let want =
                 GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
@@ -1143,23 +1153,8 @@ mod tests {
     #[test]
     fn gradients_match_central_differences_f64() {
         let device = Device::flex().autodiff();
-        let t = template(V, J);
         for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {
-            let decoder = config(layout, CorrectiveSwitches::all())
-                .with_init_std(0.3)
-                .init(&t, &device)
-                .map(&mut ToF64);
-            let mut rng = SplitMix64::new(3);
-            let mut rand =
-                |n: usize| -> Vec<f64> { (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect() };
-            let theta = Tensor::<2>::from_data(
-                TensorData::new(rand(2 * NUM_DOF), [2, NUM_DOF]),
-                (&device, DType::F64),
-            );
-            let euler = Tensor::<3>::from_data(
-                TensorData::new(rand(2 * J * 3), [2, J, 3]),
-                (&device, DType::F64),
-            );
+            let (decoder, theta, euler) = f64_problem(layout, 3, 2, &device);
             let loss = weighted_loss(&decoder, &theta, &euler);
             assert_eq!(loss.dtype(), DType::F64);
             let grads = loss.backward();
