@@ -12,7 +12,9 @@ use dhm_train::BackendKind;
 use dhm_train::checkpoint::latest_checkpoint;
 use dhm_train::eval_cmd::{EvalOptions, run_eval};
 use dhm_train::report::{BASELINE_MODEL, FULL_MODEL};
-use dhm_train::run_config::{DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{
+    DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
+};
 use dhm_train::synth_cmd::{SynthPresetArg, run_synth};
 use dhm_train::train_cmd::{TrainOptions, TrainSummary, train};
 
@@ -206,13 +208,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             split_file: None,
             krt: dhm_data::KrtReadConfig::default(),
         };
-        let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv);
-        if let Some(seed) = args.train_seed {
-            config.seed = seed;
-        }
-        if let Some(f) = args.decoder_lr_factor {
-            config.optim.decoder_lr_factor = f;
-        }
+        let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv)
+            .with_overrides(&TrainOverrides {
+                seed: args.train_seed,
+                decoder_lr_factor: args.decoder_lr_factor,
+                ..TrainOverrides::default()
+            });
         if let Some(t) = args.laplacian_target {
             config.losses.laplacian.target = t.into();
         }

@@ -59,6 +59,28 @@ impl DataConfig {
     }
 }
 
+/// Overrides of a preset's values (`dhm train` flags); `None` keeps the
+/// preset's value.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TrainOverrides {
+    /// [`OptimConfig::epochs`].
+    pub epochs: Option<u64>,
+    /// [`OptimConfig::batch_size`].
+    pub batch_size: Option<usize>,
+    /// [`OptimConfig::learning_rate`].
+    pub learning_rate: Option<f64>,
+    /// [`OptimConfig::lr_milestones`].
+    pub lr_milestones: Option<Vec<u64>>,
+    /// [`OptimConfig::decoder_warmup_epochs`].
+    pub decoder_warmup_epochs: Option<u64>,
+    /// [`OptimConfig::decoder_lr_factor`].
+    pub decoder_lr_factor: Option<f64>,
+    /// [`RunConfig::checkpoint_every`].
+    pub checkpoint_every: Option<u64>,
+    /// [`RunConfig::seed`].
+    pub seed: Option<u64>,
+}
+
 /// Optimiser and schedule.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct OptimConfig {
@@ -291,6 +313,36 @@ impl RunConfig {
         }
     }
 
+    /// Replaces the values `o` sets and keeps the others.
+    pub fn with_overrides(mut self, o: &TrainOverrides) -> Self {
+        let optim = &mut self.optim;
+        if let Some(e) = o.epochs {
+            optim.epochs = e;
+        }
+        if let Some(b) = o.batch_size {
+            optim.batch_size = b;
+        }
+        if let Some(lr) = o.learning_rate {
+            optim.learning_rate = lr;
+        }
+        if let Some(m) = &o.lr_milestones {
+            optim.lr_milestones = m.clone();
+        }
+        if let Some(w) = o.decoder_warmup_epochs {
+            optim.decoder_warmup_epochs = w;
+        }
+        if let Some(f) = o.decoder_lr_factor {
+            optim.decoder_lr_factor = f;
+        }
+        if let Some(c) = o.checkpoint_every {
+            self.checkpoint_every = c;
+        }
+        if let Some(seed) = o.seed {
+            self.seed = seed;
+        }
+        self
+    }
+
     /// Applies ablation switches.
     pub fn with_ablations(mut self, a: &Ablations) -> Self {
         self.losses.pose.term = term(a.no_pose_loss);
@@ -350,6 +402,48 @@ mod tests {
             split_file: None,
             krt: KrtReadConfig::default(),
         }
+    }
+
+    #[test]
+    fn overrides_replace_only_what_they_set() {
+        let preset = || {
+            RunConfig::preset(
+                TrainPreset::Default,
+                ModelVariant::Full,
+                data(),
+                PathBuf::from("hand"),
+                10,
+            )
+        };
+        let json = |c: &RunConfig| serde_json::to_value(c).unwrap();
+        assert_eq!(
+            json(&preset().with_overrides(&TrainOverrides::default())),
+            json(&preset())
+        );
+        let o = TrainOverrides {
+            epochs: Some(11),
+            batch_size: Some(4),
+            learning_rate: Some(5e-4),
+            lr_milestones: Some(vec![9, 10]),
+            decoder_warmup_epochs: Some(3),
+            decoder_lr_factor: Some(0.3),
+            checkpoint_every: Some(50),
+            seed: Some(2),
+        };
+        let c = preset().with_overrides(&o);
+        let mut expected = preset();
+        expected.optim.epochs = 11;
+        expected.optim.batch_size = 4;
+        expected.optim.learning_rate = 5e-4;
+        expected.optim.lr_milestones = vec![9, 10];
+        expected.optim.decoder_warmup_epochs = 3;
+        expected.optim.decoder_lr_factor = 0.3;
+        expected.checkpoint_every = 50;
+        expected.seed = 2;
+        assert_eq!(json(&c), json(&expected));
+        assert_ne!(json(&c), json(&preset()));
+        assert_eq!(c.optim.learning_rate_at(8), 5e-4);
+        assert!((c.optim.learning_rate_at(9) - 5e-5).abs() < 1e-12);
     }
 
     #[test]

@@ -126,6 +126,17 @@ enum Command {
         /// Override the batch size of the preset.
         #[arg(long)]
         batch_size: Option<usize>,
+        /// Override the learning rate of the preset (the decoder's is this times
+        /// the decoder factor).
+        #[arg(long)]
+        lr: Option<f64>,
+        /// Override the epochs at which the learning rate is multiplied by
+        /// the preset's gamma (comma-separated, e.g. `9` or `30,32`).
+        #[arg(long, value_delimiter = ',')]
+        lr_milestones: Option<Vec<u64>>,
+        /// Override the number of first epochs that train only the encoder.
+        #[arg(long)]
+        decoder_warmup_epochs: Option<u64>,
         /// Override the training seed (initialisation, batches, views).
         #[arg(long)]
         train_seed: Option<u64>,
@@ -280,6 +291,9 @@ fn main() -> Result<()> {
             stop_after,
             epochs,
             batch_size,
+            lr,
+            lr_milestones,
+            decoder_warmup_epochs,
             train_seed,
             decoder_lr_factor,
             checkpoint_every,
@@ -303,21 +317,16 @@ fn main() -> Result<()> {
             let mut config =
                 RunConfig::preset(preset, variant, data, hand_model, nv).with_ablations(&ablations);
             config.pretrained_backbone = pretrained;
-            if let Some(e) = epochs {
-                config.optim.epochs = e;
-            }
-            if let Some(b) = batch_size {
-                config.optim.batch_size = b;
-            }
-            if let Some(c) = checkpoint_every {
-                config.checkpoint_every = c;
-            }
-            if let Some(seed) = train_seed {
-                config.seed = seed;
-            }
-            if let Some(f) = decoder_lr_factor {
-                config.optim.decoder_lr_factor = f;
-            }
+            let config = config.with_overrides(&dhm_train::run_config::TrainOverrides {
+                epochs,
+                batch_size,
+                learning_rate: lr,
+                lr_milestones,
+                decoder_warmup_epochs,
+                decoder_lr_factor,
+                checkpoint_every,
+                seed: train_seed,
+            });
             let summary = dhm_train::train_cmd::train(
                 &config,
                 &out,
