@@ -7,7 +7,7 @@ use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_train::BackendKind;
-use dhm_train::eval_cmd::{EvalOptions, run_eval};
+use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
@@ -144,6 +144,7 @@ fn train_resume_eval_and_infer() {
             obj_dir: Some(obj_dir.clone()),
             batch_size: 4,
             progress: false,
+            test_time_ablations: vec![TestTimeAblation::AllCorrectives],
         },
     )
     .unwrap();
@@ -169,6 +170,23 @@ fn train_resume_eval_and_infer() {
         // The surface error never exceeds the exact per-vertex error.
         assert!(m.m_err_mm.unwrap() <= m.v_err_mm.unwrap() + 1e-9);
     }
+    // The test-time ablation: the full run's encoder on the plain template.
+    let ablated = &report.models["full_without_correctives"];
+    assert_eq!((ablated.samples, ablated.frames), (6, 2));
+    // On the ground-truth pose its decoder half is the template, exactly as
+    // the baseline's, while the full model's own correctives move the mesh.
+    let stripped = &report.models["full_without_correctives_gt_pose"];
+    let template = &report.models["baseline_gt_pose"];
+    let full_gt = &report.models["full_gt_pose"];
+    for (a, b) in [
+        (stripped.p_err_mm, template.p_err_mm),
+        (stripped.m_err_mm, template.m_err_mm),
+        (stripped.v_err_mm, template.v_err_mm),
+    ] {
+        let (a, b) = (a.unwrap(), b.unwrap());
+        assert!((a - b).abs() <= 1e-9 * b, "{a} vs {b}");
+    }
+    assert_ne!(full_gt.v_err_mm, template.v_err_mm);
     // report.json reads back (serde_json's float parsing may differ in the last bit).
     let back = EvalReport::read(&run.join("report.json")).unwrap();
     for (name, m) in &report.models {
@@ -188,8 +206,11 @@ fn train_resume_eval_and_infer() {
                 .starts_with("compare_")
         })
         .count();
-    assert_eq!(pngs, 2, "one comparison per model");
-    assert_eq!(std::fs::read_dir(&obj_dir).unwrap().count(), 12);
+    assert_eq!(
+        pngs, 3,
+        "one comparison per model: full, its ablation, baseline"
+    );
+    assert_eq!(std::fs::read_dir(&obj_dir).unwrap().count(), 3 * 6);
 
     // Inference on one input image.
     let image = std::fs::read_dir(data.join("images/subject_1/test_wave"))

@@ -87,6 +87,7 @@ fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
             resume,
             stop_after: None,
             progress: true,
+            test_time_ablations: Vec::new(),
         },
     )?;
     eprintln!(

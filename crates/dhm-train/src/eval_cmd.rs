@@ -14,7 +14,7 @@ use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
-use dhm_model::{DeepHandMesh, IdentityCorrectives};
+use dhm_model::{CorrectiveSwitches, DeepHandMesh, IdentityCorrectives};
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -51,6 +51,58 @@ pub struct EvalOptions {
     pub batch_size: usize,
     /// Progress bar.
     pub progress: bool,
+    /// Extra rows for a full-model run: the same trained weights with
+    /// correctives removed at test time.
+    pub test_time_ablations: Vec<TestTimeAblation>,
+}
+
+/// A test-time ablation of a trained full model: its encoder and decoder
+/// weights unchanged, some correctives removed (`dhm eval --without`).
+/// Unlike a model trained without them (`dhm train --no-...`), this shows
+/// what the trained correctives add to the very same poses.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum TestTimeAblation {
+    /// Without the pose vertex corrective.
+    PoseCorrective,
+    /// Without the identity vertex corrective.
+    IdentityCorrective,
+    /// Without the skeleton corrective.
+    SkeletonCorrective,
+    /// Without any corrective: the full model's encoder on the plain
+    /// template with LBS.
+    AllCorrectives,
+}
+
+impl TestTimeAblation {
+    /// The correctives removed.
+    pub fn removed(self) -> CorrectiveSwitches {
+        let none = CorrectiveSwitches::none();
+        match self {
+            Self::PoseCorrective => CorrectiveSwitches {
+                pose_vertex: true,
+                ..none
+            },
+            Self::IdentityCorrective => CorrectiveSwitches {
+                identity_vertex: true,
+                ..none
+            },
+            Self::SkeletonCorrective => CorrectiveSwitches {
+                skeleton: true,
+                ..none
+            },
+            Self::AllCorrectives => CorrectiveSwitches::all(),
+        }
+    }
+
+    /// The row name in the report.
+    pub fn model_name(self) -> &'static str {
+        match self {
+            Self::PoseCorrective => "full_without_pose_corrective",
+            Self::IdentityCorrective => "full_without_identity_corrective",
+            Self::SkeletonCorrective => "full_without_skeleton_corrective",
+            Self::AllCorrectives => "full_without_correctives",
+        }
+    }
 }
 
 /// A trained run loaded for inference on a plain (non-autodiff) device.
@@ -107,6 +159,18 @@ impl LoadedRun {
             device,
             skinning: backend.skinning_path(),
         })
+    }
+
+    /// This run with the correctives that `off` switches on removed
+    /// ([`dhm_model::HandDecoder::without_correctives`]).
+    pub fn without_correctives(mut self, off: CorrectiveSwitches) -> Self {
+        let DeepHandMesh { encoder, decoder } = self.model;
+        self.model = DeepHandMesh {
+            encoder,
+            decoder: decoder.without_correctives(off),
+        };
+        self.identity = self.model.decoder.identity_correctives();
+        self
     }
 
     /// Vertex count of the template.
@@ -417,16 +481,27 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
 /// and `RUN/report.md`, merging with models already in the report.
 pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     let config = RunConfig::read(&run.join("config.json"))?;
-    let mut runs = vec![(
+    let mut runs: Vec<(PathBuf, &str, Option<CorrectiveSwitches>)> = vec![(
         run.to_path_buf(),
         match config.variant {
             ModelVariant::Full => FULL_MODEL,
             ModelVariant::Baseline => BASELINE_MODEL,
         },
+        None,
     )];
+    if !options.test_time_ablations.is_empty() {
+        anyhow::ensure!(
+            config.variant == ModelVariant::Full,
+            "{}: test-time ablations (--without) need a full-model run, this one is the baseline",
+            run.display()
+        );
+    }
+    for a in &options.test_time_ablations {
+        runs.push((run.to_path_buf(), a.model_name(), Some(a.removed())));
+    }
     let baseline = run.join("baseline");
     if config.variant == ModelVariant::Full && baseline.join("config.json").is_file() {
-        runs.push((baseline, BASELINE_MODEL));
+        runs.push((baseline, BASELINE_MODEL, None));
     }
     let subject = options.subject.unwrap_or(config.data.subject);
     let report_path = run.join(REPORT_JSON);
@@ -435,9 +510,13 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     } else {
         EvalReport::new(subject, "test")
     };
-    for (dir, name) in runs {
+    for (dir, name, removed) in runs {
         // One load (weights, hand model, data index) serves both evaluations.
-        let loaded = LoadedRun::load(&dir, options.backend, options.data.clone(), options.subject)?;
+        let mut loaded =
+            LoadedRun::load(&dir, options.backend, options.data.clone(), options.subject)?;
+        if let Some(off) = removed {
+            loaded = loaded.without_correctives(off);
+        }
         let (acc, notes) = evaluate_run(&loaded, name, run, options)?;
         report.models.insert(name.to_string(), acc.metrics());
         report.notes.retain(|n| !n.starts_with(&format!("{name}:")));

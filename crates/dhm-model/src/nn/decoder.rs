@@ -500,6 +500,25 @@ impl HandDecoder {
         self.forward_with(theta, euler, &self.identity_correctives())
     }
 
+    /// The trained decoder with the correctives that `off` switches on
+    /// removed (test-time ablation: their outputs become `None`, the others
+    /// keep their trained weights).
+    pub fn without_correctives(mut self, off: CorrectiveSwitches) -> Self {
+        if off.skeleton {
+            self.skeleton = None;
+        }
+        if off.identity_vertex {
+            self.identity_vertex = None;
+        }
+        if off.pose_vertex {
+            self.pose_vertex = None;
+        }
+        if off.skinning_weight {
+            self.skinning_weight = None;
+        }
+        self
+    }
+
     /// The beta-only correctives (see [`IdentityCorrectives`]).
     ///
     /// # Shapes
@@ -765,6 +784,42 @@ mod tests {
             reference.pose_vertex.as_ref().unwrap().fc1.weight.dims(),
             [66, 256]
         );
+    }
+
+    #[test]
+    fn removed_correctives_vanish_and_the_rest_keep_their_outputs() {
+        let device = Device::flex();
+        let decoder =
+            config(DecoderLayout::Paper, CorrectiveSwitches::all()).init(&template(V, J), &device);
+        let (theta, euler) = inputs(2, &device);
+        let before = decoder.forward(theta.clone(), euler.clone());
+        let off = CorrectiveSwitches {
+            pose_vertex: true,
+            skinning_weight: true,
+            ..CorrectiveSwitches::none()
+        };
+        let ablated = decoder.without_correctives(off);
+        assert_eq!(
+            ablated.correctives(),
+            CorrectiveSwitches {
+                skeleton: true,
+                identity_vertex: true,
+                pose_vertex: false,
+                skinning_weight: false,
+            }
+        );
+        let after = ablated.forward(theta.clone(), euler.clone());
+        assert!(after.pose_vertex.is_none() && after.skinning_weights.is_none());
+        assert_eq!(
+            values(after.skeleton.unwrap()),
+            values(before.skeleton.unwrap())
+        );
+        assert_eq!(
+            values(after.identity_vertex.unwrap()),
+            values(before.identity_vertex.unwrap())
+        );
+        let empty = ablated.without_correctives(CorrectiveSwitches::all());
+        assert_eq!(empty.correctives(), CorrectiveSwitches::none());
     }
 
     /// The configs are saved next to every run: all fields survive JSON.

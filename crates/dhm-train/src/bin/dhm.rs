@@ -185,6 +185,11 @@ enum Command {
         /// Samples per forward pass.
         #[arg(long, default_value_t = 8)]
         batch_size: usize,
+        /// Also evaluate the full model with these correctives removed at
+        /// test time (repeatable; one report row each, e.g.
+        /// `full_without_pose_corrective`).
+        #[arg(long = "without", value_enum)]
+        without: Vec<dhm_train::eval_cmd::TestTimeAblation>,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -355,6 +360,7 @@ fn main() -> Result<()> {
             renders,
             obj_dir,
             batch_size,
+            without,
             quiet,
         } => {
             let report = dhm_train::eval_cmd::run_eval(
@@ -367,6 +373,7 @@ fn main() -> Result<()> {
                     obj_dir,
                     batch_size,
                     progress: !quiet,
+                    test_time_ablations: without,
                 },
             )?;
             print!("{}", report.to_markdown());
