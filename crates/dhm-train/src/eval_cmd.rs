@@ -100,7 +100,7 @@ impl TestTimeAblation {
             Self::PoseCorrective => "full_without_pose_corrective",
             Self::IdentityCorrective => "full_without_identity_corrective",
             Self::SkeletonCorrective => "full_without_skeleton_corrective",
-            Self::AllCorrectives => "full_without_correctives",
+            Self::AllCorrectives => crate::report::FULL_WITHOUT_CORRECTIVES_MODEL,
         }
     }
 }
@@ -521,6 +521,11 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
         report.models.insert(name.to_string(), acc.metrics());
         report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
         report.notes.extend(notes);
+        if removed.is_some() {
+            report.notes.push(format!(
+                "{name}: the trained full model (same encoder and decoder weights) with these correctives removed at test time"
+            ));
+        }
         if let Some(acc) = evaluate_gt_pose(&loaded)? {
             let gt_name = format!("{name}{GT_POSE_SUFFIX}");
             report.models.insert(gt_name.clone(), acc.metrics());

@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 pub const FULL_MODEL: &str = "full";
 /// Model key of the comparison baseline (e.g. without the correctives).
 pub const BASELINE_MODEL: &str = "baseline";
+/// Model key of the trained full model with every corrective removed at
+/// test time (`dhm eval --without all-correctives`).
+pub const FULL_WITHOUT_CORRECTIVES_MODEL: &str = "full_without_correctives";
 /// The frame the metrics are measured in, by default.
 pub const DEFAULT_FRAME: &str = "kabsch-aligned world frame (train mode)";
 /// File name of the JSON report inside the output directory.
@@ -262,6 +265,20 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                 percent(g.v_err_percent)
             );
         }
+        if self.models.contains_key(FULL_MODEL)
+            && self.models.contains_key(FULL_WITHOUT_CORRECTIVES_MODEL)
+        {
+            let g = self.margin_percent(FULL_MODEL, FULL_WITHOUT_CORRECTIVES_MODEL);
+            let _ = writeln!(
+                s,
+                "\nWhat the trained correctives add at the same poses (`{FULL_MODEL}` over \
+`{FULL_WITHOUT_CORRECTIVES_MODEL}`): P_err {}, M_err {}, M_err reverse {}, V_err {}.",
+                percent(g.p_err_percent),
+                percent(g.m_err_percent),
+                percent(g.m_err_reverse_percent),
+                percent(g.v_err_percent)
+            );
+        }
         if !self.notes.is_empty() {
             s.push_str("\nNotes:\n");
             for n in &self.notes {
@@ -429,6 +446,18 @@ Notes:
 - 2 samples skipped (no valid joint)
 ";
         assert_eq!(two_models().to_markdown(), want);
+        // With a test-time ablation row: its own margin line.
+        let mut three = two_models();
+        let mut stripped = three.models[FULL_MODEL].clone();
+        stripped.p_err_mm = Some(12.5);
+        stripped.m_err_mm = Some(8.2);
+        three
+            .models
+            .insert(FULL_WITHOUT_CORRECTIVES_MODEL.into(), stripped);
+        assert!(three.to_markdown().contains(
+            "What the trained correctives add at the same poses (`full` over \
+`full_without_correctives`): P_err 21.12%, M_err 20.12%, M_err reverse 0.00%, V_err n/a."
+        ));
         // Without a baseline: no margin line.
         let mut one = two_models();
         one.models.remove(BASELINE_MODEL);
