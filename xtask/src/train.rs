@@ -10,7 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use dhm_train::BackendKind;
 use dhm_train::checkpoint::latest_checkpoint;
-use dhm_train::eval_cmd::{EvalOptions, run_eval};
+use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
 use dhm_train::report::{BASELINE_MODEL, FULL_MODEL};
 use dhm_train::run_config::{
     DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
@@ -87,7 +87,6 @@ fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
             resume,
             stop_after: None,
             progress: true,
-            test_time_ablations: Vec::new(),
         },
     )?;
     eprintln!(
@@ -230,6 +229,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             obj_dir: None,
             batch_size: 8,
             progress: true,
+            test_time_ablations: vec![TestTimeAblation::AllCorrectives],
         },
     )?;
     println!("{}", report.to_markdown());

@@ -18,7 +18,8 @@ use serde::{Deserialize, Serialize};
 pub enum TrainPreset {
     /// CPU-sized (the embedded `cargo xtask train`): ResNet-18 at 1/4 width
     /// on 128 x 128 crops, 4 views of 96 x 96, batch 8, Adam 1e-3 for 7
-    /// epochs, x0.1 at epoch 6, the decoder held for the first 2 epochs.
+    /// epochs, x0.1 at epoch 6, everything trained from the first step (as
+    /// in the paper).
     #[default]
     Default,
     /// The paper: ResNet-50 on 256 x 256, 6 views of 256 x 256, batch 32,
@@ -266,9 +267,13 @@ impl RunConfig {
                     epochs: 7,
                     lr_milestones: vec![6],
                     lr_gamma: 0.1,
-                    decoder_warmup_epochs: 2,
-                    // 0.1 was tried (session 6): better shape with the
-                    // ground-truth pose, smaller test margins (README).
+                    // 2 (the encoder alone first) was the default until
+                    // session 7: training everything from the start, as the
+                    // paper does, gave better P_err, V_err and shape on
+                    // both seeds (README).
+                    decoder_warmup_epochs: 0,
+                    // 0.1 and 0.3 were tried (sessions 6, 7): better shape
+                    // with the ground-truth pose, no better test margins.
                     decoder_lr_factor: 1.0,
                 },
                 losses: LossConfig::default(),
