@@ -144,33 +144,15 @@ mod tests {
         let rig = random_reference_rig(7, 300);
         let nj = rig.parents.len();
         let mut rng = SplitMix64::new(11);
-        let ds: Vec<[f64; 3]> = (0..nj)
-            .map(|_| {
-                [
-                    rng.uniform(-3.0, 3.0),
-                    rng.uniform(-3.0, 3.0),
-                    rng.uniform(-3.0, 3.0),
-                ]
-            })
-            .collect();
-        let euler: Vec<[f64; 3]> = (0..nj)
-            .map(|_| {
-                [
-                    rng.uniform(-0.8, 0.8),
-                    rng.uniform(-0.8, 0.8),
-                    rng.uniform(-0.8, 0.8),
-                ]
-            })
-            .collect();
-        let offset: Vec<[f64; 3]> = (0..rig.template_vertices.len())
-            .map(|_| {
-                [
-                    rng.uniform(-1.0, 1.0),
-                    rng.uniform(-1.0, 1.0),
-                    rng.uniform(-1.0, 1.0),
-                ]
-            })
-            .collect();
+        // `n` points with coordinates uniform in `[-a, a]`, drawn in order.
+        let mut points = |n: usize, a: f64| -> Vec<[f64; 3]> {
+            (0..n)
+                .map(|_| std::array::from_fn(|_| rng.uniform(-a, a)))
+                .collect()
+        };
+        let ds = points(nj, 3.0);
+        let euler = points(nj, 0.8);
+        let offset = points(rig.template_vertices.len(), 1.0);
         let skeleton = HostSkeleton::new(&rig, Some(&ds));
         let weights = SparseSkinningWeights::from_dense(
             &rig.skinning_weights,

@@ -14,7 +14,7 @@ use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
-use dhm_model::{CorrectiveSwitches, DeepHandMesh, IdentityCorrectives};
+use dhm_model::{CorrectiveSwitches, DeepHandMesh, HandDecoder, IdentityCorrectives};
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -161,16 +161,12 @@ impl LoadedRun {
         })
     }
 
-    /// This run with the correctives that `off` switches on removed
-    /// ([`dhm_model::HandDecoder::without_correctives`]).
-    pub fn without_correctives(mut self, off: CorrectiveSwitches) -> Self {
-        let DeepHandMesh { encoder, decoder } = self.model;
-        self.model = DeepHandMesh {
-            encoder,
-            decoder: decoder.without_correctives(off),
-        };
+    /// Replaces the decoder (e.g. the trained one with correctives removed,
+    /// [`dhm_model::HandDecoder::without_correctives`]) and recomputes its
+    /// beta-only correctives.
+    pub fn set_decoder(&mut self, decoder: HandDecoder) {
+        self.model.decoder = decoder;
         self.identity = self.model.decoder.identity_correctives();
-        self
     }
 
     /// Vertex count of the template.
@@ -481,14 +477,10 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
 /// and `RUN/report.md`, merging with models already in the report.
 pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     let config = RunConfig::read(&run.join("config.json"))?;
-    let mut runs: Vec<(PathBuf, &str, Option<CorrectiveSwitches>)> = vec![(
-        run.to_path_buf(),
-        match config.variant {
-            ModelVariant::Full => FULL_MODEL,
-            ModelVariant::Baseline => BASELINE_MODEL,
-        },
-        None,
-    )];
+    let name = match config.variant {
+        ModelVariant::Full => FULL_MODEL,
+        ModelVariant::Baseline => BASELINE_MODEL,
+    };
     if !options.test_time_ablations.is_empty() {
         anyhow::ensure!(
             config.variant == ModelVariant::Full,
@@ -496,12 +488,14 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
             run.display()
         );
     }
-    for a in &options.test_time_ablations {
-        runs.push((run.to_path_buf(), a.model_name(), Some(a.removed())));
-    }
+    let mut runs = vec![(
+        run.to_path_buf(),
+        name,
+        options.test_time_ablations.as_slice(),
+    )];
     let baseline = run.join("baseline");
     if config.variant == ModelVariant::Full && baseline.join("config.json").is_file() {
-        runs.push((baseline, BASELINE_MODEL, None));
+        runs.push((baseline, BASELINE_MODEL, &[]));
     }
     let subject = options.subject.unwrap_or(config.data.subject);
     let report_path = run.join(REPORT_JSON);
@@ -510,33 +504,56 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     } else {
         EvalReport::new(subject, "test")
     };
-    for (dir, name, removed) in runs {
-        // One load (weights, hand model, data index) serves both evaluations.
+    for (dir, name, ablations) in runs {
+        // One load (weights, hand model, data index) serves every row of a run.
         let mut loaded =
             LoadedRun::load(&dir, options.backend, options.data.clone(), options.subject)?;
-        if let Some(off) = removed {
-            loaded = loaded.without_correctives(off);
-        }
-        let (acc, notes) = evaluate_run(&loaded, name, run, options)?;
-        report.models.insert(name.to_string(), acc.metrics());
-        report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
-        report.notes.extend(notes);
-        if removed.is_some() {
-            report.notes.push(format!(
-                "{name}: the trained full model (same encoder and decoder weights) with these correctives removed at test time"
-            ));
-        }
-        if let Some(acc) = evaluate_gt_pose(&loaded)? {
-            let gt_name = format!("{name}{GT_POSE_SUFFIX}");
-            report.models.insert(gt_name.clone(), acc.metrics());
-            report
-                .notes
-                .retain(|n| !n.starts_with(&format!("{gt_name}:")));
-            report.notes.push(format!(
-                "{gt_name}: the decoder alone driven by the ground-truth pose of each test frame (synthetic ground truth); one sample per frame"
-            ));
+        evaluate_rows(&mut report, &loaded, name, None, run, options)?;
+        let trained = loaded.model.decoder.clone();
+        for a in ablations {
+            loaded.set_decoder(trained.clone().without_correctives(a.removed()));
+            let note = format!(
+                "{}: the trained full model (same encoder and decoder weights) with these correctives removed at test time",
+                a.model_name()
+            );
+            evaluate_rows(
+                &mut report,
+                &loaded,
+                a.model_name(),
+                Some(note),
+                run,
+                options,
+            )?;
         }
     }
     report.write(run)?;
     Ok(report)
+}
+
+/// Evaluates `loaded` as the row `name` (and, on synthetic data, the row
+/// `name_gt_pose`) into `report`, replacing earlier notes of those rows.
+fn evaluate_rows(
+    report: &mut EvalReport,
+    loaded: &LoadedRun,
+    name: &str,
+    note: Option<String>,
+    run: &Path,
+    options: &EvalOptions,
+) -> Result<()> {
+    let (acc, notes) = evaluate_run(loaded, name, run, options)?;
+    report.models.insert(name.to_string(), acc.metrics());
+    report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
+    report.notes.extend(notes);
+    report.notes.extend(note);
+    if let Some(acc) = evaluate_gt_pose(loaded)? {
+        let gt_name = format!("{name}{GT_POSE_SUFFIX}");
+        report.models.insert(gt_name.clone(), acc.metrics());
+        report
+            .notes
+            .retain(|n| !n.starts_with(&format!("{gt_name}:")));
+        report.notes.push(format!(
+            "{gt_name}: the decoder alone driven by the ground-truth pose of each test frame (synthetic ground truth); one sample per frame"
+        ));
+    }
+    Ok(())
 }
