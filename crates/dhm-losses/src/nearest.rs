@@ -125,12 +125,24 @@ fn traverse(
     bvh: &Bvh2,
     query: DVec3,
     slack: impl Fn(f64) -> f64,
+    visit: impl FnMut(usize, &mut f64),
+) {
+    traverse_below(bvh, query, f64::INFINITY, slack, visit);
+}
+
+/// [`traverse`] starting from the squared distance bound `best` (a known
+/// upper bound on the answer: nodes farther than it are never opened).
+#[inline(always)]
+fn traverse_below(
+    bvh: &Bvh2,
+    query: DVec3,
+    mut best: f64,
+    slack: impl Fn(f64) -> f64,
     mut visit: impl FnMut(usize, &mut f64),
 ) {
     let Some(root) = bvh.nodes.first() else {
         return;
     };
-    let mut best = f64::INFINITY;
     let mut stack: Vec<(u32, f64)> = Vec::with_capacity(64);
     stack.push((0, box_distance_squared(query, root.aabb())));
     while let Some((node_id, bound)) = stack.pop() {
@@ -245,6 +257,57 @@ impl PointBvh {
             index: best_index,
             distance_squared: distance_squared(query, self.points[best_index]),
         })
+    }
+
+    /// Every point within distance `radius` of `query` (inclusive), in no
+    /// particular order.
+    pub fn within(&self, query: [f64; 3], radius: f64) -> Vec<usize> {
+        let query = DVec3::from_array(query);
+        let r2 = radius * radius;
+        let mut found = Vec::new();
+        traverse_below(
+            &self.bvh,
+            query,
+            r2,
+            |best| best,
+            |index, _| {
+                if distance_squared(query, self.points[index]) <= r2 {
+                    found.push(index);
+                }
+            },
+        );
+        found
+    }
+
+    /// [`Self::nearest`] given a guess: the distance to point `hint` bounds
+    /// the search, so a good guess (the answer for a nearby query or a
+    /// slightly moved cloud) opens few nodes. The answer is the same as
+    /// without it, tie rule included: a point at exactly the bound is still
+    /// visited.
+    ///
+    /// # Panics
+    /// If `hint` is not a point index.
+    pub fn nearest_from(&self, query: [f64; 3], hint: usize) -> NearestPoint {
+        let query = DVec3::from_array(query);
+        let mut best_index = hint;
+        let start = distance_squared(query, self.points[hint]);
+        traverse_below(
+            &self.bvh,
+            query,
+            start,
+            |best| best,
+            |index, best| {
+                let d2 = distance_squared(query, self.points[index]);
+                if d2 < *best || (d2 == *best && index < best_index) {
+                    *best = d2;
+                    best_index = index;
+                }
+            },
+        );
+        NearestPoint {
+            index: best_index,
+            distance_squared: distance_squared(query, self.points[best_index]),
+        }
     }
 }
 
@@ -504,8 +567,35 @@ mod tests {
                 let slow = nearest_point_brute_force(&points, query).unwrap();
                 // Exact agreement (index and bit-identical distance).
                 assert_eq!(fast, slow, "n = {n}, query = {query:?}");
+                // Any hint gives the same answer: the true one, a random
+                // point, the farthest-off index.
+                for hint in [slow.index, (i * 7919) % n, n - 1] {
+                    let hinted = bvh.nearest_from(query, hint);
+                    assert_eq!(hinted, slow, "n = {n}, hint = {hint}, query = {query:?}");
+                }
             }
         }
+    }
+
+    #[test]
+    fn within_finds_exactly_the_points_in_the_ball() {
+        let mut rng = Rng::new(23);
+        let points: Vec<[f64; 3]> = (0..1500).map(|_| rng.point(-50.0, 50.0)).collect();
+        let bvh = PointBvh::new(&points);
+        for i in 0..100 {
+            let q = rng.point(-60.0, 60.0);
+            let r = [0.0, 3.0, 12.0, 40.0][i % 4];
+            let mut got = bvh.within(q, r);
+            got.sort_unstable();
+            let want: Vec<usize> = (0..points.len())
+                .filter(|&k| {
+                    distance_squared(DVec3::from_array(q), DVec3::from_array(points[k])) <= r * r
+                })
+                .collect();
+            assert_eq!(got, want, "query {q:?}, radius {r}");
+        }
+        // A point exactly on the sphere counts.
+        assert_eq!(bvh.within(points[7], 0.0), vec![7]);
     }
 
     #[test]
@@ -532,6 +622,15 @@ mod tests {
 
     #[test]
     fn point_ties_pick_the_smallest_index() {
+        point_ties_pick_the_smallest_index_with(|bvh, q, _| bvh.nearest(q).unwrap());
+        // Hinted at the largest index among the ties (or anywhere).
+        point_ties_pick_the_smallest_index_with(|bvh, q, n| bvh.nearest_from(q, n - 1));
+        point_ties_pick_the_smallest_index_with(|bvh, q, n| bvh.nearest_from(q, n / 2));
+    }
+
+    fn point_ties_pick_the_smallest_index_with(
+        query_with: impl Fn(&PointBvh, [f64; 3], usize) -> NearestPoint,
+    ) {
         // Grid points on integers: many exactly equidistant neighbours.
         let mut points = Vec::new();
         for x in 0..6 {
@@ -557,7 +656,7 @@ mod tests {
             } else {
                 rng.point(-3.0, 8.0)
             };
-            let fast = bvh.nearest(query).unwrap();
+            let fast = query_with(&bvh, query, points.len());
             let slow = nearest_point_brute_force(&points, query).unwrap();
             assert_eq!(fast, slow, "query = {query:?}");
             assert!(fast.index < 216, "a duplicate won: {fast:?}");

@@ -18,7 +18,7 @@ use rayon::prelude::*;
 
 use crate::LossError;
 use crate::config::{NonRigidReduction, PalmSkin, PenetrationLossConfig, SpherePlacement};
-use crate::nearest::PointBvh;
+use crate::nearest::{NearestPoint, PointBvh};
 use crate::ops::{float_like, host_f64, index_like, safe_norm_last};
 use crate::skeleton::{Bone, bones_from_parents};
 
@@ -137,6 +137,10 @@ impl SphereSet {
             .collect()
     }
 }
+
+/// Above this many candidate vertices per sphere on average, the radii of
+/// samples 1.. come from per-sample trees instead of candidate lists.
+const CANDIDATES_PER_SPHERE: usize = 400;
 
 fn to_i64(v: &[usize]) -> Vec<i64> {
     v.iter().map(|&i| i as i64).collect()
@@ -363,21 +367,97 @@ impl PenetrationLoss {
         let joints = to_points(&host_f64(rest_joints));
         let verts = to_points(&host_f64(rest_verts));
         let (j, v) = (self.num_joints, self.num_vertices);
-        let values = batch_nearest(
-            batch,
-            |b| &verts[b * v..(b + 1) * v],
-            |b, bvh| {
-                let centres = self.spheres.centres_host(&joints[b * j..(b + 1) * j]);
-                centres
+        if batch == 0 || v == 0 {
+            return SphereRadii {
+                batch,
+                values: vec![0.0; batch * self.spheres.len()],
+            };
+        }
+        // Sample 0 through the tree. The other samples are the same rest
+        // mesh and skeleton up to small moves (their pose correctives):
+        // with `eps_b = max_v |v_b - v_0|` and `eta = |c_b - c_0|`, the
+        // closest vertex of sample b to `c_b` lies within
+        // `d_0 + 2 (eps_b + eta)` of `c_0` in sample 0's mesh (triangle
+        // inequality twice), so a minimum over those candidates is exact.
+        // Where the candidates would be many (samples far apart), the tree
+        // is refitted per sample instead.
+        let centres: Vec<Vec<DVec3>> = (0..batch)
+            .map(|b| self.spheres.centres_host(&joints[b * j..(b + 1) * j]))
+            .collect();
+        let mesh = |b: usize| &verts[b * v..(b + 1) * v];
+        let cloud = |b: usize| -> Vec<[f64; 3]> { mesh(b).iter().map(|p| p.to_array()).collect() };
+        let template = PointBvh::new(&cloud(0));
+        let first: Vec<NearestPoint> = centres[0]
+            .iter()
+            .map(|c| template.nearest(c.to_array()).expect("a non-empty mesh"))
+            .collect();
+        let eps = (1..batch)
+            .into_par_iter()
+            .map(|b| {
+                mesh(b)
                     .iter()
-                    .map(|c| {
-                        bvh.nearest(c.to_array())
-                            .map_or(0.0, |n| n.distance_squared.sqrt())
-                    })
-                    .collect::<Vec<f64>>()
-            },
-        )
-        .concat();
+                    .zip(mesh(0))
+                    .map(|(p, q)| p.distance_squared(*q))
+                    .fold(0.0f64, f64::max)
+            })
+            .reduce(|| 0.0, f64::max)
+            .sqrt();
+        let eta: Vec<f64> = (0..centres[0].len())
+            .map(|k| {
+                (1..batch)
+                    .map(|b| centres[b][k].distance(centres[0][k]))
+                    .fold(0.0f64, f64::max)
+            })
+            .collect();
+        // Relative slack for the rounding of the bounds themselves.
+        let reach =
+            |k: usize| (first[k].distance_squared.sqrt() + 2.0 * (eps + eta[k])) * (1.0 + 1e-9);
+        let candidates: Vec<Vec<usize>> = (0..first.len())
+            .map(|k| template.within(centres[0][k].to_array(), reach(k)))
+            .collect();
+        let total: usize = candidates.iter().map(Vec::len).sum();
+        let rest: Vec<Vec<f64>> = if total <= CANDIDATES_PER_SPHERE * first.len() {
+            (1..batch)
+                .into_par_iter()
+                .map(|b| {
+                    let mesh = mesh(b);
+                    centres[b]
+                        .iter()
+                        .zip(&candidates)
+                        .map(|(c, ids)| {
+                            ids.iter()
+                                .map(|&i| c.distance_squared(mesh[i]))
+                                .fold(f64::INFINITY, f64::min)
+                                .sqrt()
+                        })
+                        .collect()
+                })
+                .collect()
+        } else {
+            (1..batch)
+                .into_par_iter()
+                .map_init(
+                    || template.clone(),
+                    |bvh, b| {
+                        bvh.refit(&cloud(b));
+                        centres[b]
+                            .iter()
+                            .zip(&first)
+                            .map(|(c, hint)| {
+                                bvh.nearest_from(c.to_array(), hint.index)
+                                    .distance_squared
+                                    .sqrt()
+                            })
+                            .collect()
+                    },
+                )
+                .collect()
+        };
+        let values = first
+            .iter()
+            .map(|n| n.distance_squared.sqrt())
+            .chain(rest.into_iter().flatten())
+            .collect();
         SphereRadii { batch, values }
     }
 
@@ -789,6 +869,63 @@ mod tests {
         for s in 0..10 {
             for k in 0..3 {
                 assert!((c[3 * s + k] - h[s][k]).abs() < 1e-12);
+            }
+        }
+    }
+
+    /// The radii of a batch equal the brute-force closest-vertex distances
+    /// of every sample: samples a little apart (candidate lists from sample
+    /// 0) and far apart (per-sample trees).
+    #[test]
+    fn sphere_radii_equal_brute_force_per_sample() {
+        for (v, far) in [(400, 0.5), (400, 25.0), (3000, 25.0)] {
+            sphere_radii_equal_brute_force_with(v, far);
+        }
+    }
+
+    fn sphere_radii_equal_brute_force_with(v: usize, far: f64) {
+        let parents = [None, Some(0), Some(1), None, Some(3)];
+        let b = 5usize;
+        let segmentation: Vec<usize> = (0..v).map(|i| i % 5).collect();
+        let mut cfg = config(4, SpherePlacement::Reference);
+        cfg.palm_joints = vec![0];
+        cfg.fingertip_bones = vec![];
+        let loss = PenetrationLoss::new(&parents, &segmentation, &cfg).unwrap();
+        let mut rng = Rng::new(31);
+        let base_j: Vec<[f64; 3]> = (0..5).map(|_| rng.point(-30.0, 30.0)).collect();
+        let base_v: Vec<[f64; 3]> = (0..v).map(|_| rng.point(-40.0, 40.0)).collect();
+        let (mut joints, mut verts) = (Vec::new(), Vec::new());
+        for s in 0..b {
+            let scale = if s == 3 { far } else { 0.5 };
+            let mut moved = |p: &[f64; 3]| {
+                let o = rng.point(-scale, scale);
+                [p[0] + o[0], p[1] + o[1], p[2] + o[2]]
+            };
+            joints.extend(base_j.iter().map(&mut moved).collect::<Vec<_>>());
+            verts.extend(base_v.iter().map(&mut moved).collect::<Vec<_>>());
+        }
+        let radii = loss.sphere_radii(
+            &tensor(&flat(&joints), [b, 5, 3]),
+            &tensor(&flat(&verts), [b, v, 3]),
+        );
+        let spheres = loss.spheres();
+        assert_eq!(radii.values.len(), b * spheres.len());
+        for s in 0..b {
+            let j: Vec<DVec3> = joints[s * 5..(s + 1) * 5]
+                .iter()
+                .map(|p| DVec3::from_array(*p))
+                .collect();
+            let mesh = &verts[s * v..(s + 1) * v];
+            for (k, c) in spheres.centres_host(&j).iter().enumerate() {
+                let want = nearest_point_brute_force(mesh, c.to_array())
+                    .unwrap()
+                    .distance_squared
+                    .sqrt();
+                assert_eq!(
+                    radii.values[s * spheres.len() + k],
+                    want,
+                    "sample {s}, sphere {k}"
+                );
             }
         }
     }

@@ -154,3 +154,46 @@ fn grad_probe<M: Module>(module: &M, grads: &burn::tensor::Gradients) -> usize {
     assert!(probe.1 > 0, "no parameter gradient");
     probe.1
 }
+
+/// The vertex correctives' output-layer weight gradient in training,
+/// `dW = h^T g` with `h: [N, 256]` (half zeros, as after the ReLU) and
+/// `g: [N, 3V]`, on the host kernel (`dhm_model::nn::wide_linear`) and as a
+/// flex tensor matmul (what the tensor path runs). N = 32 is the pose
+/// corrective at B = 32, N = 1 the identity corrective.
+mod wide_linear {
+    use super::V;
+    use burn::tensor::{Device, Tensor, TensorData};
+    use dhm_model::nn::wide_linear::weight_gradient;
+    use dhm_skin::synthetic::SplitMix64;
+
+    const K: usize = 256;
+    const M: usize = 3 * V;
+
+    fn random(len: usize, seed: u64, relu: bool) -> Vec<f32> {
+        let mut rng = SplitMix64::new(seed);
+        (0..len)
+            .map(|_| {
+                let x = rng.uniform(-1.0, 1.0) as f32;
+                if relu { x.max(0.0) } else { x }
+            })
+            .collect()
+    }
+
+    #[divan::bench(args = [1, 32], sample_count = 20)]
+    fn host_weight_gradient(bencher: divan::Bencher, n: usize) {
+        let (h, g) = (random(n * K, 1, true), random(n * M, 2, false));
+        bencher.bench_local(|| divan::black_box(weight_gradient(&h, &g, n, K, M)));
+    }
+
+    #[divan::bench(args = [1, 32], sample_count = 20)]
+    fn tensor_weight_gradient(bencher: divan::Bencher, n: usize) {
+        let device = Device::flex();
+        let tensor = |v: Vec<f32>, shape: [usize; 2]| {
+            Tensor::<2>::from_data(TensorData::new(v, shape), &device)
+        };
+        let h = tensor(random(n * K, 1, true), [n, K]);
+        let g = tensor(random(n * M, 2, false), [n, M]);
+        bencher
+            .bench_local(|| divan::black_box(h.clone().transpose().matmul(g.clone()).into_data()));
+    }
+}

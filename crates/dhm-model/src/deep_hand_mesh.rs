@@ -7,8 +7,8 @@ use burn::tensor::{Device, Tensor};
 use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
 
 use crate::nn::{
-    Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
-    PoseEncoderConfig, VertexCorrectiveTape,
+    CorrectiveKernels, Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives,
+    PoseEncoder, PoseEncoderConfig, VertexCorrectiveTape,
 };
 
 fn check_theta(theta: &Tensor<2>) {
@@ -123,7 +123,9 @@ impl DeepHandMesh {
     /// correctives take the decoder's hand-written backward
     /// ([`crate::nn::HandDecoder::forward_with_tape`]); after the backward,
     /// call [`VertexCorrectiveTape::register_grads`] to add their parameter
-    /// gradients.
+    /// gradients. With [`SkinningPath::Host`] (the CPU backends) the vertex
+    /// correctives' products also run on the host
+    /// ([`CorrectiveKernels::Host`]).
     ///
     /// # Shapes
     /// - theta: `[B, 28]`
@@ -137,7 +139,13 @@ impl DeepHandMesh {
     ) -> (HandPrediction, VertexCorrectiveTape) {
         check_theta(&theta);
         let euler = euler_from_theta(theta.clone());
-        let (correctives, tape) = self.decoder.forward_with_tape(theta.clone(), euler.clone());
+        let kernels = match skinning {
+            SkinningPath::Host => CorrectiveKernels::Host,
+            SkinningPath::Tensor => CorrectiveKernels::Tensor,
+        };
+        let (correctives, tape) =
+            self.decoder
+                .forward_with_tape(theta.clone(), euler.clone(), kernels);
         (
             Self::pose_with(rig, theta, euler, correctives, root, skinning),
             tape,

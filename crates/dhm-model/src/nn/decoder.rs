@@ -23,10 +23,14 @@ use burn::module::{Module, RunningState};
 use burn::nn::{Initializer, Linear, LinearConfig};
 use burn::optim::GradientsParams;
 use burn::tensor::activation::relu;
-use burn::tensor::{Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape};
+use burn::tensor::{
+    DType, Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape,
+};
 use dhm_skin::NUM_DOF;
 use dhm_skin::synthetic::SplitMix64;
 use serde::{Deserialize, Serialize};
+
+use super::wide_linear;
 
 /// Hidden width of the decoder MLPs (all but the reference skeleton one).
 pub const DECODER_HIDDEN: usize = 256;
@@ -233,16 +237,45 @@ impl TwoLayerMlp {
     }
 }
 
+/// Where the vertex correctives' forward and hand-written backward run in
+/// training ([`HandDecoder::forward_with_tape`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum CorrectiveKernels {
+    /// Burn tensor ops on the module's device (any backend, any float dtype).
+    #[default]
+    Tensor,
+    /// The weight gradients on the host ([`super::wide_linear`]; f32 CPU
+    /// backends, other dtypes fall back to [`CorrectiveKernels::Tensor`]).
+    Host,
+}
+
 /// What the hand-written backward of a [`TwoLayerMlp`] keeps from its
-/// forward (all outside autodiff, on the inner backend).
+/// forward (all outside autodiff, on the inner backend or the host).
 #[derive(Debug, Clone)]
-struct MlpTape {
-    /// `[N, d_in]` input.
-    input: Tensor<2>,
-    /// `[N, hidden]` `fc1` output before the ReLU.
-    pre: Tensor<2>,
-    /// `[N, hidden]` after the ReLU.
-    hidden: Tensor<2>,
+enum MlpTape {
+    Tensor {
+        /// `[N, d_in]` input.
+        input: Tensor<2>,
+        /// `[N, hidden]` `fc1` output before the ReLU.
+        pre: Tensor<2>,
+        /// `[N, hidden]` after the ReLU.
+        hidden: Tensor<2>,
+    },
+    Host(HostMlpTape),
+}
+
+/// [`MlpTape`] for the host weight gradients (f32, row-major).
+#[derive(Debug, Clone)]
+struct HostMlpTape {
+    /// `[N, d_in]`.
+    input: Vec<f32>,
+    /// `[N, hidden]` after the ReLU (`> 0` exactly where `fc1`'s output is).
+    hidden: Vec<f32>,
+    n: usize,
+    d_in: usize,
+    width: usize,
+    /// The inner device the gradients go to.
+    device: Device,
 }
 
 /// Parameter gradients of a [`TwoLayerMlp`], `[d_in, hidden]`, `[hidden]`,
@@ -263,18 +296,42 @@ fn linear_detached(linear: &Linear, x: Tensor<2>) -> Tensor<2> {
     }
 }
 
+fn host_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
+    t.into_data()
+        .try_into_vec::<f32>()
+        .expect("an f32 tensor converts to f32")
+}
+
+fn f32_tensor<const D: usize>(values: Vec<f32>, shape: [usize; D], device: &Device) -> Tensor<D> {
+    Tensor::from_data(TensorData::new(values, shape), (device, DType::F32))
+}
+
 impl TwoLayerMlp {
     /// [`TwoLayerMlp::forward`] outside autodiff, keeping what
     /// [`TwoLayerMlp::backward_by_hand`] needs.
     ///
     /// # Shapes
     /// - `x`: `[N, d_in]` -> `[N, d_out]` (inner backend)
-    fn forward_taped(&self, x: Tensor<2>) -> (Tensor<2>, MlpTape) {
+    fn forward_taped(&self, x: Tensor<2>, kernels: CorrectiveKernels) -> (Tensor<2>, MlpTape) {
         let input = x.detach().inner();
         let pre = linear_detached(&self.fc1, input.clone());
         let hidden = relu(pre.clone());
         let out = linear_detached(&self.fc2, hidden.clone());
-        (out, MlpTape { input, pre, hidden })
+        if kernels == CorrectiveKernels::Host && input.dtype() == DType::F32 {
+            let [n, d_in] = input.dims();
+            let [_, width] = hidden.dims();
+            let device = input.device();
+            let tape = HostMlpTape {
+                input: host_f32(input),
+                hidden: host_f32(hidden),
+                n,
+                d_in,
+                width,
+                device,
+            };
+            return (out, MlpTape::Host(tape));
+        }
+        (out, MlpTape::Tensor { input, pre, hidden })
     }
 
     /// The parameter gradients for `g = dL/dy`:
@@ -286,20 +343,72 @@ impl TwoLayerMlp {
     /// # Shapes
     /// - `g`: `[N, d_out]` (inner backend)
     fn backward_by_hand(&self, tape: &MlpTape, g: Tensor<2>) -> MlpGrads {
+        let (input, pre, hidden) = match tape {
+            MlpTape::Host(tape) => return self.backward_by_hand_host(tape, g),
+            MlpTape::Tensor { input, pre, hidden } => (input, pre, hidden),
+        };
         let [_, d_out] = g.dims();
-        let [_, hidden] = tape.hidden.dims();
-        let fc2_weight = tape.hidden.clone().transpose().matmul(g.clone());
+        let [_, width] = hidden.dims();
+        let fc2_weight = hidden.clone().transpose().matmul(g.clone());
         let fc2_bias = g.clone().sum_dim(0).reshape([d_out]);
         let w2 = self.fc2.weight.val().inner();
         let dh = w2.matmul(g.transpose()).transpose();
-        let da = dh.mask_fill(tape.pre.clone().lower_equal_elem(0.0), 0.0);
-        let fc1_weight = tape.input.clone().transpose().matmul(da.clone());
-        let fc1_bias = da.sum_dim(0).reshape([hidden]);
+        let da = dh.mask_fill(pre.clone().lower_equal_elem(0.0), 0.0);
+        let fc1_weight = input.clone().transpose().matmul(da.clone());
+        let fc1_bias = da.sum_dim(0).reshape([width]);
         MlpGrads {
             fc1_weight,
             fc1_bias,
             fc2_weight,
             fc2_bias,
+        }
+    }
+
+    /// [`Self::backward_by_hand`] with the two weight gradients on the host
+    /// ([`wide_linear::weight_gradient`]); `dh` stays a tensor product, which
+    /// reads `W2` where it lives (a host copy of a shared 38 MB parameter
+    /// costs more than the product).
+    fn backward_by_hand_host(&self, tape: &HostMlpTape, g: Tensor<2>) -> MlpGrads {
+        let HostMlpTape {
+            input,
+            hidden,
+            n,
+            d_in,
+            width,
+            device,
+        } = tape;
+        let (n, d_in, width) = (*n, *d_in, *width);
+        let [_, d_out] = g.dims();
+        assert_shape!(g, [n, d_out]);
+        let w2 = self.fc2.weight.val().inner();
+        let dh = host_f32(w2.matmul(g.clone().transpose()).transpose());
+        // `g` has no other owner now: its host copy is free.
+        let g = host_f32(g);
+        let fc2_weight = wide_linear::weight_gradient(hidden, &g, n, width, d_out);
+        let mut fc2_bias = vec![0.0f32; d_out];
+        for row in g.chunks_exact(d_out) {
+            for (b, v) in fc2_bias.iter_mut().zip(row) {
+                *b += v;
+            }
+        }
+        let mut da = dh;
+        for (d, h) in da.iter_mut().zip(hidden) {
+            if *h <= 0.0 {
+                *d = 0.0;
+            }
+        }
+        let fc1_weight = wide_linear::weight_gradient(input, &da, n, d_in, width);
+        let mut fc1_bias = vec![0.0f32; width];
+        for row in da.chunks_exact(width) {
+            for (b, v) in fc1_bias.iter_mut().zip(row) {
+                *b += v;
+            }
+        }
+        MlpGrads {
+            fc1_weight: f32_tensor(fc1_weight, [d_in, width], device),
+            fc1_bias: f32_tensor(fc1_bias, [width], device),
+            fc2_weight: f32_tensor(fc2_weight, [width, d_out], device),
+            fc2_bias: f32_tensor(fc2_bias, [d_out], device),
         }
     }
 }
@@ -603,6 +712,8 @@ impl HandDecoder {
     /// leaves' gradients into their parameter gradients. The skeleton and
     /// skinning-weight correctives stay on the graph. Off an autodiff
     /// device this is [`HandDecoder::forward`] with an empty tape.
+    /// `kernels` says where the vertex correctives' products run (the same
+    /// values and gradients either way, up to f32 rounding).
     ///
     /// # Shapes
     /// - `theta`: `[B, 28]`, `euler`: `[B, J, 3]`
@@ -611,6 +722,7 @@ impl HandDecoder {
         &self,
         theta: Tensor<2>,
         euler: Tensor<3>,
+        kernels: CorrectiveKernels,
     ) -> (Correctives, VertexCorrectiveTape) {
         let code = self.identity_code.value();
         if !code.is_autodiff() {
@@ -624,7 +736,7 @@ impl HandDecoder {
         let beta = code.reshape([1, d]);
         let leaf = |y: Tensor<2>, n: usize| Tensor::from_inner(y.reshape([n, v, 3])).require_grad();
         let identity = self.identity_vertex.as_ref().map(|mlp| {
-            let (y, tape) = mlp.forward_taped(beta.clone());
+            let (y, tape) = mlp.forward_taped(beta.clone(), kernels);
             (tape, leaf(y, 1))
         });
         let pose = self.pose_vertex.as_ref().map(|mlp| {
@@ -632,7 +744,7 @@ impl HandDecoder {
                 DecoderLayout::Paper => theta.clone(),
                 DecoderLayout::Reference => euler.clone().reshape([b, 3 * j]),
             };
-            let (y, tape) = mlp.forward_taped(input);
+            let (y, tape) = mlp.forward_taped(input, kernels);
             (tape, leaf(y, b))
         });
         let correctives = Correctives {
@@ -1119,8 +1231,10 @@ mod tests {
                 let r: Vec<f64> = (0..shape.num_elements())
                     .map(|_| rng.uniform(-1.0, 1.0))
                     .collect();
-                let r =
-                    Tensor::<3>::from_data(TensorData::new(r, shape), (&part.device(), DType::F64));
+                let r = Tensor::<3>::from_data(
+                    TensorData::new(r, shape),
+                    (&part.device(), part.dtype()),
+                );
                 (part.clone() * r).sum() + part.square().sum().mul_scalar(0.1)
             })
             .reduce(|a, b| a + b)
@@ -1152,54 +1266,89 @@ mod tests {
         (decoder, theta, euler)
     }
 
+    /// A decoder in `dtype` with every corrective and weights large enough
+    /// for the ReLUs to split, and `b` random pose inputs.
+    fn problem(
+        layout: DecoderLayout,
+        seed: u64,
+        b: usize,
+        dtype: DType,
+        device: &Device,
+    ) -> (HandDecoder, Tensor<2>, Tensor<3>) {
+        let (decoder, theta, euler) = f64_problem(layout, seed, b, device);
+        if dtype == DType::F64 {
+            return (decoder, theta, euler);
+        }
+        let decoder = config(layout, CorrectiveSwitches::all())
+            .with_init_std(0.3)
+            .init(&template(V, J), device);
+        (decoder, theta.cast(dtype), euler.cast(dtype))
+    }
+
     /// The hand-written backward of the vertex correctives gives the same
-    /// parameter gradients (all four MLPs) as autodiff through
-    /// `forward`, both layouts, f64, with hidden units on both sides of
-    /// the ReLU; the same outputs too.
+    /// parameter gradients (all four MLPs) as autodiff through `forward`,
+    /// both layouts, with hidden units on both sides of the ReLU; the same
+    /// outputs too. In f64 with either kernel choice (the host kernels are
+    /// f32 only, so f64 takes the tensor ops: to 1e-10), and in f32 on the
+    /// host kernels (to f32 rounding).
     #[test]
     fn hand_written_vertex_backward_equals_autodiff() {
         let device = Device::flex().autodiff();
-        for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {
-            let (decoder, theta, euler) = f64_problem(layout, 5, 3, &device);
-            let plain = decoder.forward(theta.clone(), euler.clone());
-            let want =
-                GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
-            let (taped, tape) = decoder.forward_with_tape(theta.clone(), euler.clone());
-            for (a, b) in [
-                (plain.identity_vertex.clone(), taped.identity_vertex.clone()),
-                (plain.pose_vertex.clone(), taped.pose_vertex.clone()),
-            ] {
-                for (x, y) in values(a.unwrap()).iter().zip(&values(b.unwrap())) {
-                    assert!((x - y).abs() < 1e-12, "{layout:?}: outputs {x} vs {y}");
-                }
-            }
-            let mut grads = nonlinear_loss(taped).backward();
-            let mut got = GradientsParams::from_module(&mut grads, &decoder);
-            tape.register_grads(&decoder, &grads, &mut got);
-            let mut compared = 0;
-            for linear in linears(&decoder) {
-                let mut ids = vec![(linear.weight.id, true)];
-                if let Some(b) = &linear.bias {
-                    ids.push((b.id, false));
-                }
-                for (id, is_weight) in ids {
-                    let host = |g: &GradientsParams| -> Vec<f64> {
-                        if is_weight {
-                            values(g.get::<2>(id).expect("weight gradient").reshape([-1]))
-                        } else {
-                            values(g.get::<1>(id).expect("bias gradient"))
-                        }
-                    };
-                    let (w, g) = (host(&want), host(&got));
-                    assert_eq!(w.len(), g.len());
-                    let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
-                    for (x, y) in w.iter().zip(&g) {
-                        assert!((x - y).abs() < 1e-10 * scale, "{layout:?}: {x} vs {y}");
+        let cases = [
+            (DType::F64, CorrectiveKernels::Tensor, 1e-10),
+            (DType::F64, CorrectiveKernels::Host, 1e-10),
+            (DType::F32, CorrectiveKernels::Host, 2e-5),
+        ];
+        for (dtype, kernels, tolerance) in cases {
+            for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {
+                let case = format!("{layout:?}, {dtype:?}, {kernels:?}");
+                let (decoder, theta, euler) = problem(layout, 5, 6, dtype, &device);
+                let plain = decoder.forward(theta.clone(), euler.clone());
+                let want =
+                    GradientsParams::from_grads(nonlinear_loss(plain.clone()).backward(), &decoder);
+                let (taped, tape) =
+                    decoder.forward_with_tape(theta.clone(), euler.clone(), kernels);
+                for (a, b) in [
+                    (plain.identity_vertex.clone(), taped.identity_vertex.clone()),
+                    (plain.pose_vertex.clone(), taped.pose_vertex.clone()),
+                ] {
+                    let (a, b) = (values(a.unwrap()), values(b.unwrap()));
+                    let scale = a.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+                    for (x, y) in a.iter().zip(&b) {
+                        assert!(
+                            (x - y).abs() < 0.1 * tolerance * scale,
+                            "{case}: outputs {x} vs {y}"
+                        );
                     }
-                    compared += 1;
                 }
+                let mut grads = nonlinear_loss(taped).backward();
+                let mut got = GradientsParams::from_module(&mut grads, &decoder);
+                tape.register_grads(&decoder, &grads, &mut got);
+                let mut compared = 0;
+                for linear in linears(&decoder) {
+                    let mut ids = vec![(linear.weight.id, true)];
+                    if let Some(b) = &linear.bias {
+                        ids.push((b.id, false));
+                    }
+                    for (id, is_weight) in ids {
+                        let host = |g: &GradientsParams| -> Vec<f64> {
+                            if is_weight {
+                                values(g.get::<2>(id).expect("weight gradient").reshape([-1]))
+                            } else {
+                                values(g.get::<1>(id).expect("bias gradient"))
+                            }
+                        };
+                        let (w, g) = (host(&want), host(&got));
+                        assert_eq!(w.len(), g.len());
+                        let scale = w.iter().fold(1.0f64, |m, x| m.max(x.abs()));
+                        for (x, y) in w.iter().zip(&g) {
+                            assert!((x - y).abs() < tolerance * scale, "{case}: {x} vs {y}");
+                        }
+                        compared += 1;
+                    }
+                }
+                assert_eq!(compared, 16, "four MLPs x (2 weights + 2 biases)");
             }
-            assert_eq!(compared, 16, "four MLPs x (2 weights + 2 biases)");
         }
     }
 

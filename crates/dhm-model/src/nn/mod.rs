@@ -11,10 +11,12 @@ pub mod decoder;
 pub mod encoder;
 pub mod pretrained;
 pub mod resnet;
+pub mod wide_linear;
 
 pub use decoder::{
-    CorrectiveSwitches, Correctives, DECODER_HIDDEN, DecoderLayout, HandDecoder, HandDecoderConfig,
-    IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape, identity_code_from_seed,
+    CorrectiveKernels, CorrectiveSwitches, Correctives, DECODER_HIDDEN, DecoderLayout, HandDecoder,
+    HandDecoderConfig, IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape,
+    identity_code_from_seed,
 };
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
 pub use pretrained::{NetworkError, PretrainedReport};

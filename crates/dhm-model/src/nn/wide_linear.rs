@@ -1,0 +1,167 @@
+//! The host kernel for the weight gradient of a wide `Linear` layer in
+//! training, `dW = h^T g` (`W` row-major `[K, M]`, `M >> K`: the vertex
+//! correctives' `256 x 3V` output layers, and their `[d_in, 256]` input
+//! layers), f32 on the CPU.
+//!
+//! Burn's CPU matmul handles this shape poorly: `h^T g` took 20 ms with one
+//! sample (an outer product) and 21-30 ms with 32 at `256 x 37.5k` on the
+//! 2-core machine. [`weight_gradient`] writes each row of `dW` once,
+//! keeps a 64-column tile of `g` in L1 across a block of rows, accumulates
+//! in vector registers, skips the zeros a ReLU left in `h`, and is compiled
+//! per instruction set and picked at run time with `pulp` (as
+//! [`crate::HostDecoder`]'s product).
+//!
+//! `tests` compares it with a plain f64 loop on shapes with partial tiles
+//! and blocks.
+
+use rayon::prelude::*;
+
+/// Columns per register tile (four 16-lane vectors).
+const TILE: usize = 64;
+/// Rows of `dW` per parallel work item.
+const ITEM_ROWS: usize = 16;
+
+fn check(name: &str, what: &str, got: usize, want: usize) {
+    assert_eq!(
+        got, want,
+        "{name}: {what} has {got} values, expected {want}"
+    );
+}
+
+/// `dW = h^T g`: `dW[i, c] = sum_n h[n, i] g[n, c]`, skipping `h[n, i] == 0`.
+///
+/// # Shapes
+/// - h: `[N, K]`; g: `[N, M]` (row-major)
+/// - returns: `[K, M]`
+pub fn weight_gradient(h: &[f32], g: &[f32], n: usize, k: usize, m: usize) -> Vec<f32> {
+    check("weight_gradient", "h", h.len(), n * k);
+    check("weight_gradient", "g", g.len(), n * m);
+    let mut dw = vec![0.0f32; k * m];
+    if m == 0 {
+        return dw;
+    }
+    // Per row of dW, the samples whose h is non-zero there.
+    let active: Vec<Vec<(usize, f32)>> = (0..k)
+        .map(|i| {
+            (0..n)
+                .filter_map(|r| {
+                    let s = h[r * k + i];
+                    (s != 0.0).then_some((r, s))
+                })
+                .collect()
+        })
+        .collect();
+    let arch = pulp::Arch::new();
+    dw.par_chunks_mut(ITEM_ROWS * m)
+        .enumerate()
+        .for_each(|(item, out)| {
+            let i0 = item * ITEM_ROWS;
+            arch.dispatch(WeightGradientItem {
+                g,
+                m,
+                active: &active[i0..i0 + out.len() / m],
+                out,
+            });
+        });
+    dw
+}
+
+struct WeightGradientItem<'a> {
+    g: &'a [f32],
+    m: usize,
+    /// Per row of `out`: `(sample, h)` with `h != 0`.
+    active: &'a [Vec<(usize, f32)>],
+    /// `[rows, M]`.
+    out: &'a mut [f32],
+}
+
+impl pulp::WithSimd for WeightGradientItem<'_> {
+    type Output = ();
+
+    #[inline(always)]
+    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+        let Self { g, m, active, out } = self;
+        let mut c = 0;
+        while c + TILE <= m {
+            // The tile of g stays in L1 across this item's rows.
+            for (row, samples) in out.chunks_exact_mut(m).zip(active) {
+                let mut a0 = [0.0f32; TILE];
+                for &(r, s) in samples {
+                    let gr: &[f32; TILE] = g[r * m + c..r * m + c + TILE]
+                        .try_into()
+                        .expect("TILE columns");
+                    for j in 0..TILE {
+                        a0[j] = s.mul_add(gr[j], a0[j]);
+                    }
+                }
+                row[c..c + TILE].copy_from_slice(&a0);
+            }
+            c += TILE;
+        }
+        for (row, samples) in out.chunks_exact_mut(m).zip(active) {
+            for (j, value) in row.iter_mut().enumerate().skip(c) {
+                *value = samples
+                    .iter()
+                    .fold(0.0f32, |acc, &(r, s)| s.mul_add(g[r * m + j], acc));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dhm_skin::synthetic::SplitMix64;
+
+    fn random(n: usize, rng: &mut SplitMix64, zero_share: f64) -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                if rng.uniform(0.0, 1.0) < zero_share {
+                    0.0
+                } else {
+                    rng.uniform(-1.0, 1.0) as f32
+                }
+            })
+            .collect()
+    }
+
+    fn assert_close(name: &str, got: &[f32], want: &[f64]) {
+        assert_eq!(got.len(), want.len(), "{name}: length");
+        for (i, (g, w)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (*g as f64 - w).abs() <= 1e-4 * (1.0 + w.abs()),
+                "{name}[{i}]: {g} vs {w}"
+            );
+        }
+    }
+
+    /// Shapes with full and partial tiles and items, sample counts below,
+    /// at and above the register block.
+    const SHAPES: [(usize, usize, usize); 6] = [
+        (1, 3, 5),
+        (3, 7, 64),
+        (4, 16, 129),
+        (6, 9, 1000),
+        (9, 33, 577),
+        (32, 20, 1030),
+    ];
+
+    #[test]
+    fn weight_gradient_equals_the_plain_loop() {
+        let mut rng = SplitMix64::new(12);
+        for (n, k, m) in SHAPES {
+            // Half zeros in h, as after a ReLU.
+            let h = random(n * k, &mut rng, 0.5);
+            let g = random(n * m, &mut rng, 0.0);
+            let want: Vec<f64> = (0..k * m)
+                .map(|e| {
+                    let (i, c) = (e / m, e % m);
+                    (0..n)
+                        .map(|r| h[r * k + i] as f64 * g[r * m + c] as f64)
+                        .sum::<f64>()
+                })
+                .collect();
+            assert_close("weight_gradient", &weight_gradient(&h, &g, n, k, m), &want);
+        }
+    }
+}
