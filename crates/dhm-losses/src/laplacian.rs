@@ -1,7 +1,7 @@
 //! Uniform graph Laplacian of a triangle mesh, as a sparse gather operator,
 //! and the Laplacian smoothness loss.
 
-use burn::tensor::{IndexingUpdateOp, Tensor};
+use burn::tensor::{DType, IndexingUpdateOp, Tensor, TensorData};
 
 use crate::LossError;
 use crate::config::LaplacianNorm;
@@ -292,26 +292,69 @@ pub fn laplacian_loss(
         verts.dims()
     );
     let x = verts.clone().detach();
-    let (value, gradient) = laplacian.loss_and_gradient_host(&host_f64(&x), b, norm);
-    let gradient = float_like(gradient, [b, v, 3], &verts);
+    let (value, gradient) = if verts.dtype() == DType::F32 {
+        // f32 in and out (the pass still computes in f64).
+        let host: Vec<f32> = x
+            .clone()
+            .into_data()
+            .try_into_vec::<f32>()
+            .expect("dhm-losses: reading a tensor back to the host failed");
+        let (value, gradient) = laplacian.loss_and_gradient_host(&host, b, norm);
+        let gradient = Tensor::<3>::from_data(
+            TensorData::new(gradient, [b, v, 3]),
+            (&verts.device(), DType::F32),
+        );
+        (value, gradient)
+    } else {
+        let (value, gradient) = laplacian.loss_and_gradient_host(&host_f64(&x), b, norm);
+        (value, float_like(gradient, [b, v, 3], &verts))
+    };
     let value = float_like(vec![value], [1], &verts);
     value + ((verts - x) * gradient).sum()
 }
 
+/// The float types [`UniformLaplacian::loss_and_gradient_host`] reads and
+/// writes (it computes in f64 either way).
+pub trait HostFloat: Copy + Send + Sync {
+    /// Widened for the computation.
+    fn to_f64(self) -> f64;
+    /// Rounded for the output.
+    fn from_f64(x: f64) -> Self;
+}
+
+impl HostFloat for f64 {
+    fn to_f64(self) -> f64 {
+        self
+    }
+    fn from_f64(x: f64) -> Self {
+        x
+    }
+}
+
+impl HostFloat for f32 {
+    fn to_f64(self) -> f64 {
+        self as f64
+    }
+    fn from_f64(x: f64) -> Self {
+        x as f32
+    }
+}
+
 impl UniformLaplacian {
-    /// The Laplacian loss and its gradient on host data, f64, samples in
+    /// The Laplacian loss and its gradient on host data (f32 or f64,
+    /// computed in f64), samples in
     /// parallel: `value = mean_i f((Lx)_i)` and `gradient = L^T u` with
     /// `u_i = f'((Lx)_i) / (B V)` (`f = |.|^2` or `|.|`, `f' = 0` at 0 for
     /// `|.|`).
     ///
     /// # Shapes
     /// - `verts`: `[B * V * 3]` row-major; returns the value and `[B * V * 3]`
-    pub fn loss_and_gradient_host(
+    pub fn loss_and_gradient_host<T: HostFloat>(
         &self,
-        verts: &[f64],
+        verts: &[T],
         batch: usize,
         norm: LaplacianNorm,
-    ) -> (f64, Vec<f64>) {
+    ) -> (f64, Vec<T>) {
         let v = self.num_vertices;
         assert_eq!(
             verts.len(),
@@ -319,10 +362,19 @@ impl UniformLaplacian {
             "loss_and_gradient_host: verts length"
         );
         let count = (batch * v) as f64;
-        let degree = |i: usize| self.offsets[i + 1] - self.offsets[i];
-        let per_sample: Vec<(f64, Vec<f64>)> = verts
+        // 1 / deg(i), 0 for isolated vertices (no reader).
+        let inv_degree: Vec<f64> = (0..v)
+            .map(|i| match self.offsets[i + 1] - self.offsets[i] {
+                0 => 0.0,
+                d => 1.0 / d as f64,
+            })
+            .collect();
+        let mut gradient = vec![T::from_f64(0.0); batch * v * 3];
+        // Per-sample values summed in order (deterministic).
+        let per_sample: Vec<f64> = verts
             .par_chunks_exact(v * 3)
-            .map(|x| {
+            .zip(gradient.par_chunks_exact_mut(v * 3))
+            .map(|(x, g)| {
                 let mut value = 0.0;
                 // u = dL/d(Lx) for this sample.
                 let mut u = vec![0.0; v * 3];
@@ -331,12 +383,17 @@ impl UniformLaplacian {
                     if n.is_empty() {
                         continue;
                     }
-                    let inv = 1.0 / n.len() as f64;
-                    let mut lx = [x[3 * i], x[3 * i + 1], x[3 * i + 2]];
+                    let inv = inv_degree[i];
+                    let mut lx = [
+                        x[3 * i].to_f64(),
+                        x[3 * i + 1].to_f64(),
+                        x[3 * i + 2].to_f64(),
+                    ];
                     for &j in n {
-                        for k in 0..3 {
-                            lx[k] -= inv * x[3 * j as usize + k];
-                        }
+                        let j = 3 * j as usize;
+                        lx[0] -= inv * x[j].to_f64();
+                        lx[1] -= inv * x[j + 1].to_f64();
+                        lx[2] -= inv * x[j + 2].to_f64();
                     }
                     let sq = lx[0] * lx[0] + lx[1] * lx[1] + lx[2] * lx[2];
                     let scale = match norm {
@@ -356,22 +413,23 @@ impl UniformLaplacian {
                 }
                 // gradient = L^T u: g_j = u_j - sum_{i in N(j)} u_i / deg(i)
                 // (edges are undirected; isolated j: u_j = 0 and no reader).
-                let mut g = vec![0.0; v * 3];
                 for j in 0..v {
                     let mut acc = [u[3 * j], u[3 * j + 1], u[3 * j + 2]];
                     for &i in self.neighbours(j) {
-                        let inv = 1.0 / degree(i as usize) as f64;
-                        for k in 0..3 {
-                            acc[k] -= inv * u[3 * i as usize + k];
-                        }
+                        let i = i as usize;
+                        let inv = inv_degree[i];
+                        acc[0] -= inv * u[3 * i];
+                        acc[1] -= inv * u[3 * i + 1];
+                        acc[2] -= inv * u[3 * i + 2];
                     }
-                    g[3 * j..3 * j + 3].copy_from_slice(&acc);
+                    for k in 0..3 {
+                        g[3 * j + k] = T::from_f64(acc[k]);
+                    }
                 }
-                (value, g)
+                value
             })
             .collect();
-        let value = per_sample.iter().map(|(s, _)| s).sum::<f64>() / count;
-        let gradient = per_sample.into_iter().flat_map(|(_, g)| g).collect();
+        let value = per_sample.iter().sum::<f64>() / count;
         (value, gradient)
     }
 }
@@ -548,6 +606,23 @@ mod tests {
                         "{norm:?} {layout:?} gradient: {p} vs {q}"
                     );
                 }
+            }
+            // The f32 path (read and written in f32) against the f64 one.
+            let input32 = tensor(&x, shape).cast(DType::F32).require_grad();
+            let fast32 = laplacian_loss(&lap, input32.clone(), norm);
+            assert_eq!(fast32.dtype(), DType::F32);
+            let g32 = values(input32.grad(&fast32.clone().backward()).unwrap());
+            let (a, c) = (scalar(fast32), scalar(fast.clone()));
+            assert!(
+                (a - c).abs() < 1e-5 * (1.0 + c.abs()),
+                "{norm:?} f32: {a} vs {c}"
+            );
+            let scale = g_fast.iter().fold(0.0f64, |m, g| m.max(g.abs()));
+            for (p, q) in g32.iter().zip(&g_fast) {
+                assert!(
+                    (p - q).abs() < 1e-5 * scale,
+                    "{norm:?} f32 gradient: {p} vs {q}"
+                );
             }
         }
     }

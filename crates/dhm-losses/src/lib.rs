@@ -44,7 +44,7 @@ pub use config::{
 };
 pub use depth::{depth_loss, depth_loss_from_pixel_sum, smooth_l1_and_derivative};
 pub use error::LossError;
-pub use laplacian::{LaplacianLayout, UniformLaplacian, laplacian_loss};
+pub use laplacian::{HostFloat, LaplacianLayout, UniformLaplacian, laplacian_loss};
 pub use penetration::{
     FingertipContact, PenetrationLoss, PenetrationTerms, SphereRadii, SphereSet,
 };
