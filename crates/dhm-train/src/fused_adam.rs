@@ -161,6 +161,8 @@ impl Optimizer for FusedAdam {
                     p[i] -= lr * (mi * factor / (vi.sqrt() + eps));
                 }
             });
+        // The gradient buffer goes back to the decoder's gradient kernel.
+        dhm_model::nn::wide_linear::recycle(g);
         let make = |values: Vec<f32>| {
             Tensor::<D>::from_data(
                 TensorData::new(values, shape.clone()),

@@ -14,6 +14,8 @@
 //! `tests` compares it with a plain f64 loop on shapes with partial tiles
 //! and blocks.
 
+use std::sync::{Mutex, PoisonError};
+
 use rayon::prelude::*;
 
 /// Columns per register tile (four 16-lane vectors).
@@ -28,6 +30,49 @@ fn check(name: &str, what: &str, got: usize, want: usize) {
     );
 }
 
+/// Spare output buffers of [`weight_gradient`], handed back by
+/// [`recycle`]: a 38 MB gradient is above the allocator's `mmap`
+/// threshold, so a fresh one costs ~10k page faults (~10 ms here) every
+/// training step; a recycled one costs none.
+static SPARE: Mutex<Vec<Vec<f32>>> = Mutex::new(Vec::new());
+/// Buffers smaller than this are not worth keeping.
+const SPARE_MIN_LEN: usize = 1 << 20;
+/// At most this many spares are kept.
+const SPARE_MAX: usize = 4;
+
+/// Hands a gradient buffer that is no longer needed (e.g. after the
+/// optimizer step consumed it) back to [`weight_gradient`] for reuse.
+/// Small buffers and buffers beyond the few kept are simply dropped.
+pub fn recycle(buffer: Vec<f32>) {
+    if buffer.capacity() < SPARE_MIN_LEN {
+        return;
+    }
+    let mut spare = SPARE.lock().unwrap_or_else(PoisonError::into_inner);
+    if spare.len() < SPARE_MAX {
+        spare.push(buffer);
+    }
+}
+
+/// A buffer of `len` values with unspecified contents (recycled if a spare
+/// is large enough, else zeros).
+fn output_buffer(len: usize) -> Vec<f32> {
+    let recycled = {
+        let mut spare = SPARE.lock().unwrap_or_else(PoisonError::into_inner);
+        spare
+            .iter()
+            .position(|b| b.capacity() >= len)
+            .map(|i| spare.swap_remove(i))
+    };
+    match recycled {
+        Some(mut b) => {
+            b.truncate(len);
+            b.resize(len, 0.0);
+            b
+        }
+        None => vec![0.0; len],
+    }
+}
+
 /// `dW = h^T g`: `dW[i, c] = sum_n h[n, i] g[n, c]`, skipping `h[n, i] == 0`.
 ///
 /// # Shapes
@@ -36,7 +81,8 @@ fn check(name: &str, what: &str, got: usize, want: usize) {
 pub fn weight_gradient(h: &[f32], g: &[f32], n: usize, k: usize, m: usize) -> Vec<f32> {
     check("weight_gradient", "h", h.len(), n * k);
     check("weight_gradient", "g", g.len(), n * m);
-    let mut dw = vec![0.0f32; k * m];
+    // Every entry is written below, so a recycled buffer needs no zeroing.
+    let mut dw = output_buffer(k * m);
     if m == 0 {
         return dw;
     }
@@ -145,6 +191,22 @@ mod tests {
         (9, 33, 577),
         (32, 20, 1030),
     ];
+
+    /// A recycled buffer's old contents (here NaN) never show through.
+    #[test]
+    fn recycled_buffers_are_fully_overwritten() {
+        let (n, k, m) = (3, 40, 30_000);
+        let mut rng = SplitMix64::new(14);
+        let h = random(n * k, &mut rng, 0.5);
+        let g = random(n * m, &mut rng, 0.0);
+        let fresh = weight_gradient(&h, &g, n, k, m);
+        for _ in 0..SPARE_MAX {
+            recycle(vec![f32::NAN; k * m + 17]);
+        }
+        let reused = weight_gradient(&h, &g, n, k, m);
+        assert_eq!(reused.len(), k * m);
+        assert!(reused.iter().zip(&fresh).all(|(a, b)| a == b));
+    }
 
     #[test]
     fn weight_gradient_equals_the_plain_loop() {
