@@ -163,7 +163,7 @@ fn grad_probe<M: Module>(module: &M, grads: &burn::tensor::Gradients) -> usize {
 mod wide_linear {
     use super::V;
     use burn::tensor::{Device, Tensor, TensorData};
-    use dhm_model::nn::wide_linear::weight_gradient;
+    use dhm_model::nn::wide_linear::{recycle, weight_gradient};
     use dhm_skin::synthetic::SplitMix64;
 
     const K: usize = 256;
@@ -183,6 +183,14 @@ mod wide_linear {
     fn host_weight_gradient(bencher: divan::Bencher, n: usize) {
         let (h, g) = (random(n * K, 1, true), random(n * M, 2, false));
         bencher.bench_local(|| divan::black_box(weight_gradient(&h, &g, n, K, M)));
+    }
+
+    /// As in training: each output goes back to the pool after use (the
+    /// optimizer does this), so no call pays fresh page faults.
+    #[divan::bench(args = [1, 32], sample_count = 20)]
+    fn host_weight_gradient_recycled(bencher: divan::Bencher, n: usize) {
+        let (h, g) = (random(n * K, 1, true), random(n * M, 2, false));
+        bencher.bench_local(|| recycle(divan::black_box(weight_gradient(&h, &g, n, K, M))));
     }
 
     #[divan::bench(args = [1, 32], sample_count = 20)]
