@@ -1,1 +1,86 @@
-//! Cross-crate tests live in tests/tests/.
+//! Cross-crate tests live in tests/tests/; this library holds what several
+//! of them share: a tiny synthetic capture and a run config sized for it.
+
+use std::path::{Path, PathBuf};
+
+use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
+use dhm_data::{ImageSize, KrtReadConfig};
+use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
+use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+
+/// A directory removed on drop.
+pub struct TempDir(pub PathBuf);
+
+impl TempDir {
+    /// A fresh, empty `<temp>/<name>-<pid>`.
+    pub fn new(name: &str) -> Self {
+        let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        Self(dir)
+    }
+}
+
+impl Drop for TempDir {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.0);
+    }
+}
+
+/// Synthesises a tiny capture into `root`: subject 1, 3 cameras at
+/// 167 x 256, 9 training samples (`train_mix`) and a 2-gesture test split.
+pub fn tiny_capture(root: &Path) {
+    let lib = PoseLibrary::bundled().expect("the bundled pose library loads");
+    let c = SynthConfig::small(
+        1,
+        21,
+        3,
+        vec![SequenceSpec::new(
+            "train_mix",
+            &["neutral_relaxed", "fist"],
+            3,
+        )],
+        vec![SequenceSpec::new(
+            "test_wave",
+            &["five_spread", "wave_index"],
+            2,
+        )],
+    );
+    synthesize(&c, &lib, root).expect("the tiny capture synthesises");
+}
+
+/// The default preset shrunk for [`tiny_capture`]: the low-resolution
+/// template, 64 x 64 crops, 2 views of 48 x 48, batch 2, `epochs` epochs,
+/// the first of them encoder-only, a checkpoint every 3 steps.
+pub fn tiny_config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig {
+    let hm = bundled_low_res_hand_model_dir();
+    let nv = HandModel::load(&hm)
+        .expect("the low-resolution hand model loads")
+        .rig_data()
+        .template_vertices
+        .len();
+    let data = DataConfig {
+        root: root.to_path_buf(),
+        subject: 1,
+        split_file: None,
+        krt: KrtReadConfig {
+            image_width: 167,
+            image_height: 256,
+            ..KrtReadConfig::default()
+        },
+    };
+    let mut c = RunConfig::preset(TrainPreset::Default, variant, data, hm, nv);
+    c.examples.input = ImageSize {
+        width: 64,
+        height: 64,
+    };
+    c.examples.render = ImageSize {
+        width: 48,
+        height: 48,
+    };
+    c.examples.views = 2;
+    c.optim.batch_size = 2;
+    c.optim.epochs = epochs;
+    c.optim.decoder_warmup_epochs = 1;
+    c.checkpoint_every = 3;
+    c
+}

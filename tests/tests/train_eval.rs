@@ -1,79 +1,21 @@
 //! Training, exact resume, evaluation and inference end to end on a tiny
 //! synthetic capture (low-resolution template, 3 cameras, small crops).
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
-use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
-use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
+use dhm_tests::{TempDir, tiny_capture, tiny_config};
 use dhm_train::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{ModelVariant, RunConfig};
 use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
 
-struct TempDir(PathBuf);
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
-fn tiny_capture(root: &Path) {
-    let lib = PoseLibrary::bundled().unwrap();
-    let c = SynthConfig::small(
-        1,
-        21,
-        3,
-        vec![SequenceSpec::new(
-            "train_mix",
-            &["neutral_relaxed", "fist"],
-            3,
-        )],
-        vec![SequenceSpec::new(
-            "test_wave",
-            &["five_spread", "wave_index"],
-            2,
-        )],
-    );
-    synthesize(&c, &lib, root).unwrap();
-}
-
 fn config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig {
-    let hm = bundled_low_res_hand_model_dir();
-    let nv = HandModel::load(&hm)
-        .unwrap()
-        .rig_data()
-        .template_vertices
-        .len();
-    let data = DataConfig {
-        root: root.to_path_buf(),
-        subject: 1,
-        split_file: None,
-        krt: KrtReadConfig {
-            image_width: 167,
-            image_height: 256,
-            ..KrtReadConfig::default()
-        },
-    };
-    let mut c = RunConfig::preset(TrainPreset::Default, variant, data, hm, nv);
-    c.examples.input = ImageSize {
-        width: 64,
-        height: 64,
-    };
-    c.examples.render = ImageSize {
-        width: 48,
-        height: 48,
-    };
-    c.examples.views = 2;
-    c.optim.batch_size = 2;
-    c.optim.epochs = epochs;
     // Epoch 0 trains the encoder alone, later epochs everything: the
     // resumed run below crosses that boundary.
-    c.optim.decoder_warmup_epochs = 1;
-    c.checkpoint_every = 3;
-    c
+    tiny_config(root, variant, epochs)
 }
 
 fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
@@ -87,8 +29,7 @@ fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
 
 #[test]
 fn train_resume_eval_and_infer() {
-    let dir = TempDir(std::env::temp_dir().join(format!("dhm-train-eval-{}", std::process::id())));
-    let _ = std::fs::remove_dir_all(&dir.0);
+    let dir = TempDir::new("dhm-train-eval");
     let data = dir.0.join("data");
     tiny_capture(&data);
 

@@ -496,3 +496,77 @@ fn wgpu_decoder_step_matches_flex() {
             .join("\n")
     );
 }
+
+/// Recursive copy of a run directory.
+fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), target).unwrap();
+        }
+    }
+}
+
+/// The whole training loop on wgpu (data, encoder, decoder, tensor LBS,
+/// renderer, losses, backward, Burn's Adam, checkpoints): a run started on
+/// the CPU and resumed from its checkpoint on wgpu gives the CPU's own
+/// resumed losses (same weights, same Adam state, same batches and views).
+#[test]
+fn wgpu_resumes_a_cpu_run_with_its_losses() {
+    use dhm_tests::{TempDir, tiny_capture, tiny_config};
+    use dhm_train::BackendKind;
+    use dhm_train::run_config::ModelVariant;
+    use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
+
+    let dir = TempDir::new("dhm-wgpu-resume");
+    let data = dir.0.join("data");
+    tiny_capture(&data);
+    let mut config = tiny_config(&data, ModelVariant::Full, 1);
+    // The decoder trains from the first step, so the checkpoint carries
+    // (fused) Adam state for every parameter.
+    config.optim.decoder_warmup_epochs = 0;
+    config.checkpoint_every = 1;
+    let options = |backend, resume, stop_after| TrainOptions {
+        backend,
+        resume,
+        stop_after: Some(stop_after),
+        progress: false,
+    };
+    let cpu = dir.0.join("cpu");
+    train(&config, &cpu, &options(BackendKind::Cpu, false, 2)).unwrap();
+    let gpu = dir.0.join("wgpu");
+    copy_dir(&cpu, &gpu);
+    train(&config, &cpu, &options(BackendKind::Cpu, true, 4)).unwrap();
+    train(&config, &gpu, &options(BackendKind::Wgpu, true, 4)).unwrap();
+    let (a, b) = (read_metrics(&cpu).unwrap(), read_metrics(&gpu).unwrap());
+    assert_eq!((a.len(), b.len()), (4, 4));
+    // The first two steps are the same records (copied).
+    assert_eq!(
+        a[..2].iter().map(|r| &r.loss).collect::<Vec<_>>(),
+        b[..2].iter().map(|r| &r.loss).collect::<Vec<_>>()
+    );
+    for (x, y) in a[2..].iter().zip(&b[2..]) {
+        let (p, q) = (&x.loss, &y.loss);
+        assert!(q.total.is_finite() && !y.skipped, "step {}: {q:?}", y.step);
+        let close = |u: f64, v: f64| (u - v).abs() <= 1e-3 * u.abs().max(1e-2);
+        assert!(
+            close(p.total, q.total),
+            "step {}: total flex {} vs wgpu {}",
+            x.step,
+            p.total,
+            q.total
+        );
+        for (name, u, v) in [
+            ("pose", p.pose, q.pose),
+            ("depth", p.depth, q.depth),
+            ("laplacian", p.laplacian, q.laplacian),
+        ] {
+            let (u, v) = (u.unwrap(), v.unwrap());
+            assert!(close(u, v), "step {}: {name} flex {u} vs wgpu {v}", x.step);
+        }
+    }
+}
