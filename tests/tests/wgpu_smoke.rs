@@ -390,7 +390,7 @@ fn decoder_step_probe(
         nv,
     );
     config.network.decoder.init_std = 0.05;
-    let weights = dhm_train::train_cmd::template_weights(&model);
+    let weights = dhm_train::train_cmd::template_weights(model);
     // The same initial weights on both devices: initialised on flex, moved.
     // Burn initialises parameters lazily, on the device they are on at first
     // use, so `fork` alone would sample them again on wgpu's RNG:
