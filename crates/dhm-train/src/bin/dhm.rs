@@ -24,9 +24,10 @@ enum Command {
     ///
     /// Computes in f64 on CPU backends (f32 on wgpu).
     Pose {
-        /// Directory in the reference hand-model format.
-        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
-        hand_model: PathBuf,
+        /// Directory in the reference hand-model format [default: the bundled
+        /// hand model, `assets/hand_model`].
+        #[arg(long)]
+        hand_model: Option<PathBuf>,
         /// Input JSON: `theta` [28] or `euler` [22][3]; optional
         /// `skeleton_corrective` [22][3], `vertex_offset` [V][3],
         /// `target_joints` [22][3], `joint_valid` [22]. mm and radians.
@@ -49,9 +50,10 @@ enum Command {
     /// (u, v) = (i, j): integer pixel centres, the OpenCV convention of the
     /// reference calibrations and crops.
     Render {
-        /// Directory in the reference hand-model format.
-        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
-        hand_model: PathBuf,
+        /// Directory in the reference hand-model format [default: the bundled
+        /// hand model, `assets/hand_model`].
+        #[arg(long)]
+        hand_model: Option<PathBuf>,
         /// Input JSON (as for `dhm pose`).
         #[arg(long)]
         input: PathBuf,
@@ -76,9 +78,10 @@ enum Command {
     /// `synth_ground_truth_N.json` and `splits.json`. Deterministic for a
     /// seed.
     Synth {
-        /// Directory in the reference hand-model format.
-        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
-        hand_model: PathBuf,
+        /// Directory in the reference hand-model format [default: the bundled
+        /// hand model, `assets/hand_model`].
+        #[arg(long)]
+        hand_model: Option<PathBuf>,
         /// Output dataset root.
         #[arg(long)]
         out: PathBuf,
@@ -153,9 +156,10 @@ enum Command {
         /// torchvision ImageNet ResNet weights (`.pth` or `.safetensors`).
         #[arg(long)]
         pretrained: Option<PathBuf>,
-        /// Directory in the reference hand-model format.
-        #[arg(long, default_value_os_t = dhm_model::bundled_hand_model_dir())]
-        hand_model: PathBuf,
+        /// Directory in the reference hand-model format [default: the bundled
+        /// hand model, `assets/hand_model`].
+        #[arg(long)]
+        hand_model: Option<PathBuf>,
         #[command(flatten)]
         ablations: dhm_train::run_config::Ablations,
         /// No progress bar.
@@ -221,6 +225,11 @@ enum DataCommand {
     Inspect(dhm_train::inspect_cmd::DataInspectArgs),
 }
 
+/// The `--hand-model` argument, or the bundled hand model.
+fn hand_model_dir(arg: Option<PathBuf>) -> PathBuf {
+    arg.unwrap_or_else(dhm_model::bundled_hand_model_dir)
+}
+
 fn main() -> Result<()> {
     dhm_train::alloc::tune_allocator_for_tensors();
     let cli = Cli::parse();
@@ -231,7 +240,7 @@ fn main() -> Result<()> {
             output,
             obj,
         } => dhm_train::pose_cmd::run_pose(
-            &hand_model,
+            &hand_model_dir(hand_model),
             &input,
             &output,
             obj.as_deref(),
@@ -247,7 +256,7 @@ fn main() -> Result<()> {
             height,
         } => {
             let views = dhm_train::render_cmd::run_render(
-                &hand_model,
+                &hand_model_dir(hand_model),
                 &input,
                 &cameras,
                 &out,
@@ -274,6 +283,7 @@ fn main() -> Result<()> {
             seed,
             preset,
         } => {
+            let hand_model = hand_model_dir(hand_model);
             let s = dhm_train::synth_cmd::run_synth(&hand_model, &out, subject, seed, preset)?;
             println!(
                 "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
@@ -309,6 +319,7 @@ fn main() -> Result<()> {
             quiet,
         } => {
             use dhm_train::run_config::{DataConfig, RunConfig};
+            let hand_model = hand_model_dir(hand_model);
             let nv = dhm_model::HandModel::load(&hand_model)?
                 .rig_data()
                 .template_vertices
