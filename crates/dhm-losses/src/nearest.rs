@@ -240,10 +240,22 @@ impl PointBvh {
     /// The closest point to `query` (smallest index among exact ties).
     pub fn nearest(&self, query: [f64; 3]) -> Option<NearestPoint> {
         let query = DVec3::from_array(query);
-        let mut best_index = usize::MAX;
-        traverse(
+        let index = self.nearest_below(query, usize::MAX, f64::INFINITY);
+        (index != usize::MAX).then(|| NearestPoint {
+            index,
+            distance_squared: distance_squared(query, self.points[index]),
+        })
+    }
+
+    /// The closest point's index, searching only below the squared
+    /// distance `start` (that of point `index`, or infinity with
+    /// `usize::MAX`: then `usize::MAX` for an empty cloud).
+    fn nearest_below(&self, query: DVec3, index: usize, start: f64) -> usize {
+        let mut best_index = index;
+        traverse_below(
             &self.bvh,
             query,
+            start,
             |best| best,
             |index, best| {
                 let d2 = distance_squared(query, self.points[index]);
@@ -253,10 +265,7 @@ impl PointBvh {
                 }
             },
         );
-        (best_index != usize::MAX).then(|| NearestPoint {
-            index: best_index,
-            distance_squared: distance_squared(query, self.points[best_index]),
-        })
+        best_index
     }
 
     /// Every point within distance `radius` of `query` (inclusive), in no
@@ -289,24 +298,11 @@ impl PointBvh {
     /// If `hint` is not a point index.
     pub fn nearest_from(&self, query: [f64; 3], hint: usize) -> NearestPoint {
         let query = DVec3::from_array(query);
-        let mut best_index = hint;
         let start = distance_squared(query, self.points[hint]);
-        traverse_below(
-            &self.bvh,
-            query,
-            start,
-            |best| best,
-            |index, best| {
-                let d2 = distance_squared(query, self.points[index]);
-                if d2 < *best || (d2 == *best && index < best_index) {
-                    *best = d2;
-                    best_index = index;
-                }
-            },
-        );
+        let index = self.nearest_below(query, hint, start);
         NearestPoint {
-            index: best_index,
-            distance_squared: distance_squared(query, self.points[best_index]),
+            index,
+            distance_squared: distance_squared(query, self.points[index]),
         }
     }
 }
