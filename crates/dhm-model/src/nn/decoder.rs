@@ -237,8 +237,9 @@ impl TwoLayerMlp {
     }
 }
 
-/// Where the vertex correctives' forward and hand-written backward run in
-/// training ([`HandDecoder::forward_with_tape`]).
+/// Where the vertex correctives' hand-written backward forms their weight
+/// gradients in training ([`HandDecoder::forward_with_tape`]); the forward
+/// and `dh = (W2 g^T)^T` are tensor products either way.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum CorrectiveKernels {
     /// Burn tensor ops on the module's device (any backend, any float dtype).
@@ -712,8 +713,8 @@ impl HandDecoder {
     /// leaves' gradients into their parameter gradients. The skeleton and
     /// skinning-weight correctives stay on the graph. Off an autodiff
     /// device this is [`HandDecoder::forward`] with an empty tape.
-    /// `kernels` says where the vertex correctives' products run (the same
-    /// values and gradients either way, up to f32 rounding).
+    /// `kernels` says where their weight gradients are formed (the same
+    /// values either way, up to f32 rounding).
     ///
     /// # Shapes
     /// - `theta`: `[B, 28]`, `euler`: `[B, J, 3]`
