@@ -257,9 +257,12 @@ fn default_preset_step(bencher: divan::Bencher) {
     let gt_depth = vec![500.0f32; b * views * (r.height * r.width) as usize];
     let raster = RasterConfig::default();
     let mut optim: ModuleOptimizer = FusedAdam::default().init();
-    let mut model = f.model.clone();
+    // The model moves through the step (no second owner of its parameters,
+    // so the host Adam updates them in place, as in training; a clone kept
+    // here made every step copy the decoder's 77 MB of weights).
+    let mut model = Some(f.model.clone());
     bencher.bench_local(|| {
-        let m = model.clone();
+        let m = model.take().expect("model");
         let theta = m.encoder.forward(images.clone());
         let inputs = StepInputs {
             rig: &f.rig,
@@ -278,6 +281,12 @@ fn default_preset_step(bencher: divan::Bencher) {
         let (terms, step_backward) =
             step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
         let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
-        model = apply_step(&mut optim, m, grads, 1e-3, f.config.optim.decoder_lr_factor);
+        model = Some(apply_step(
+            &mut optim,
+            m,
+            grads,
+            1e-3,
+            f.config.optim.decoder_lr_factor,
+        ));
     });
 }
