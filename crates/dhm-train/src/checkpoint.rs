@@ -91,6 +91,38 @@ pub fn save_checkpoint(
     Ok(final_dir)
 }
 
+/// Deletes all but the newest `keep` checkpoint directories of a run
+/// (`keep == 0` keeps all; the one `latest.json` names is always kept).
+/// Returns the deleted directories.
+pub fn prune_checkpoints(run: &Path, keep: usize) -> Result<Vec<PathBuf>> {
+    if keep == 0 {
+        return Ok(Vec::new());
+    }
+    let dir = checkpoints_dir(run);
+    let latest = latest_checkpoint(run)?;
+    let mut steps: Vec<(u64, PathBuf)> = Vec::new();
+    for entry in std::fs::read_dir(&dir).with_context(|| format!("{}", dir.display()))? {
+        let entry = entry.with_context(|| format!("{}", dir.display()))?;
+        let name = entry.file_name().to_string_lossy().into_owned();
+        let step = name
+            .strip_prefix("step_")
+            .and_then(|n| n.parse::<u64>().ok());
+        if let (Some(step), true) = (step, entry.path().is_dir()) {
+            steps.push((step, entry.path()));
+        }
+    }
+    steps.sort_unstable_by_key(|(step, _)| std::cmp::Reverse(*step));
+    let mut removed = Vec::new();
+    for (_, path) in steps.into_iter().skip(keep) {
+        if latest.as_deref() == Some(path.as_path()) {
+            continue;
+        }
+        std::fs::remove_dir_all(&path).with_context(|| format!("{}", path.display()))?;
+        removed.push(path);
+    }
+    Ok(removed)
+}
+
 /// The newest checkpoint directory of a run, if any.
 pub fn latest_checkpoint(run: &Path) -> Result<Option<PathBuf>> {
     let path = checkpoints_dir(run).join("latest.json");
@@ -132,4 +164,56 @@ pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> Result<ModuleOp
     optimizer
         .load(&path)
         .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fake_checkpoint(run: &Path, step: u64) {
+        let dir = step_dir(run, step);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("state.json"), "{}").unwrap();
+    }
+
+    fn steps_left(run: &Path) -> Vec<String> {
+        let mut names: Vec<String> = std::fs::read_dir(checkpoints_dir(run))
+            .unwrap()
+            .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+            .filter(|n| n.starts_with("step_"))
+            .collect();
+        names.sort();
+        names
+    }
+
+    #[test]
+    fn pruning_keeps_the_newest_and_the_latest() {
+        let run = std::env::temp_dir().join(format!("dhm-prune-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&run);
+        for step in [100, 200, 300, 1000, 40] {
+            fake_checkpoint(&run, step);
+        }
+        // Something else in the folder is left alone.
+        std::fs::write(checkpoints_dir(&run).join("notes.txt"), "x").unwrap();
+        // `latest.json` names step 200 (e.g. a resumed run rewrote it).
+        let latest = Latest {
+            step: 200,
+            dir: "step_00000200".into(),
+        };
+        std::fs::write(
+            checkpoints_dir(&run).join("latest.json"),
+            serde_json::to_string(&latest).unwrap(),
+        )
+        .unwrap();
+        assert!(prune_checkpoints(&run, 0).unwrap().is_empty());
+        assert_eq!(steps_left(&run).len(), 5);
+        let removed = prune_checkpoints(&run, 2).unwrap();
+        assert_eq!(removed.len(), 2);
+        assert_eq!(
+            steps_left(&run),
+            ["step_00000200", "step_00000300", "step_00001000"]
+        );
+        assert!(checkpoints_dir(&run).join("notes.txt").is_file());
+        let _ = std::fs::remove_dir_all(&run);
+    }
 }

@@ -78,6 +78,8 @@ pub struct TrainOverrides {
     pub decoder_lr_factor: Option<f64>,
     /// [`RunConfig::checkpoint_every`].
     pub checkpoint_every: Option<u64>,
+    /// [`RunConfig::keep_checkpoints`].
+    pub keep_checkpoints: Option<usize>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -127,6 +129,12 @@ pub struct NanGuardConfig {
     pub max_consecutive_skips: u64,
 }
 
+/// [`RunConfig::keep_checkpoints`] of the presets (and of configs saved
+/// before the field existed).
+fn default_keep_checkpoints() -> usize {
+    2
+}
+
 /// Everything a run needs, saved as `RUN/config.json`.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct RunConfig {
@@ -151,6 +159,11 @@ pub struct RunConfig {
     pub losses: LossConfig,
     /// Steps between checkpoints (and one at the end).
     pub checkpoint_every: u64,
+    /// How many of the newest checkpoints are kept: older ones are deleted
+    /// after each save (0 keeps every checkpoint). A checkpoint of the
+    /// default preset is ~230 MB.
+    #[serde(default = "default_keep_checkpoints")]
+    pub keep_checkpoints: usize,
     /// Seed of the batches and view draws.
     pub seed: u64,
     /// Data worker threads.
@@ -278,6 +291,7 @@ impl RunConfig {
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
+                keep_checkpoints: default_keep_checkpoints(),
                 seed: 7,
                 prefetch: PrefetchConfig::default(),
                 nan_guard: NanGuardConfig {
@@ -306,6 +320,7 @@ impl RunConfig {
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
+                keep_checkpoints: default_keep_checkpoints(),
                 seed: 7,
                 prefetch: PrefetchConfig {
                     workers: 4,
@@ -341,6 +356,9 @@ impl RunConfig {
         }
         if let Some(c) = o.checkpoint_every {
             self.checkpoint_every = c;
+        }
+        if let Some(k) = o.keep_checkpoints {
+            self.keep_checkpoints = k;
         }
         if let Some(seed) = o.seed {
             self.seed = seed;
@@ -433,6 +451,7 @@ mod tests {
             decoder_warmup_epochs: Some(3),
             decoder_lr_factor: Some(0.3),
             checkpoint_every: Some(50),
+            keep_checkpoints: Some(0),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -444,6 +463,7 @@ mod tests {
         expected.optim.decoder_warmup_epochs = 3;
         expected.optim.decoder_lr_factor = 0.3;
         expected.checkpoint_every = 50;
+        expected.keep_checkpoints = 0;
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

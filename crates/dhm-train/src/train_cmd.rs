@@ -32,7 +32,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::BackendKind;
 use crate::checkpoint::{
-    TrainState, latest_checkpoint, load_model, load_optimizer, read_state, save_checkpoint,
+    TrainState, latest_checkpoint, load_model, load_optimizer, prune_checkpoints, read_state,
+    save_checkpoint,
 };
 use crate::plot::{PlotConfig, Series, plot_loss_curves};
 use crate::run_config::RunConfig;
@@ -770,6 +771,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         ));
         if state.step.is_multiple_of(config.checkpoint_every) || state.step == end {
             last_checkpoint = save_checkpoint(run, &model, &optimizer, &state)?;
+            prune_checkpoints(run, config.keep_checkpoints)?;
             write_metrics(run, &rows)?;
         } else if state.step.is_multiple_of(10) {
             write_metrics(run, &rows)?;

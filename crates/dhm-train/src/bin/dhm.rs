@@ -150,6 +150,10 @@ enum Command {
         /// Override the steps between checkpoints.
         #[arg(long)]
         checkpoint_every: Option<u64>,
+        /// How many of the newest checkpoints to keep (older ones are
+        /// deleted; 0 keeps all) [default: 2].
+        #[arg(long)]
+        keep_checkpoints: Option<usize>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -312,6 +316,7 @@ fn main() -> Result<()> {
             train_seed,
             decoder_lr_factor,
             checkpoint_every,
+            keep_checkpoints,
             splits,
             pretrained,
             hand_model,
@@ -341,6 +346,7 @@ fn main() -> Result<()> {
                 decoder_warmup_epochs,
                 decoder_lr_factor,
                 checkpoint_every,
+                keep_checkpoints,
                 seed: train_seed,
             });
             let summary = dhm_train::train_cmd::train(
