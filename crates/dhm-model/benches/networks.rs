@@ -17,7 +17,7 @@ use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use dhm_model::nn::{
     CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoder,
-    PoseEncoderConfig, ResNetConfig, ResNetDepth,
+    PoseEncoderConfig, ResNetConfig, ResNetDepth, StemKernels,
 };
 use dhm_skin::NUM_DOF;
 
@@ -58,13 +58,13 @@ fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
 
 /// One training step's network work: forward, backward to every weight
 /// (batch statistics), B = 16.
-fn encoder_train(bencher: divan::Bencher, width: usize, side: usize) {
+fn encoder_train(bencher: divan::Bencher, width: usize, side: usize, stem: StemKernels) {
     let device = Device::flex().autodiff();
     let model = encoder(ResNetDepth::R18, width, &device);
     let x = images(16, side, &device);
     let up = Tensor::<2>::random([16, NUM_DOF], Distribution::Default, &device);
     bencher.bench_local(|| {
-        let theta = model.forward(x.clone());
+        let theta = model.forward_with(x.clone(), stem);
         let grads = (theta * up.clone()).sum().backward();
         divan::black_box(grad_probe(&model, &grads));
     });
@@ -72,12 +72,18 @@ fn encoder_train(bencher: divan::Bencher, width: usize, side: usize) {
 
 #[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
 fn encoder_forward_backward_r18_b16_128px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 128);
+    encoder_train(bencher, width, 128, StemKernels::Tensor);
+}
+
+/// [`encoder_forward_backward_r18_b16_128px`] with the host-patch stem.
+#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
+fn encoder_forward_backward_r18_b16_128px_host_stem(bencher: divan::Bencher, width: usize) {
+    encoder_train(bencher, width, 128, StemKernels::Host);
 }
 
 #[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
 fn encoder_forward_backward_r18_b16_96px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 96);
+    encoder_train(bencher, width, 96, StemKernels::Tensor);
 }
 
 fn decoder_inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {

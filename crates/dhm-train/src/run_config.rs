@@ -8,7 +8,7 @@ use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
     CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoderConfig,
-    ResNetConfig, ResNetDepth,
+    ResNetConfig, ResNetDepth, StemKernels,
 };
 use serde::{Deserialize, Serialize};
 
@@ -80,6 +80,8 @@ pub struct TrainOverrides {
     pub checkpoint_every: Option<u64>,
     /// [`RunConfig::keep_checkpoints`].
     pub keep_checkpoints: Option<usize>,
+    /// [`RunConfig::stem_kernels`].
+    pub stem_kernels: Option<StemKernels>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -164,6 +166,12 @@ pub struct RunConfig {
     /// default preset is ~230 MB.
     #[serde(default = "default_keep_checkpoints")]
     pub keep_checkpoints: usize,
+    /// Where the encoder's stem convolution runs on the CPU backends
+    /// (wgpu always uses the tensor op). Default: the tensor op; `host`
+    /// trains ~8 % faster on the CPU with the same math, but its f32
+    /// rounding differs, so a run is not bit-identical to a default one.
+    #[serde(default)]
+    pub stem_kernels: StemKernels,
     /// Seed of the batches and view draws.
     pub seed: u64,
     /// Data worker threads.
@@ -202,6 +210,24 @@ pub struct Ablations {
     /// Which mesh the Laplacian smooths; default: the preset's.
     #[arg(long, value_enum)]
     pub laplacian_target: Option<LaplacianTargetArg>,
+}
+
+/// Command-line spelling of [`StemKernels`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum StemKernelsArg {
+    /// Burn's convolution (the default).
+    Tensor,
+    /// Patches gathered on the host and one matmul (CPU backends).
+    Host,
+}
+
+impl From<StemKernelsArg> for StemKernels {
+    fn from(a: StemKernelsArg) -> Self {
+        match a {
+            StemKernelsArg::Tensor => StemKernels::Tensor,
+            StemKernelsArg::Host => StemKernels::Host,
+        }
+    }
 }
 
 /// Command-line spelling of [`LaplacianTarget`].
@@ -292,6 +318,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
                 keep_checkpoints: default_keep_checkpoints(),
+                stem_kernels: StemKernels::Tensor,
                 seed: 7,
                 prefetch: PrefetchConfig::default(),
                 nan_guard: NanGuardConfig {
@@ -321,6 +348,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
                 keep_checkpoints: default_keep_checkpoints(),
+                stem_kernels: StemKernels::Tensor,
                 seed: 7,
                 prefetch: PrefetchConfig {
                     workers: 4,
@@ -359,6 +387,9 @@ impl RunConfig {
         }
         if let Some(k) = o.keep_checkpoints {
             self.keep_checkpoints = k;
+        }
+        if let Some(k) = o.stem_kernels {
+            self.stem_kernels = k;
         }
         if let Some(seed) = o.seed {
             self.seed = seed;
@@ -452,6 +483,7 @@ mod tests {
             decoder_lr_factor: Some(0.3),
             checkpoint_every: Some(50),
             keep_checkpoints: Some(0),
+            stem_kernels: Some(StemKernels::Host),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -464,6 +496,7 @@ mod tests {
         expected.optim.decoder_lr_factor = 0.3;
         expected.checkpoint_every = 50;
         expected.keep_checkpoints = 0;
+        expected.stem_kernels = StemKernels::Host;
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

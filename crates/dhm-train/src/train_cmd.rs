@@ -23,6 +23,7 @@ use dhm_losses::{
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::io::write_atomic;
+use dhm_model::nn::StemKernels;
 use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
@@ -637,6 +638,11 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     // The same Adam update either way; fused on the host for the CPU
     // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
     let skinning = options.backend.skinning_path();
+    // The host stem is a CPU kernel; wgpu keeps the tensor op.
+    let stem = match skinning {
+        SkinningPath::Host => config.stem_kernels,
+        SkinningPath::Tensor => StemKernels::Tensor,
+    };
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
         BackendKind::Wgpu => AdamConfig::new().init(),
@@ -700,7 +706,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let lr = config.optim.learning_rate_at(epoch);
         let bt = batch_tensors(&batch, &config, &device);
         let t = Instant::now();
-        let theta = model.encoder.forward(bt.images.clone());
+        let theta = model.encoder.forward_with(bt.images.clone(), stem);
         times.encoder_ms = ms(t);
         let step_inputs = StepInputs {
             rig: &s.rig,

@@ -16,7 +16,7 @@ use burn::tensor::{Device, Tensor, assert_shape};
 use dhm_skin::NUM_DOF;
 
 use super::pretrained::{NetworkError, PretrainedReport};
-use super::resnet::{ResNet, ResNetConfig};
+use super::resnet::{ResNet, ResNetConfig, StemKernels};
 
 /// Width of the encoder's hidden FC layers.
 pub const ENCODER_HIDDEN: usize = 512;
@@ -93,8 +93,17 @@ impl PoseEncoder {
     /// - `images`: `[B, 3, H, W]`, RGB / 255 in `[0, 1]`
     /// - returns `theta`: `[B, 28]`, each entry strictly inside `(-pi, pi)`
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
+        self.forward_with(images, StemKernels::Tensor)
+    }
+
+    /// [`Self::forward`] with the backbone's stem convolution on `stem`'s
+    /// kernels ([`ResNet::forward_with`]).
+    ///
+    /// # Shapes
+    /// - `images`: `[B, 3, H, W]` -> `theta`: `[B, 28]`
+    pub fn forward_with(&self, images: Tensor<4>, stem: StemKernels) -> Tensor<2> {
         assert_shape!(images, [_, 3, _, _]);
-        let mut x = self.backbone.forward(images);
+        let mut x = self.backbone.forward_with(images, stem);
         for layer in &self.hidden {
             x = relu(layer.forward(x));
         }

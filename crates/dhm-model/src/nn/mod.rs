@@ -20,7 +20,7 @@ pub use decoder::{
 };
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
 pub use pretrained::{NetworkError, PretrainedReport};
-pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock};
+pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock, StemKernels};
 
 /// Helpers of the gradient checks: f64 copies of modules, nudging one
 /// parameter entry, looking gradients up by parameter path.

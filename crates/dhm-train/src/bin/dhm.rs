@@ -154,6 +154,11 @@ enum Command {
         /// deleted; 0 keeps all) [default: 2].
         #[arg(long)]
         keep_checkpoints: Option<usize>,
+        /// Where the encoder's stem convolution runs on the CPU backends:
+        /// `host` is ~8 % faster per step, with different f32 rounding
+        /// [default: tensor].
+        #[arg(long, value_enum)]
+        stem_kernels: Option<dhm_train::run_config::StemKernelsArg>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -317,6 +322,7 @@ fn main() -> Result<()> {
             decoder_lr_factor,
             checkpoint_every,
             keep_checkpoints,
+            stem_kernels,
             splits,
             pretrained,
             hand_model,
@@ -347,6 +353,7 @@ fn main() -> Result<()> {
                 decoder_lr_factor,
                 checkpoint_every,
                 keep_checkpoints,
+                stem_kernels: stem_kernels.map(Into::into),
                 seed: train_seed,
             });
             let summary = dhm_train::train_cmd::train(
