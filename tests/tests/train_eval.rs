@@ -1,22 +1,14 @@
 //! Training, exact resume, evaluation and inference end to end on a tiny
 //! synthetic capture (low-resolution template, 3 cameras, small crops).
 
-use std::path::Path;
-
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_tests::{TempDir, tiny_capture, tiny_config};
 use dhm_train::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};
-use dhm_train::run_config::{ModelVariant, RunConfig};
+use dhm_train::run_config::ModelVariant;
 use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
-
-fn config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig {
-    // Epoch 0 trains the encoder alone, later epochs everything: the
-    // resumed run below crosses that boundary.
-    tiny_config(root, variant, epochs)
-}
 
 fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
     TrainOptions {
@@ -35,7 +27,9 @@ fn train_resume_eval_and_infer() {
 
     // 9 samples, batch 2 -> 4 steps per epoch, 2 epochs = 8 steps.
     let run = dir.0.join("run");
-    let full = config(&data, ModelVariant::Full, 2);
+    // Epoch 0 trains the encoder alone, later epochs everything: the
+    // resumed run below crosses that boundary.
+    let full = tiny_config(&data, ModelVariant::Full, 2);
     let summary = train(&full, &run, &options(false, None)).unwrap();
     assert_eq!((summary.steps_done, summary.total_steps), (8, 8));
     assert!(run.join("config.json").is_file());
@@ -72,7 +66,7 @@ fn train_resume_eval_and_infer() {
     }
 
     // The LBS-only baseline beside it, then the evaluation of both.
-    let baseline = config(&data, ModelVariant::Baseline, 1);
+    let baseline = tiny_config(&data, ModelVariant::Baseline, 1);
     train(&baseline, &run.join("baseline"), &options(false, None)).unwrap();
     let obj_dir = dir.0.join("objs");
     let report = run_eval(

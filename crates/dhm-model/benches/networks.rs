@@ -16,8 +16,8 @@
 use burn::module::Module;
 use burn::tensor::{Device, Distribution, Tensor};
 use dhm_model::nn::{
-    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoder,
-    PoseEncoderConfig, ResNetConfig, ResNetDepth, StemKernels,
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoder,
+    PoseEncoderConfig, ResNetConfig, ResNetDepth,
 };
 use dhm_skin::NUM_DOF;
 
@@ -58,7 +58,7 @@ fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
 
 /// One training step's network work: forward, backward to every weight
 /// (batch statistics), B = 16.
-fn encoder_train(bencher: divan::Bencher, width: usize, side: usize, stem: StemKernels) {
+fn encoder_train(bencher: divan::Bencher, width: usize, side: usize, stem: Kernels) {
     let device = Device::flex().autodiff();
     let model = encoder(ResNetDepth::R18, width, &device);
     let x = images(16, side, &device);
@@ -72,18 +72,18 @@ fn encoder_train(bencher: divan::Bencher, width: usize, side: usize, stem: StemK
 
 #[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
 fn encoder_forward_backward_r18_b16_128px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 128, StemKernels::Tensor);
+    encoder_train(bencher, width, 128, Kernels::Tensor);
 }
 
 /// [`encoder_forward_backward_r18_b16_128px`] with the host-patch stem.
 #[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
 fn encoder_forward_backward_r18_b16_128px_host_stem(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 128, StemKernels::Host);
+    encoder_train(bencher, width, 128, Kernels::Host);
 }
 
 #[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
 fn encoder_forward_backward_r18_b16_96px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 96, StemKernels::Tensor);
+    encoder_train(bencher, width, 96, Kernels::Tensor);
 }
 
 fn decoder_inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {

@@ -7,8 +7,8 @@ use burn::tensor::{Device, Tensor};
 use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
 
 use crate::nn::{
-    CorrectiveKernels, Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives,
-    PoseEncoder, PoseEncoderConfig, VertexCorrectiveTape,
+    Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, Kernels, PoseEncoder,
+    PoseEncoderConfig, VertexCorrectiveTape,
 };
 
 fn check_theta(theta: &Tensor<2>) {
@@ -125,7 +125,7 @@ impl DeepHandMesh {
     /// call [`VertexCorrectiveTape::register_grads`] to add their parameter
     /// gradients. With [`SkinningPath::Host`] (the CPU backends) the vertex
     /// correctives' products also run on the host
-    /// ([`CorrectiveKernels::Host`]).
+    /// ([`Kernels::Host`]).
     ///
     /// # Shapes
     /// - theta: `[B, 28]`
@@ -140,8 +140,8 @@ impl DeepHandMesh {
         check_theta(&theta);
         let euler = euler_from_theta(theta.clone());
         let kernels = match skinning {
-            SkinningPath::Host => CorrectiveKernels::Host,
-            SkinningPath::Tensor => CorrectiveKernels::Tensor,
+            SkinningPath::Host => Kernels::Host,
+            SkinningPath::Tensor => Kernels::Tensor,
         };
         let (correctives, tape) =
             self.decoder

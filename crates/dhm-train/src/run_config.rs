@@ -7,8 +7,8 @@ use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
-    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoderConfig,
-    ResNetConfig, ResNetDepth, StemKernels,
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoderConfig,
+    ResNetConfig, ResNetDepth,
 };
 use serde::{Deserialize, Serialize};
 
@@ -81,7 +81,7 @@ pub struct TrainOverrides {
     /// [`RunConfig::keep_checkpoints`].
     pub keep_checkpoints: Option<usize>,
     /// [`RunConfig::stem_kernels`].
-    pub stem_kernels: Option<StemKernels>,
+    pub stem_kernels: Option<Kernels>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -171,7 +171,7 @@ pub struct RunConfig {
     /// trains ~8 % faster on the CPU with the same math, but its f32
     /// rounding differs, so a run is not bit-identical to a default one.
     #[serde(default)]
-    pub stem_kernels: StemKernels,
+    pub stem_kernels: Kernels,
     /// Seed of the batches and view draws.
     pub seed: u64,
     /// Data worker threads.
@@ -212,20 +212,20 @@ pub struct Ablations {
     pub laplacian_target: Option<LaplacianTargetArg>,
 }
 
-/// Command-line spelling of [`StemKernels`].
+/// Command-line spelling of [`Kernels`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
-pub enum StemKernelsArg {
+pub enum KernelsArg {
     /// Burn's convolution (the default).
     Tensor,
     /// Patches gathered on the host and one matmul (CPU backends).
     Host,
 }
 
-impl From<StemKernelsArg> for StemKernels {
-    fn from(a: StemKernelsArg) -> Self {
+impl From<KernelsArg> for Kernels {
+    fn from(a: KernelsArg) -> Self {
         match a {
-            StemKernelsArg::Tensor => StemKernels::Tensor,
-            StemKernelsArg::Host => StemKernels::Host,
+            KernelsArg::Tensor => Kernels::Tensor,
+            KernelsArg::Host => Kernels::Host,
         }
     }
 }
@@ -318,7 +318,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
                 keep_checkpoints: default_keep_checkpoints(),
-                stem_kernels: StemKernels::Tensor,
+                stem_kernels: Kernels::Tensor,
                 seed: 7,
                 prefetch: PrefetchConfig::default(),
                 nan_guard: NanGuardConfig {
@@ -348,7 +348,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
                 keep_checkpoints: default_keep_checkpoints(),
-                stem_kernels: StemKernels::Tensor,
+                stem_kernels: Kernels::Tensor,
                 seed: 7,
                 prefetch: PrefetchConfig {
                     workers: 4,
@@ -483,7 +483,7 @@ mod tests {
             decoder_lr_factor: Some(0.3),
             checkpoint_every: Some(50),
             keep_checkpoints: Some(0),
-            stem_kernels: Some(StemKernels::Host),
+            stem_kernels: Some(Kernels::Host),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -496,7 +496,7 @@ mod tests {
         expected.optim.decoder_lr_factor = 0.3;
         expected.checkpoint_every = 50;
         expected.keep_checkpoints = 0;
-        expected.stem_kernels = StemKernels::Host;
+        expected.stem_kernels = Kernels::Host;
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

@@ -23,7 +23,7 @@ use dhm_losses::{
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::io::write_atomic;
-use dhm_model::nn::StemKernels;
+use dhm_model::nn::Kernels;
 use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
@@ -641,7 +641,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     // The host stem is a CPU kernel; wgpu keeps the tensor op.
     let stem = match skinning {
         SkinningPath::Host => config.stem_kernels,
-        SkinningPath::Tensor => StemKernels::Tensor,
+        SkinningPath::Tensor => Kernels::Tensor,
     };
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),

@@ -30,7 +30,7 @@ use dhm_skin::NUM_DOF;
 use dhm_skin::synthetic::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-use super::wide_linear;
+use super::{Kernels, wide_linear};
 
 /// Hidden width of the decoder MLPs (all but the reference skeleton one).
 pub const DECODER_HIDDEN: usize = 256;
@@ -237,19 +237,6 @@ impl TwoLayerMlp {
     }
 }
 
-/// Where the vertex correctives' hand-written backward forms their weight
-/// gradients in training ([`HandDecoder::forward_with_tape`]); the forward
-/// and `dh = (W2 g^T)^T` are tensor products either way.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
-pub enum CorrectiveKernels {
-    /// Burn tensor ops on the module's device (any backend, any float dtype).
-    #[default]
-    Tensor,
-    /// The weight gradients on the host ([`super::wide_linear`]; f32 CPU
-    /// backends, other dtypes fall back to [`CorrectiveKernels::Tensor`]).
-    Host,
-}
-
 /// What the hand-written backward of a [`TwoLayerMlp`] keeps from its
 /// forward (all outside autodiff, on the inner backend or the host).
 #[derive(Debug, Clone)]
@@ -313,12 +300,12 @@ impl TwoLayerMlp {
     ///
     /// # Shapes
     /// - `x`: `[N, d_in]` -> `[N, d_out]` (inner backend)
-    fn forward_taped(&self, x: Tensor<2>, kernels: CorrectiveKernels) -> (Tensor<2>, MlpTape) {
+    fn forward_taped(&self, x: Tensor<2>, kernels: Kernels) -> (Tensor<2>, MlpTape) {
         let input = x.detach().inner();
         let pre = linear_detached(&self.fc1, input.clone());
         let hidden = relu(pre.clone());
         let out = linear_detached(&self.fc2, hidden.clone());
-        if kernels == CorrectiveKernels::Host && input.dtype() == DType::F32 {
+        if kernels == Kernels::Host && input.dtype() == DType::F32 {
             let [n, d_in] = input.dims();
             let [_, width] = hidden.dims();
             let device = input.device();
@@ -723,7 +710,7 @@ impl HandDecoder {
         &self,
         theta: Tensor<2>,
         euler: Tensor<3>,
-        kernels: CorrectiveKernels,
+        kernels: Kernels,
     ) -> (Correctives, VertexCorrectiveTape) {
         let code = self.identity_code.value();
         if !code.is_autodiff() {
@@ -1296,9 +1283,9 @@ mod tests {
     fn hand_written_vertex_backward_equals_autodiff() {
         let device = Device::flex().autodiff();
         let cases = [
-            (DType::F64, CorrectiveKernels::Tensor, 1e-10),
-            (DType::F64, CorrectiveKernels::Host, 1e-10),
-            (DType::F32, CorrectiveKernels::Host, 2e-5),
+            (DType::F64, Kernels::Tensor, 1e-10),
+            (DType::F64, Kernels::Host, 1e-10),
+            (DType::F32, Kernels::Host, 2e-5),
         ];
         for (dtype, kernels, tolerance) in cases {
             for layout in [DecoderLayout::Paper, DecoderLayout::Reference] {

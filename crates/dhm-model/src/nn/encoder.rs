@@ -15,8 +15,9 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, assert_shape};
 use dhm_skin::NUM_DOF;
 
+use super::Kernels;
 use super::pretrained::{NetworkError, PretrainedReport};
-use super::resnet::{ResNet, ResNetConfig, StemKernels};
+use super::resnet::{ResNet, ResNetConfig};
 
 /// Width of the encoder's hidden FC layers.
 pub const ENCODER_HIDDEN: usize = 512;
@@ -93,7 +94,7 @@ impl PoseEncoder {
     /// - `images`: `[B, 3, H, W]`, RGB / 255 in `[0, 1]`
     /// - returns `theta`: `[B, 28]`, each entry strictly inside `(-pi, pi)`
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        self.forward_with(images, StemKernels::Tensor)
+        self.forward_with(images, Kernels::Tensor)
     }
 
     /// [`Self::forward`] with the backbone's stem convolution on `stem`'s
@@ -101,7 +102,7 @@ impl PoseEncoder {
     ///
     /// # Shapes
     /// - `images`: `[B, 3, H, W]` -> `theta`: `[B, 28]`
-    pub fn forward_with(&self, images: Tensor<4>, stem: StemKernels) -> Tensor<2> {
+    pub fn forward_with(&self, images: Tensor<4>, stem: Kernels) -> Tensor<2> {
         assert_shape!(images, [_, 3, _, _]);
         let mut x = self.backbone.forward_with(images, stem);
         for layer in &self.hidden {

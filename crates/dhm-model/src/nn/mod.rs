@@ -14,13 +14,32 @@ pub mod resnet;
 pub mod wide_linear;
 
 pub use decoder::{
-    CorrectiveKernels, CorrectiveSwitches, Correctives, DECODER_HIDDEN, DecoderLayout, HandDecoder,
-    HandDecoderConfig, IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape,
-    identity_code_from_seed,
+    CorrectiveSwitches, Correctives, DECODER_HIDDEN, DecoderLayout, HandDecoder, HandDecoderConfig,
+    IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape, identity_code_from_seed,
 };
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
 pub use pretrained::{NetworkError, PretrainedReport};
-pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock, StemKernels};
+pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock};
+
+/// Where a network's CPU-unfriendly products run: as Burn tensor ops on the
+/// module's device (any backend, any float dtype), or in host kernels for
+/// the f32 CPU backends, with the same math up to f32 rounding. Used for
+/// the vertex correctives' weight gradients in training
+/// ([`HandDecoder::forward_with_tape`], [`wide_linear`]) and the encoder's
+/// stem convolution ([`ResNet::forward_with`]: patches of the images, which
+/// never need a gradient, gathered on the host, then one matmul; Burn's CPU
+/// convolution takes a scalar path for three input channels). Inputs the
+/// host kernels do not cover (other dtypes, an image that needs a
+/// gradient) take the tensor ops.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Kernels {
+    /// Burn tensor ops.
+    #[default]
+    Tensor,
+    /// Host kernels (CPU backends, f32).
+    Host,
+}
 
 /// Helpers of the gradient checks: f64 copies of modules, nudging one
 /// parameter entry, looking gradients up by parameter path.

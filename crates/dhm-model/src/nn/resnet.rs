@@ -17,7 +17,8 @@ use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{DType, Device, Tensor, TensorData, assert_shape};
-use serde::{Deserialize, Serialize};
+
+use super::Kernels;
 
 /// Which ResNet: the number of blocks per stage and the block type.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -218,24 +219,6 @@ impl ResidualBlock {
     }
 }
 
-/// Where the ResNet's stem convolution (3 -> C channels, 7 x 7, stride 2)
-/// runs. Burn's CPU convolution takes a scalar path for three input
-/// channels (a quarter of the default preset's encoder time); the input
-/// images never need a gradient, so their patches can be gathered once on
-/// the host and the convolution becomes one matmul whose backward is the
-/// weight gradient alone.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum StemKernels {
-    /// Burn's `conv2d` on the module's device (any backend).
-    #[default]
-    Tensor,
-    /// Patches gathered on the host, then one tensor matmul (f32 images
-    /// without gradient; anything else falls back to
-    /// [`StemKernels::Tensor`]). For the CPU backends.
-    Host,
-}
-
 /// `conv(x)` as `patches(x) W^T`: the patches of the detached input are
 /// gathered on the host (`[B Ho Wo, C k k]`, zero padding), the product and
 /// its weight gradient are ordinary tensor ops. Equals `conv.forward(x)` up
@@ -321,7 +304,7 @@ impl ResNet {
     /// - `images`: `[B, 3, H, W]`, `H, W >= 1`
     /// - returns `[B, feature_dim]`
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        self.forward_with(images, StemKernels::Tensor)
+        self.forward_with(images, Kernels::Tensor)
     }
 
     /// [`Self::forward`] with the stem convolution on `stem`'s kernels (the
@@ -330,10 +313,10 @@ impl ResNet {
     /// # Shapes
     /// - `images`: `[B, 3, H, W]`, `H, W >= 1`
     /// - returns `[B, feature_dim]`
-    pub fn forward_with(&self, images: Tensor<4>, stem: StemKernels) -> Tensor<2> {
+    pub fn forward_with(&self, images: Tensor<4>, stem: Kernels) -> Tensor<2> {
         assert_shape!(images, [_, 3, _, _]);
         let host =
-            stem == StemKernels::Host && images.dtype() == DType::F32 && !images.is_require_grad();
+            stem == Kernels::Host && images.dtype() == DType::F32 && !images.is_require_grad();
         let y = if host {
             conv_by_host_patches(&self.conv1, images)
         } else {
@@ -436,7 +419,7 @@ mod tests {
             .try_to_vec::<f32>()
             .unwrap();
         let b = net
-            .forward_with(x, StemKernels::Host)
+            .forward_with(x, Kernels::Host)
             .into_data()
             .try_to_vec::<f32>()
             .unwrap();

@@ -158,7 +158,7 @@ enum Command {
         /// `host` is ~8 % faster per step, with different f32 rounding
         /// [default: tensor].
         #[arg(long, value_enum)]
-        stem_kernels: Option<dhm_train::run_config::StemKernelsArg>,
+        stem_kernels: Option<dhm_train::run_config::KernelsArg>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
