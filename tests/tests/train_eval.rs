@@ -4,7 +4,7 @@
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_tests::{TempDir, tiny_capture, tiny_config};
 use dhm_train::BackendKind;
-use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
+use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};
 use dhm_train::run_config::ModelVariant;
@@ -80,6 +80,7 @@ fn train_resume_eval_and_infer() {
             batch_size: 4,
             progress: false,
             test_time_ablations: vec![TestTimeAblation::AllCorrectives],
+            split: EvalSplit::Test,
         },
     )
     .unwrap();
@@ -146,6 +147,39 @@ fn train_resume_eval_and_infer() {
         "one comparison per model: full, its ablation, baseline"
     );
     assert_eq!(std::fs::read_dir(&obj_dir).unwrap().count(), 3 * 6);
+
+    // The training split goes to its own report and leaves report.json alone.
+    let test_json = std::fs::read(run.join("report.json")).unwrap();
+    let train_report = run_eval(
+        &run,
+        &EvalOptions {
+            backend: BackendKind::Cpu,
+            data: None,
+            subject: None,
+            renders: 0,
+            obj_dir: None,
+            batch_size: 4,
+            progress: false,
+            test_time_ablations: vec![],
+            split: EvalSplit::Train,
+        },
+    )
+    .unwrap();
+    assert_eq!(std::fs::read(run.join("report.json")).unwrap(), test_json);
+    assert_eq!(train_report.split, "train");
+    let back = EvalReport::read(&run.join("report_train.json")).unwrap();
+    assert_eq!(back.split, "train");
+    assert!(run.join("report_train.md").is_file());
+    let train_frames = 3;
+    for name in [FULL_MODEL, BASELINE_MODEL] {
+        let m = &train_report.models[name];
+        assert_eq!(
+            (m.samples, m.frames),
+            (3 * train_frames, train_frames),
+            "{name}: training frames x 3 cameras"
+        );
+        assert!(m.p_err_mm.unwrap().is_finite());
+    }
 
     // Inference on one input image.
     let image = std::fs::read_dir(data.join("images/subject_1/test_wave"))

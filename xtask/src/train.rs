@@ -10,7 +10,7 @@ use std::time::Instant;
 use anyhow::{Context, Result, bail};
 use dhm_train::BackendKind;
 use dhm_train::checkpoint::latest_checkpoint;
-use dhm_train::eval_cmd::{EvalOptions, TestTimeAblation, run_eval};
+use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::report::{BASELINE_MODEL, FULL_MODEL};
 use dhm_train::run_config::{
     DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
@@ -230,6 +230,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             batch_size: 8,
             progress: true,
             test_time_ablations: vec![TestTimeAblation::AllCorrectives],
+            split: EvalSplit::Test,
         },
     )?;
     println!("{}", report.to_markdown());

@@ -23,6 +23,7 @@ use dhm_raster::Camera;
 use serde::{Deserialize, Serialize};
 
 use crate::DataError;
+use crate::augment::{Augmentation, augment_chw};
 use crate::crop::{
     DepthInterpolation, ImageSize, crop_affine, hand_crop_box, project_valid_joints,
     scale_crop_box, warp_depth, warp_rgb_f32,
@@ -49,6 +50,12 @@ pub struct ExampleConfig {
     /// Memory budget of the in-memory crop cache (bytes, 0 = no cache).
     /// Small datasets fit entirely and are read from disk once.
     pub cache_bytes: usize,
+    /// Augmentation of the input crop of training examples
+    /// ([`ExampleLoader::example`]; never of [`ExampleLoader::input_image`],
+    /// which evaluation and inference read). Default none; configs saved
+    /// before it existed read as none.
+    #[serde(default)]
+    pub augmentation: Augmentation,
 }
 
 impl Default for ExampleConfig {
@@ -66,6 +73,7 @@ impl Default for ExampleConfig {
             box_scale: 1.5,
             depth_interpolation: DepthInterpolation::default(),
             cache_bytes: 1 << 30,
+            augmentation: Augmentation::none(),
         }
     }
 }
@@ -90,9 +98,11 @@ pub struct TrainingExample {
     pub frame: u32,
     /// Input camera.
     pub camera: String,
-    /// `[3, H, W]` input crop, RGB / 255 in `[0, 1]`.
+    /// `[3, H, W]` input crop, RGB / 255 in `[0, 1]`, augmented when
+    /// [`ExampleConfig::augmentation`] says so.
     pub image: Arc<Vec<f32>>,
-    /// The input crop's camera (the crop folded in), for previews.
+    /// The input crop's camera (the crop folded in, not the augmentation),
+    /// for previews.
     pub input_camera: Camera,
     /// World joints (mm), our order.
     pub joints: [[f64; 3]; JOINT_COUNT],
@@ -205,6 +215,10 @@ impl ExampleLoader {
                 "views and crop sizes must be positive",
             ));
         }
+        config
+            .augmentation
+            .validate()
+            .map_err(|m| DataError::invalid(&layout.root, "example config", m))?;
         let cameras: BTreeMap<_, _> = cameras
             .iter()
             .map(|c| (c.name.clone(), c.clone()))
@@ -382,10 +396,19 @@ impl ExampleLoader {
         Ok((input.pixels.clone(), input.camera.clone()))
     }
 
-    /// Loads sample `index` with its views drawn from `(seed, draw)`.
+    /// Loads sample `index` with its views (and its input augmentation,
+    /// [`ExampleConfig::augmentation`]) drawn from `(seed, draw)`; `draw` is
+    /// the training step.
     pub fn example(&self, index: usize, draw: u64) -> Result<TrainingExample, DataError> {
         let s = &self.samples[index];
         let input = self.input_crop(s)?;
+        let image = if self.config.augmentation.is_none() {
+            input.pixels.clone()
+        } else {
+            let size = self.config.input;
+            let d = self.config.augmentation.draw(self.seed, draw, index, size);
+            Arc::new(augment_chw(&input.pixels, size, &d))
+        };
         // Draw views: a seeded shuffle of all cameras, keeping the first
         // `views` that have a depth map and a crop.
         let mut rng = SynthRng::new(
@@ -440,7 +463,7 @@ impl ExampleLoader {
             sample: index,
             frame: s.frame,
             camera: s.camera.clone(),
-            image: input.pixels.clone(),
+            image,
             input_camera: input.camera.clone(),
             joints: s.joints.joints,
             valid: s.joints.valid,
@@ -594,6 +617,10 @@ mod tests {
 
     /// 4 cameras at 167 x 256, 2 training frames, the low-resolution hand.
     fn tiny(tag: &str) -> (TempDir, Arc<ExampleLoader>) {
+        tiny_with(tag, Augmentation::none())
+    }
+
+    fn tiny_with(tag: &str, augmentation: Augmentation) -> (TempDir, Arc<ExampleLoader>) {
         let lib = PoseLibrary::bundled().unwrap();
         let c = SynthConfig::small(
             1,
@@ -640,6 +667,7 @@ mod tests {
                 height: 48,
             },
             views: 3,
+            augmentation,
             ..ExampleConfig::default()
         };
         let loader = ExampleLoader::new(layout, 1, &krt.cameras, samples, config, 11).unwrap();
@@ -672,6 +700,57 @@ mod tests {
             seed: 0,
         };
         assert_eq!(small.batch(7).len(), 2);
+    }
+
+    #[test]
+    fn augmentation_changes_training_inputs_only_and_repeats_per_step() {
+        let (_d0, plain) = tiny("aug_plain");
+        let (_d1, aug) = tiny_with("aug_on", Augmentation::standard());
+        let base = plain.example(2, 5).unwrap();
+        let a = aug.example(2, 5).unwrap();
+        // Same views, joints and cameras; another image, in range.
+        assert_eq!(a.joints, base.joints);
+        assert_eq!(
+            a.views.iter().map(|v| &v.camera_name).collect::<Vec<_>>(),
+            base.views
+                .iter()
+                .map(|v| &v.camera_name)
+                .collect::<Vec<_>>()
+        );
+        assert_eq!(a.image.len(), base.image.len());
+        assert_ne!(a.image, base.image);
+        assert!(a.image.iter().all(|v| (0.0..=1.0).contains(v)));
+        // It is exactly the augmentation's draw applied to the plain crop.
+        let d = Augmentation::standard().draw(11, 5, 2, aug.config().input);
+        assert_eq!(*a.image, augment_chw(&base.image, aug.config().input, &d));
+        // Repeats for the same step (resume), differs at another step.
+        assert_eq!(aug.example(2, 5).unwrap().image, a.image);
+        assert_ne!(aug.example(2, 6).unwrap().image, a.image);
+        // Evaluation's input is never augmented.
+        assert_eq!(
+            aug.input_image(2).unwrap().0,
+            plain.input_image(2).unwrap().0
+        );
+        // Bad ranges are a clear error, not a panic.
+        let (_d2, ok) = tiny("aug_bad");
+        let bad = ExampleConfig {
+            augmentation: Augmentation {
+                scale: 2.0,
+                ..Augmentation::none()
+            },
+            ..ok.config().clone()
+        };
+        let err = ExampleLoader::new(
+            ok.layout.clone(),
+            1,
+            &ok.cameras.values().cloned().collect::<Vec<_>>(),
+            ok.samples.clone(),
+            bad,
+            11,
+        )
+        .err()
+        .expect("rejected");
+        assert!(err.to_string().contains("augmentation scale"), "{err}");
     }
 
     #[test]

@@ -13,6 +13,8 @@
 //!   OpenCV / reference convention, the same as `dhm-raster`'s renders);
 //! - [`layout`]: the dataset directory layout, sample enumeration, split and
 //!   skip report;
+//! - [`augment`]: label-preserving augmentation of the input crop (rotation,
+//!   zoom, shift, colour gains), drawn per `(seed, step, sample)`;
 //! - [`batch`]: training examples (input crop, joints, cropped depth views
 //!   and cameras) and batches built on worker threads with bounded prefetch;
 //! - [`inspect`]: the dataset summary and contact sheet (`dhm data inspect`);
@@ -27,6 +29,7 @@
 //! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`] naming the file,
 //! the 1-based line and the field; bad files never panic.
 
+pub mod augment;
 pub mod batch;
 pub mod crop;
 pub mod error;
@@ -38,6 +41,7 @@ pub mod pickle;
 pub mod ply;
 pub mod synth;
 
+pub use augment::{AugmentDraw, Augmentation};
 pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
 pub use error::DataError;
 pub use inspect::{

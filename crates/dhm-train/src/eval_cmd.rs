@@ -54,6 +54,47 @@ pub struct EvalOptions {
     /// Extra rows for a full-model run: the same trained weights with
     /// correctives removed at test time.
     pub test_time_ablations: Vec<TestTimeAblation>,
+    /// Which split to evaluate (the test gestures unless told otherwise).
+    pub split: EvalSplit,
+}
+
+/// The split `dhm eval` measures. The training split tells how well the
+/// encoder fits the poses it trained on, against how it generalises to the
+/// held-out gestures; its report goes to its own files.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum EvalSplit {
+    /// The held-out test gestures: `RUN/report.json`, `RUN/report.md`.
+    #[default]
+    Test,
+    /// The training frames (every camera): `RUN/report_train.json`,
+    /// `RUN/report_train.md`.
+    Train,
+}
+
+impl EvalSplit {
+    /// The dataset split.
+    pub fn part(self) -> SplitPart {
+        match self {
+            Self::Test => SplitPart::Test,
+            Self::Train => SplitPart::Train,
+        }
+    }
+
+    /// The split's name in the report.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Test => "test",
+            Self::Train => "train",
+        }
+    }
+
+    /// File names of the JSON and Markdown reports.
+    pub fn report_files(self) -> (&'static str, &'static str) {
+        match self {
+            Self::Test => (REPORT_JSON, crate::report::REPORT_MD),
+            Self::Train => ("report_train.json", "report_train.md"),
+        }
+    }
 }
 
 /// A test-time ablation of a trained full model: its encoder and decoder
@@ -241,7 +282,7 @@ fn evaluate_run(
     let (samples, report) = s.layout.build_samples(
         &index,
         &s.split,
-        SplitPart::Test,
+        options.split.part(),
         &SampleRequirements {
             depth: dhm_data::layout::DepthRequirement::NotRequired,
             ..SampleRequirements::default()
@@ -249,12 +290,14 @@ fn evaluate_run(
     )?;
     anyhow::ensure!(
         !samples.is_empty(),
-        "no test samples in {}",
+        "no {} samples in {}",
+        options.split.name(),
         c.data.root.display()
     );
     let mut notes = vec![format!(
-        "{name}: {} test samples ({} candidates, {} without keypoints, {} with too few joints); checkpoint {}",
+        "{name}: {} {} samples ({} candidates, {} without keypoints, {} with too few joints); checkpoint {}",
         report.kept_samples,
+        options.split.name(),
         report.candidate_samples,
         report.skipped_missing_keypoints,
         report.skipped_too_few_valid_joints,
@@ -384,7 +427,8 @@ fn evaluate_run(
     acc.frames = frames.len();
     if missing_scans > 0 {
         notes.push(format!(
-            "{name}: {missing_scans} test frames have no scan PLY (no M_err for them)"
+            "{name}: {missing_scans} {} frames have no scan PLY (no M_err for them)",
+            options.split.name()
         ));
     }
     Ok((acc, notes))
@@ -393,14 +437,14 @@ fn evaluate_run(
 /// Suffix of the models evaluated with the ground-truth pose.
 pub const GT_POSE_SUFFIX: &str = "_gt_pose";
 
-/// The decoder alone, driven by the ground-truth pose of every test frame of
+/// The decoder alone, driven by the ground-truth pose of every frame of `split` of
 /// a synthetic capture (`synth_ground_truth_N.json`): theta is read off the
 /// ground-truth Euler angles at the 28 DOF entries, the root is
 /// Kabsch-aligned onto the noise-free joints. This isolates how well the
 /// personalised model (skeleton, identity and pose correctives) fits the
 /// subject from how well the encoder generalises; `None` without a
 /// ground-truth file.
-fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
+fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<ModelAccumulator>> {
     let c = &loaded.config;
     let path = dhm_data::synth::ground_truth_path(&c.data.root, c.data.subject);
     if !path.is_file() {
@@ -412,7 +456,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun) -> Result<Option<ModelAccumulator>> {
     let frames: Vec<_> = truth
         .frames
         .iter()
-        .filter(|f| loaded.setup.split.part_of(&f.sequence) == Some(SplitPart::Test))
+        .filter(|f| loaded.setup.split.part_of(&f.sequence) == Some(split.part()))
         .collect();
     let faces = loaded.faces().to_vec();
     let nj = dhm_skin::NUM_JOINTS;
@@ -498,11 +542,12 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
         runs.push((baseline, BASELINE_MODEL, &[]));
     }
     let subject = options.subject.unwrap_or(config.data.subject);
-    let report_path = run.join(REPORT_JSON);
+    let (json_name, md_name) = options.split.report_files();
+    let report_path = run.join(json_name);
     let mut report = if report_path.is_file() {
         EvalReport::read(&report_path)?
     } else {
-        EvalReport::new(subject, "test")
+        EvalReport::new(subject, options.split.name())
     };
     for (dir, name, ablations) in runs {
         // One load (weights, hand model, data index) serves every row of a run.
@@ -526,7 +571,7 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
             )?;
         }
     }
-    report.write(run)?;
+    report.write_as(run, json_name, md_name)?;
     Ok(report)
 }
 
@@ -545,14 +590,15 @@ fn evaluate_rows(
     report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
     report.notes.extend(notes);
     report.notes.extend(note);
-    if let Some(acc) = evaluate_gt_pose(loaded)? {
+    if let Some(acc) = evaluate_gt_pose(loaded, options.split)? {
         let gt_name = format!("{name}{GT_POSE_SUFFIX}");
         report.models.insert(gt_name.clone(), acc.metrics());
         report
             .notes
             .retain(|n| !n.starts_with(&format!("{gt_name}:")));
         report.notes.push(format!(
-            "{gt_name}: the decoder alone driven by the ground-truth pose of each test frame (synthetic ground truth); one sample per frame"
+            "{gt_name}: the decoder alone driven by the ground-truth pose of each {} frame (synthetic ground truth); one sample per frame",
+            options.split.name()
         ));
     }
     Ok(())

@@ -312,7 +312,13 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
     /// Writes `dir/report.json` (pretty) and `dir/report.md`, each
     /// atomically; creates `dir`. Non-finite metrics are an error.
     pub fn write(&self, dir: &Path) -> Result<(), ReportError> {
-        let json_path = dir.join(REPORT_JSON);
+        self.write_as(dir, REPORT_JSON, REPORT_MD)
+    }
+
+    /// [`EvalReport::write`] under other file names (the reports of other
+    /// splits).
+    pub fn write_as(&self, dir: &Path, json_name: &str, md_name: &str) -> Result<(), ReportError> {
+        let json_path = dir.join(json_name);
         self.check_finite(&json_path)?;
         // Serialising plain structs of numbers and strings cannot fail.
         let mut json = serde_json::to_string_pretty(self).expect("report serialises");
@@ -322,7 +328,7 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                 .map_err(|source| ReportError::Write { path, source })
         };
         write(json_path, json.as_bytes())?;
-        write(dir.join(REPORT_MD), self.to_markdown().as_bytes())
+        write(dir.join(md_name), self.to_markdown().as_bytes())
     }
 
     /// Reads a `report.json`.

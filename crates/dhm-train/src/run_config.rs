@@ -2,6 +2,7 @@
 
 use std::path::{Path, PathBuf};
 
+use dhm_data::Augmentation;
 use dhm_data::batch::{ExampleConfig, PrefetchConfig};
 use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_losses::{LaplacianTarget, LossConfig, Term};
@@ -82,6 +83,8 @@ pub struct TrainOverrides {
     pub keep_checkpoints: Option<usize>,
     /// [`RunConfig::stem_kernels`].
     pub stem_kernels: Option<Kernels>,
+    /// [`ExampleConfig::augmentation`].
+    pub augmentation: Option<Augmentation>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -226,6 +229,25 @@ impl From<KernelsArg> for Kernels {
         match a {
             KernelsArg::Tensor => Kernels::Tensor,
             KernelsArg::Host => Kernels::Host,
+        }
+    }
+}
+
+/// Command-line spelling of the input augmentation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum AugmentationArg {
+    /// No augmentation.
+    None,
+    /// Rotation +-30 degrees, zoom 0.85-1.15,
+    /// shift +-8 %, colour gains 0.8-1.2.
+    Standard,
+}
+
+impl From<AugmentationArg> for Augmentation {
+    fn from(a: AugmentationArg) -> Self {
+        match a {
+            AugmentationArg::None => Augmentation::none(),
+            AugmentationArg::Standard => Augmentation::standard(),
         }
     }
 }
@@ -391,6 +413,9 @@ impl RunConfig {
         if let Some(k) = o.stem_kernels {
             self.stem_kernels = k;
         }
+        if let Some(a) = o.augmentation {
+            self.examples.augmentation = a;
+        }
         if let Some(seed) = o.seed {
             self.seed = seed;
         }
@@ -484,6 +509,7 @@ mod tests {
             checkpoint_every: Some(50),
             keep_checkpoints: Some(0),
             stem_kernels: Some(Kernels::Host),
+            augmentation: Some(Augmentation::standard()),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -497,6 +523,7 @@ mod tests {
         expected.checkpoint_every = 50;
         expected.keep_checkpoints = 0;
         expected.stem_kernels = Kernels::Host;
+        expected.examples.augmentation = Augmentation::standard();
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

@@ -159,6 +159,10 @@ enum Command {
         /// [default: tensor].
         #[arg(long, value_enum)]
         stem_kernels: Option<dhm_train::run_config::KernelsArg>,
+        /// Augmentation of the training input crops (rotation, zoom, shift,
+        /// colour; labels unchanged) [default: the preset's].
+        #[arg(long, value_enum)]
+        augmentation: Option<dhm_train::run_config::AugmentationArg>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -203,6 +207,10 @@ enum Command {
         /// `full_without_pose_corrective`).
         #[arg(long = "without", value_enum)]
         without: Vec<dhm_train::eval_cmd::TestTimeAblation>,
+        /// Which split: the held-out test gestures, or the training frames
+        /// (written to `RUN/report_train.json` / `.md`).
+        #[arg(long, value_enum, default_value = "test")]
+        split: dhm_train::eval_cmd::EvalSplit,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -323,6 +331,7 @@ fn main() -> Result<()> {
             checkpoint_every,
             keep_checkpoints,
             stem_kernels,
+            augmentation,
             splits,
             pretrained,
             hand_model,
@@ -354,6 +363,7 @@ fn main() -> Result<()> {
                 checkpoint_every,
                 keep_checkpoints,
                 stem_kernels: stem_kernels.map(Into::into),
+                augmentation: augmentation.map(Into::into),
                 seed: train_seed,
             });
             let summary = dhm_train::train_cmd::train(
@@ -385,6 +395,7 @@ fn main() -> Result<()> {
             obj_dir,
             batch_size,
             without,
+            split,
             quiet,
         } => {
             let report = dhm_train::eval_cmd::run_eval(
@@ -398,10 +409,11 @@ fn main() -> Result<()> {
                     batch_size,
                     progress: !quiet,
                     test_time_ablations: without,
+                    split,
                 },
             )?;
             print!("{}", report.to_markdown());
-            println!("wrote {}", run.join("report.json").display());
+            println!("wrote {}", run.join(split.report_files().0).display());
             Ok(())
         }
         Command::Infer { run, image, out } => {
