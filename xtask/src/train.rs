@@ -140,6 +140,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             args.subject,
             args.seed,
             preset,
+            None,
         )?;
         eprintln!(
             "xtask train: {} frames x {} cameras ({} images)",

@@ -1,9 +1,11 @@
 //! Readers and crop warps at the sizes of one training sample: a 334 x 512
 //! input image warped to 256 x 256, 512 x 334 depth maps (6 views per
-//! sample), a 12.5k-vertex / 25k-triangle scan.
+//! sample), a 12.5k-vertex / 25k-triangle scan; the input augmentation at
+//! the default (128) and paper (256) crop sizes.
 
 use std::path::Path;
 
+use dhm_data::augment::{Augmentation, augment_chw};
 use dhm_data::crop::{CropBox, DepthInterpolation, ImageSize, crop_affine, warp_depth, warp_rgb};
 use dhm_data::pickle::{DepthMap, PickleProtocol, numpy_pickle_f32, parse_numpy_pickle};
 use dhm_data::ply::{PlyFormat, TriangleMesh, format_ply, parse_ply};
@@ -47,6 +49,18 @@ fn warp_rgb_334x512_to_256(bencher: divan::Bencher) {
     });
     let a = crop_affine(&BOX, OUT);
     bencher.bench(|| warp_rgb(divan::black_box(&img), &a, OUT));
+}
+
+#[divan::bench(args = [128, 256])]
+fn augment_input_crop(bencher: divan::Bencher, side: u32) {
+    let size = ImageSize {
+        width: side,
+        height: side,
+    };
+    let n = (side * side) as usize;
+    let img: Vec<f32> = (0..3 * n).map(|i| (i % 251) as f32 / 251.0).collect();
+    let draw = Augmentation::standard().draw(3, 17, 5, size);
+    bencher.bench(|| augment_chw(divan::black_box(&img), size, &draw));
 }
 
 #[divan::bench(args = [DepthInterpolation::BilinearIfAllValid, DepthInterpolation::Nearest])]

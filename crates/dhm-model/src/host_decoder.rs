@@ -27,7 +27,7 @@ use dhm_skin::reference::{euler_from_theta_f64, translation};
 use dhm_skin::{HostRoot, HostSkeleton, NUM_DOF, RigData};
 use rayon::prelude::*;
 
-use crate::nn::{DecoderLayout, HandDecoder};
+use crate::nn::{DecoderLayout, HandDecoder, IdentityCorrectives};
 
 /// Columns per packed tile of `W2` (four 16-lane vectors).
 const TILE: usize = 64;
@@ -245,6 +245,20 @@ impl HostDecoder {
     /// # Panics
     /// If `rig` has other vertex or joint counts than the decoder.
     pub fn new(decoder: &HandDecoder, rig: &RigData) -> Self {
+        Self::with_identity(decoder, rig, decoder.identity_correctives())
+    }
+
+    /// [`HostDecoder::new`] with the identity-only correctives already
+    /// evaluated (`decoder.identity_correctives()`, e.g. kept by a loaded
+    /// run), so they are not computed a second time.
+    ///
+    /// # Panics
+    /// If `rig` has other vertex or joint counts than the decoder.
+    pub fn with_identity(
+        decoder: &HandDecoder,
+        rig: &RigData,
+        identity: IdentityCorrectives,
+    ) -> Self {
         let (nv, nj) = (decoder.num_vertices(), decoder.num_joints());
         assert_eq!(
             rig.template_vertices.len(),
@@ -258,7 +272,6 @@ impl HostDecoder {
             "HostDecoder::new: the rig has {} joints, the decoder {nj}",
             rig.parents.len()
         );
-        let identity = decoder.identity_correctives();
         let skeleton_corrective: Option<Vec<[f64; 3]>> = identity.skeleton.map(|s| {
             host_f32(s)
                 .chunks_exact(3)

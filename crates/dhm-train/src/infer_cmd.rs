@@ -65,8 +65,11 @@ pub fn run_infer(
         SkinningPath::Host => {
             let theta = loaded.model.encoder.forward(images);
             let theta = theta.try_into_vec_as::<f32>().context("theta to host")?;
-            let decoder =
-                HostDecoder::new(&loaded.model.decoder, loaded.setup.hand_model.rig_data());
+            let decoder = HostDecoder::with_identity(
+                &loaded.model.decoder,
+                loaded.setup.hand_model.rig_data(),
+                loaded.identity.clone(),
+            );
             let hand = decoder.decode(&theta, 1, HostRoot::Identity);
             let rows = |v: &[f32]| -> Vec<Vec<[f64; 3]>> {
                 vec![

@@ -25,21 +25,30 @@ impl From<SynthPresetArg> for SynthPreset {
     }
 }
 
-/// Runs the studio with the bundled pose asset.
+/// Runs the studio with the bundled pose asset; `train_frames` replaces
+/// the preset's frame count of every training sequence (more frames: more
+/// pose-jittered in-between poses of the same keyframes).
 pub fn run_synth(
     hand_model: &Path,
     out: &Path,
     subject: u32,
     seed: u64,
     preset: SynthPresetArg,
+    train_frames: Option<usize>,
 ) -> Result<SynthSummary> {
     let library = PoseLibrary::bundled().context("bundled pose asset")?;
-    let config = SynthConfig::preset(
+    let mut config = SynthConfig::preset(
         preset.into(),
         hand_model.to_path_buf(),
         subject,
         seed,
         &library,
     );
+    if let Some(n) = train_frames {
+        anyhow::ensure!(n > 0, "--train-frames must be at least 1");
+        for s in &mut config.train_sequences {
+            s.frames = n;
+        }
+    }
     synthesize(&config, &library, out).with_context(|| format!("synthesise into {}", out.display()))
 }

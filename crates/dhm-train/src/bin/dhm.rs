@@ -94,6 +94,10 @@ enum Command {
         /// Size preset.
         #[arg(long, value_enum, default_value = "default")]
         preset: dhm_train::synth_cmd::SynthPresetArg,
+        /// Frames of every training sequence [default: the preset's; 20 for
+        /// `default`, whose three sequences give 60 frames].
+        #[arg(long)]
+        train_frames: Option<usize>,
     },
     /// Train DeepHandMesh (or the LBS-only baseline) on a capture in the
     /// reference layout: encoder, decoder, Kabsch-aligned FK + LBS, depth
@@ -299,9 +303,17 @@ fn main() -> Result<()> {
             subject,
             seed,
             preset,
+            train_frames,
         } => {
             let hand_model = hand_model_dir(hand_model);
-            let s = dhm_train::synth_cmd::run_synth(&hand_model, &out, subject, seed, preset)?;
+            let s = dhm_train::synth_cmd::run_synth(
+                &hand_model,
+                &out,
+                subject,
+                seed,
+                preset,
+                train_frames,
+            )?;
             println!(
                 "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
                 s.frames,
