@@ -2,6 +2,8 @@
 //! capture if absent, trains the full model and the LBS-only baseline
 //! (resuming either if interrupted), evaluates both on the held-out test
 //! gestures, writes `OUT/report.json` / `OUT/report.md` and prints the table.
+//! With `--train-seeds a,b,..` it does that once per seed (`OUT/seed_N`) and
+//! reports the mean over the seeds.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -11,7 +13,7 @@ use anyhow::{Context, Result, bail};
 use dhm_train::BackendKind;
 use dhm_train::checkpoint::latest_checkpoint;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
-use dhm_train::report::{BASELINE_MODEL, FULL_MODEL};
+use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, REPORT_JSON};
 use dhm_train::run_config::{
     DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
 };
@@ -44,8 +46,14 @@ pub struct TrainArgs {
     pub seed: u64,
     /// Seed of the training runs (network initialisation, batches, views);
     /// default: the preset's. Different seeds show the run-to-run spread.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "train_seeds")]
     pub train_seed: Option<u64>,
+    /// Several training seeds (comma-separated, e.g. `7,1,0`): each pair of
+    /// runs goes to `OUT/seed_N` with its own report, and `OUT/report.json`
+    /// holds the mean over the seeds (one run's margin is partly the luck of
+    /// its seed; each seed adds the time of one job).
+    #[arg(long, value_delimiter = ',', num_args = 1..)]
+    pub train_seeds: Vec<u64>,
     /// The decoder's learning rate relative to the encoder's (full model);
     /// default: the preset's (1).
     #[arg(long)]
@@ -125,6 +133,7 @@ fn dhm_wgpu(args: &[String]) -> Result<()> {
 /// Runs the main job.
 pub fn run(args: &TrainArgs) -> Result<()> {
     let start = Instant::now();
+    check_seeds(&args.train_seeds)?;
     if !args.data.join("splits.json").is_file() {
         let preset = match args.preset {
             TrainPreset::Default => SynthPresetArg::Default,
@@ -149,9 +158,87 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             s.images
         );
     }
-    let mut variants = vec![(ModelVariant::Full, args.out.clone())];
+    if args.train_seeds.is_empty() {
+        let report = train_and_evaluate(args, &args.out, args.train_seed)?;
+        print_report(args, &report);
+    } else {
+        let mut reports = Vec::new();
+        for &seed in &args.train_seeds {
+            let out = args.out.join(format!("seed_{seed}"));
+            eprintln!("xtask train: training seed {seed} -> {}", out.display());
+            let report = train_and_evaluate(args, &out, Some(seed))?;
+            if !args.no_baseline {
+                let m = report.margin_percent(FULL_MODEL, BASELINE_MODEL);
+                println!(
+                    "training seed {seed}: full vs baseline P_err {}, M_err {}, V_err {}",
+                    pct(m.p_err_percent),
+                    pct(m.m_err_percent),
+                    pct(m.v_err_percent)
+                );
+            }
+            reports.push(report);
+        }
+        let mean = EvalReport::mean_of(&reports)?;
+        mean.write(&args.out)?;
+        println!("mean over training seeds {:?}:", args.train_seeds);
+        print_report(args, &mean);
+    }
+    println!(
+        "report: {} ({:.1} min in all)",
+        args.out.join(REPORT_JSON).display(),
+        start.elapsed().as_secs_f64() / 60.0
+    );
+    Ok(())
+}
+
+/// Each training seed at most once (a repeat would be counted twice in the
+/// mean).
+fn check_seeds(seeds: &[u64]) -> Result<()> {
+    for (i, s) in seeds.iter().enumerate() {
+        if seeds[..i].contains(s) {
+            bail!("--train-seeds: seed {s} is given twice");
+        }
+    }
+    Ok(())
+}
+
+fn pct(v: Option<f64>) -> String {
+    v.map_or("n/a".to_string(), |x| format!("{x:+.1}%"))
+}
+
+/// Prints the table and the margins of `report`.
+fn print_report(args: &TrainArgs, report: &EvalReport) {
+    println!("{}", report.to_markdown());
+    if args.no_baseline {
+        return;
+    }
+    let m = report.margin_percent(FULL_MODEL, BASELINE_MODEL);
+    println!(
+        "full model vs LBS-only baseline: P_err {}, M_err {}, V_err {} (positive = full better; the paper: ~29% / ~27% over MANO)",
+        pct(m.p_err_percent),
+        pct(m.m_err_percent),
+        pct(m.v_err_percent)
+    );
+    let gt = |n: &str| format!("{n}{}", dhm_train::eval_cmd::GT_POSE_SUFFIX);
+    if report.models.contains_key(&gt(FULL_MODEL)) {
+        let m = report.margin_percent(&gt(FULL_MODEL), &gt(BASELINE_MODEL));
+        println!(
+            "with the ground-truth pose (decoder alone): P_err {}, M_err {}, V_err {}",
+            pct(m.p_err_percent),
+            pct(m.m_err_percent),
+            pct(m.v_err_percent)
+        );
+    }
+}
+
+/// Trains the full model into `out` and the baseline into `out/baseline`
+/// (each skipped when finished, resumed when interrupted) with training
+/// seed `train_seed` (`None`: the preset's), evaluates both and returns the
+/// report written to `out`.
+fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> Result<EvalReport> {
+    let mut variants = vec![(ModelVariant::Full, out.to_path_buf())];
     if !args.no_baseline {
-        variants.push((ModelVariant::Baseline, args.out.join("baseline")));
+        variants.push((ModelVariant::Baseline, out.join("baseline")));
     }
     if args.backend == BackendKind::Wgpu {
         let s = |p: &Path| p.display().to_string();
@@ -175,7 +262,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             if latest_checkpoint(run)?.is_some() {
                 a.push("--resume".into());
             }
-            if let Some(seed) = args.train_seed {
+            if let Some(seed) = train_seed {
                 a.push("--train-seed".into());
                 a.push(seed.to_string());
             }
@@ -194,8 +281,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             }
             dhm_wgpu(&a)?;
         }
-        dhm_wgpu(&["eval".into(), "--run".into(), s(&args.out)])?;
-        return Ok(());
+        dhm_wgpu(&["eval".into(), "--run".into(), s(out)])?;
+        return Ok(EvalReport::read(&out.join(REPORT_JSON))?);
     }
     let hand_model = dhm_model::bundled_hand_model_dir();
     let nv = dhm_model::HandModel::load(&hand_model)?
@@ -211,7 +298,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         };
         let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv)
             .with_overrides(&TrainOverrides {
-                seed: args.train_seed,
+                seed: train_seed,
                 decoder_lr_factor: args.decoder_lr_factor,
                 ..TrainOverrides::default()
             });
@@ -221,7 +308,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         train_or_resume(&config, run)?;
     }
     let report = run_eval(
-        &args.out,
+        out,
         &EvalOptions {
             backend: BackendKind::Cpu,
             data: None,
@@ -234,31 +321,36 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             split: EvalSplit::Test,
         },
     )?;
-    println!("{}", report.to_markdown());
-    if !args.no_baseline {
-        let m = report.margin_percent(FULL_MODEL, BASELINE_MODEL);
-        let pct = |v: Option<f64>| v.map_or("n/a".to_string(), |x| format!("{x:+.1}%"));
-        println!(
-            "full model vs LBS-only baseline: P_err {}, M_err {}, V_err {} (positive = full better; the paper: ~29% / ~27% over MANO)",
-            pct(m.p_err_percent),
-            pct(m.m_err_percent),
-            pct(m.v_err_percent)
-        );
-        let gt = |n: &str| format!("{n}{}", dhm_train::eval_cmd::GT_POSE_SUFFIX);
-        if report.models.contains_key(&gt(FULL_MODEL)) {
-            let m = report.margin_percent(&gt(FULL_MODEL), &gt(BASELINE_MODEL));
-            println!(
-                "with the ground-truth pose (decoder alone): P_err {}, M_err {}, V_err {}",
-                pct(m.p_err_percent),
-                pct(m.m_err_percent),
-                pct(m.v_err_percent)
-            );
-        }
+    Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        train: TrainArgs,
     }
-    println!(
-        "report: {} ({:.1} min in all)",
-        args.out.join("report.json").display(),
-        start.elapsed().as_secs_f64() / 60.0
-    );
-    Ok(())
+
+    fn parse(args: &[&str]) -> Result<TrainArgs, clap::Error> {
+        Cli::try_parse_from([&["xtask-train"], args].concat()).map(|c| c.train)
+    }
+
+    #[test]
+    fn training_seeds_parse_and_are_checked() {
+        let a = parse(&[]).unwrap();
+        assert!(a.train_seeds.is_empty());
+        assert_eq!(a.train_seed, None);
+        let a = parse(&["--train-seeds", "7,1,0"]).unwrap();
+        assert_eq!(a.train_seeds, vec![7, 1, 0]);
+        assert!(check_seeds(&a.train_seeds).is_ok());
+        assert_eq!(parse(&["--train-seed", "3"]).unwrap().train_seed, Some(3));
+        // One seed or several, not both; no seed twice.
+        assert!(parse(&["--train-seed", "3", "--train-seeds", "1,2"]).is_err());
+        let err = check_seeds(&[7, 1, 7]).unwrap_err().to_string();
+        assert!(err.contains("seed 7 is given twice"), "{err}");
+    }
 }

@@ -21,7 +21,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::crop::{Affine2, ImageSize, apply_affine, invert_affine};
+use crate::crop::{Affine2, ImageSize, apply_affine, bilinear_footprint, invert_affine};
 use crate::synth::SynthRng;
 
 /// Ranges of the augmentation, each drawn uniformly per sample and step.
@@ -197,16 +197,8 @@ pub fn augment_chw(image: &[f32], size: ImageSize, draw: &AugmentDraw) -> Vec<f3
     for j in 0..h {
         for i in 0..w {
             let [x, y] = apply_affine(&crop_from_augmented, [i as f64, j as f64]);
-            let (fx, fy) = (x.floor(), y.floor());
-            let (i0, j0, ax, ay) = (fx as i64, fy as i64, x - fx, y - fy);
             let mut acc = [0f64; 3];
-            for (di, dj, wgt) in [
-                (0, 0, (1.0 - ax) * (1.0 - ay)),
-                (1, 0, ax * (1.0 - ay)),
-                (0, 1, (1.0 - ax) * ay),
-                (1, 1, ax * ay),
-            ] {
-                let (si, sj) = (i0 + di, j0 + dj);
+            for (si, sj, wgt) in bilinear_footprint(x, y) {
                 if wgt == 0.0 || si < 0 || sj < 0 || si >= w as i64 || sj >= h as i64 {
                     continue;
                 }

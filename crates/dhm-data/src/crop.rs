@@ -228,6 +228,19 @@ fn bilinear_taps(x: f64, y: f64) -> (i64, i64, f64, f64) {
     (fx as i64, fy as i64, x - fx, y - fy)
 }
 
+/// The four bilinear taps of continuous point `(x, y)` (integer pixel
+/// centres) as `(column, row, weight)`, top-left first; weights sum to 1 and
+/// a tap of weight 0 is to be skipped (see the module docs).
+pub(crate) fn bilinear_footprint(x: f64, y: f64) -> [(i64, i64, f64); 4] {
+    let (i0, j0, ax, ay) = bilinear_taps(x, y);
+    [
+        (i0, j0, (1.0 - ax) * (1.0 - ay)),
+        (i0 + 1, j0, ax * (1.0 - ay)),
+        (i0, j0 + 1, (1.0 - ax) * ay),
+        (i0 + 1, j0 + 1, ax * ay),
+    ]
+}
+
 /// The nearest pixel index of coordinate `x` (integer centres):
 /// `floor(x + 0.5)`, so that `[-0.5, W - 0.5)` maps onto `0..W`.
 fn nearest_index(x: f64) -> i64 {
@@ -238,15 +251,8 @@ fn nearest_index(x: f64) -> i64 {
 /// centres, see the module docs); taps outside the image count as black (OpenCV's constant border). Values in `0..=255`.
 pub fn sample_rgb_bilinear(image: &image::RgbImage, x: f64, y: f64) -> [f32; 3] {
     let (w, h) = (image.width() as i64, image.height() as i64);
-    let (i0, j0, ax, ay) = bilinear_taps(x, y);
     let mut out = [0.0f64; 3];
-    for (di, dj, wgt) in [
-        (0, 0, (1.0 - ax) * (1.0 - ay)),
-        (1, 0, ax * (1.0 - ay)),
-        (0, 1, (1.0 - ax) * ay),
-        (1, 1, ax * ay),
-    ] {
-        let (i, j) = (i0 + di, j0 + dj);
+    for (i, j, wgt) in bilinear_footprint(x, y) {
         if wgt == 0.0 || i < 0 || j < 0 || i >= w || j >= h {
             continue;
         }

@@ -184,6 +184,9 @@ pub enum ReportError {
         /// The other report's value.
         theirs: String,
     },
+    /// A mean over no reports was asked for.
+    #[error("averaging reports: no report given")]
+    NoReports,
 }
 
 fn cell(v: Option<f64>) -> String {
@@ -345,6 +348,63 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
         })
     }
 
+    /// The mean over `reports` (e.g. one per training seed) of the same
+    /// subject, split and frame: every metric of a model present in all of
+    /// them is the unweighted mean of its values (missing where any report
+    /// lacks it), `samples` the total and `frames` the largest count; a
+    /// model missing from some report is left out, and a note says so.
+    pub fn mean_of(reports: &[EvalReport]) -> Result<EvalReport, ReportError> {
+        let first = reports.first().ok_or(ReportError::NoReports)?;
+        let mut mean = EvalReport::new(first.subject, first.split.clone());
+        mean.frame = first.frame.clone();
+        for r in &reports[1..] {
+            // Same subject, split and frame, or the error of `merge`.
+            mean.clone().merge(EvalReport {
+                models: BTreeMap::new(),
+                notes: Vec::new(),
+                ..r.clone()
+            })?;
+        }
+        let n = reports.len() as f64;
+        for (name, m0) in &first.models {
+            let all: Vec<&ModelMetrics> =
+                reports.iter().filter_map(|r| r.models.get(name)).collect();
+            if all.len() < reports.len() {
+                mean.notes.push(format!(
+                    "{name}: in {} of the {} reports; left out of the mean",
+                    all.len(),
+                    reports.len()
+                ));
+                continue;
+            }
+            let avg = |f: fn(&ModelMetrics) -> Option<f64>| -> Option<f64> {
+                all.iter()
+                    .map(|m| f(m))
+                    .sum::<Option<f64>>()
+                    .map(|total| total / n)
+            };
+            mean.models.insert(
+                name.clone(),
+                ModelMetrics {
+                    p_err_mm: avg(|m| m.p_err_mm),
+                    m_err_mm: avg(|m| m.m_err_mm),
+                    m_err_reverse_mm: avg(|m| m.m_err_reverse_mm),
+                    v_err_mm: avg(|m| m.v_err_mm),
+                    samples: all.iter().map(|m| m.samples).sum(),
+                    frames: all.iter().map(|m| m.frames).max().unwrap_or(m0.frames),
+                },
+            );
+        }
+        mean.notes.insert(
+            0,
+            format!(
+                "mean over {} reports (one per training seed): each metric is the mean of the reports' values; samples are totals",
+                reports.len()
+            ),
+        );
+        Ok(mean)
+    }
+
     /// Adds the models of another report of the same subject, split and
     /// frame; a model present in both takes `other`'s metrics. Notes are
     /// appended (exact duplicates dropped).
@@ -416,6 +476,55 @@ mod tests {
         );
         r.notes.push("2 samples skipped (no valid joint)".into());
         r
+    }
+
+    #[test]
+    fn mean_of_reports_averages_each_metric() {
+        let a = two_models();
+        let mut b = two_models();
+        let full = b.models.get_mut(FULL_MODEL).unwrap();
+        full.p_err_mm = full.p_err_mm.map(|v| v + 2.0);
+        full.m_err_mm = None;
+        b.models.insert(
+            "extra".into(),
+            ModelMetrics {
+                p_err_mm: Some(1.0),
+                ..ModelMetrics::default()
+            },
+        );
+        let mean = EvalReport::mean_of(&[a.clone(), b.clone()]).unwrap();
+        let (fa, fm) = (&a.models[FULL_MODEL], &mean.models[FULL_MODEL]);
+        assert!((fm.p_err_mm.unwrap() - (fa.p_err_mm.unwrap() + 1.0)).abs() < 1e-12);
+        // Missing in one report: missing in the mean.
+        assert_eq!(fm.m_err_mm, None);
+        assert_eq!(fm.samples, 2 * fa.samples);
+        assert_eq!(fm.frames, fa.frames);
+        // Identical inputs give themselves back.
+        assert_eq!(
+            mean.models[BASELINE_MODEL].p_err_mm,
+            a.models[BASELINE_MODEL].p_err_mm
+        );
+        // A model missing from a report is left out, with a note; "extra"
+        // is only in the second report, so it never enters.
+        let mean_ba = EvalReport::mean_of(&[b.clone(), a.clone()]).unwrap();
+        assert!(!mean_ba.models.contains_key("extra"));
+        assert!(
+            mean_ba
+                .notes
+                .iter()
+                .any(|n| n.starts_with("extra: in 1 of the 2"))
+        );
+        // Another split cannot be averaged in; nothing is no report.
+        let mut other = a.clone();
+        other.split = "train".into();
+        assert!(matches!(
+            EvalReport::mean_of(&[a, other]),
+            Err(ReportError::MergeMismatch { field: "split", .. })
+        ));
+        assert!(matches!(
+            EvalReport::mean_of(&[]),
+            Err(ReportError::NoReports)
+        ));
     }
 
     #[test]
