@@ -156,7 +156,7 @@ fn train_resume_eval_and_infer() {
             backend: BackendKind::Cpu,
             data: None,
             subject: None,
-            renders: 0,
+            renders: 1,
             obj_dir: None,
             batch_size: 4,
             progress: false,
@@ -170,6 +170,18 @@ fn train_resume_eval_and_infer() {
     let back = EvalReport::read(&run.join("report_train.json")).unwrap();
     assert_eq!(back.split, "train");
     assert!(run.join("report_train.md").is_file());
+    // Its renders carry the split in their names, beside the test ones.
+    let names: Vec<String> = std::fs::read_dir(&run)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    for model in [FULL_MODEL, BASELINE_MODEL] {
+        let prefix = format!("compare_train_{model}_");
+        assert!(
+            names.iter().any(|n| n.starts_with(&prefix)),
+            "{prefix} in {names:?}"
+        );
+    }
     let train_frames = 3;
     for name in [FULL_MODEL, BASELINE_MODEL] {
         let m = &train_report.models[name];

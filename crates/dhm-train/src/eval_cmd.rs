@@ -88,6 +88,15 @@ impl EvalSplit {
         }
     }
 
+    /// Prefix of the comparison PNGs and OBJs of this split (none for the
+    /// test split, `train_` for the training frames).
+    pub fn file_prefix(self) -> &'static str {
+        match self {
+            Self::Test => "",
+            Self::Train => "train_",
+        }
+    }
+
     /// File names of the JSON and Markdown reports.
     pub fn report_files(self) -> (&'static str, &'static str) {
         match self {
@@ -397,8 +406,10 @@ fn evaluate_run(
                 if i % render_every == 0 && i / render_every < options.renders {
                     let camera = frame_mesh(scan_verts, &FramingConfig::default())?;
                     let png = out.join(format!(
-                        "compare_{name}_{:06}_{}.png",
-                        smp.frame, smp.camera
+                        "compare_{}{name}_{:06}_{}.png",
+                        options.split.file_prefix(),
+                        smp.frame,
+                        smp.camera
                     ));
                     render_comparison_png(
                         &png,
@@ -417,7 +428,12 @@ fn evaluate_run(
                 let colors: Option<Vec<[u8; 3]>> = per_vertex
                     .as_ref()
                     .map(|d| d.iter().map(|&x| error_colormap(x, 10.0)).collect());
-                let path = dir.join(format!("{name}_{:06}_{}.obj", smp.frame, smp.camera));
+                let path = dir.join(format!(
+                    "{}{name}_{:06}_{}.obj",
+                    options.split.file_prefix(),
+                    smp.frame,
+                    smp.camera
+                ));
                 write_obj_with_colors(&path, &pv[k], &faces, colors.as_deref())?;
             }
             bar.inc(1);

@@ -85,6 +85,9 @@ pub struct TrainOverrides {
     pub stem_kernels: Option<Kernels>,
     /// [`ExampleConfig::augmentation`].
     pub augmentation: Option<Augmentation>,
+    /// The encoder backbone's `base_width` (channels of its stem and first
+    /// stage; 16 in the default preset, 64 in torchvision's networks).
+    pub encoder_width: Option<usize>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -416,6 +419,9 @@ impl RunConfig {
         if let Some(a) = o.augmentation {
             self.examples.augmentation = a;
         }
+        if let Some(w) = o.encoder_width {
+            self.network.encoder.backbone.base_width = w;
+        }
         if let Some(seed) = o.seed {
             self.seed = seed;
         }
@@ -510,6 +516,7 @@ mod tests {
             keep_checkpoints: Some(0),
             stem_kernels: Some(Kernels::Host),
             augmentation: Some(Augmentation::standard()),
+            encoder_width: Some(32),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -524,6 +531,7 @@ mod tests {
         expected.keep_checkpoints = 0;
         expected.stem_kernels = Kernels::Host;
         expected.examples.augmentation = Augmentation::standard();
+        expected.network.encoder.backbone.base_width = 32;
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

@@ -167,6 +167,11 @@ enum Command {
         /// colour; labels unchanged) [default: the preset's].
         #[arg(long, value_enum)]
         augmentation: Option<dhm_train::run_config::AugmentationArg>,
+        /// The encoder backbone's base width (channels of its stem and first
+        /// stage; each later stage doubles them) [default: the preset's; 16
+        /// for `default`, 64 for `paper`].
+        #[arg(long)]
+        encoder_width: Option<usize>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -344,6 +349,7 @@ fn main() -> Result<()> {
             keep_checkpoints,
             stem_kernels,
             augmentation,
+            encoder_width,
             splits,
             pretrained,
             hand_model,
@@ -351,6 +357,10 @@ fn main() -> Result<()> {
             quiet,
         } => {
             use dhm_train::run_config::{DataConfig, RunConfig};
+            anyhow::ensure!(
+                encoder_width != Some(0),
+                "--encoder-width must be at least 1"
+            );
             let hand_model = hand_model_dir(hand_model);
             let nv = dhm_model::HandModel::load(&hand_model)?
                 .rig_data()
@@ -376,6 +386,7 @@ fn main() -> Result<()> {
                 keep_checkpoints,
                 stem_kernels: stem_kernels.map(Into::into),
                 augmentation: augmentation.map(Into::into),
+                encoder_width,
                 seed: train_seed,
             });
             let summary = dhm_train::train_cmd::train(
