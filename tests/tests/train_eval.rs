@@ -69,19 +69,25 @@ fn train_resume_eval_and_infer() {
     let baseline = tiny_config(&data, ModelVariant::Baseline, 1);
     train(&baseline, &run.join("baseline"), &options(false, None)).unwrap();
     let obj_dir = dir.0.join("objs");
+    // One comparison render per model, on the CPU, 4 samples per pass.
+    let eval_options = |split, obj_dir, test_time_ablations| EvalOptions {
+        backend: BackendKind::Cpu,
+        data: None,
+        subject: None,
+        renders: 1,
+        obj_dir,
+        batch_size: 4,
+        progress: false,
+        test_time_ablations,
+        split,
+    };
     let report = run_eval(
         &run,
-        &EvalOptions {
-            backend: BackendKind::Cpu,
-            data: None,
-            subject: None,
-            renders: 1,
-            obj_dir: Some(obj_dir.clone()),
-            batch_size: 4,
-            progress: false,
-            test_time_ablations: vec![TestTimeAblation::AllCorrectives],
-            split: EvalSplit::Test,
-        },
+        &eval_options(
+            EvalSplit::Test,
+            Some(obj_dir.clone()),
+            vec![TestTimeAblation::AllCorrectives],
+        ),
     )
     .unwrap();
     for name in [FULL_MODEL, BASELINE_MODEL] {
@@ -150,21 +156,7 @@ fn train_resume_eval_and_infer() {
 
     // The training split goes to its own report and leaves report.json alone.
     let test_json = std::fs::read(run.join("report.json")).unwrap();
-    let train_report = run_eval(
-        &run,
-        &EvalOptions {
-            backend: BackendKind::Cpu,
-            data: None,
-            subject: None,
-            renders: 1,
-            obj_dir: None,
-            batch_size: 4,
-            progress: false,
-            test_time_ablations: vec![],
-            split: EvalSplit::Train,
-        },
-    )
-    .unwrap();
+    let train_report = run_eval(&run, &eval_options(EvalSplit::Train, None, vec![])).unwrap();
     assert_eq!(std::fs::read(run.join("report.json")).unwrap(), test_json);
     assert_eq!(train_report.split, "train");
     let back = EvalReport::read(&run.join("report_train.json")).unwrap();

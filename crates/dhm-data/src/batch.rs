@@ -703,6 +703,18 @@ mod tests {
     }
 
     #[test]
+    fn configs_saved_before_augmentation_read_as_none() {
+        let mut json = serde_json::to_value(ExampleConfig::default()).unwrap();
+        json.as_object_mut()
+            .unwrap()
+            .remove("augmentation")
+            .unwrap();
+        let back: ExampleConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(back, ExampleConfig::default());
+        assert!(back.augmentation.is_none());
+    }
+
+    #[test]
     fn augmentation_changes_training_inputs_only_and_repeats_per_step() {
         let (_d0, plain) = tiny("aug_plain");
         let (_d1, aug) = tiny_with("aug_on", Augmentation::standard());

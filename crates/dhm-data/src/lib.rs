@@ -17,7 +17,7 @@
 //!   zoom, shift, colour gains), drawn per `(seed, step, sample)`;
 //! - [`batch`]: training examples (input crop, joints, cropped depth views
 //!   and cameras) and batches built on worker threads with bounded prefetch;
-//! - [`inspect`]: the dataset summary and contact sheet (`dhm data inspect`);
+//! - [`inspect`](mod@inspect): the dataset summary and contact sheet (`dhm data inspect`);
 //! - [`synth`]: the synthetic capture studio (`dhm synth`): a ground-truth
 //!   subject deformed from the template (bone lengths, thickness, palm
 //!   width, pose bulges, fingertip-palm contact), named poses and gestures,

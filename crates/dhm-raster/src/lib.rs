@@ -12,7 +12,7 @@
 //! - [`render_depth_pixel_objective`]: rendered depth reduced by a per-pixel
 //!   host objective `Σ_p φ_p(D_p)` (the depth loss), value and vertex
 //!   gradient from one host pass: no per-pixel tensor ops.
-//! - [`shade`]: Lambert head-light previews and PNG output.
+//! - [`shade`](mod@shade): Lambert head-light previews and PNG output.
 //!
 //! It is not a general renderer: no clipping at the near plane (faces
 //! crossing it are dropped), no anti-aliasing, no textures. It knows nothing

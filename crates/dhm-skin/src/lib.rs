@@ -7,7 +7,7 @@
 //! two-stage backward ([`StagedBackward`]) carries upstream.
 //!
 //! It knows nothing of files (`dhm-model` loads them into a [`RigData`]),
-//! networks, rendering or losses. [`reference`] holds slow f64 versions of
+//! networks, rendering or losses. [`reference`](mod@reference) holds slow f64 versions of
 //! the same math that the tests compare against.
 
 pub mod euler;

@@ -2,7 +2,7 @@
 //! the JSON summary) of cameras, sequences, frames, files present and
 //! missing, invalid joints, depth range and samples per split part, and a
 //! contact-sheet PNG of a few hand crops with their depth maps and joints.
-//! The inspection itself is [`dhm_data::inspect`].
+//! The inspection itself is [`dhm_data::inspect`](fn@dhm_data::inspect).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};

@@ -28,9 +28,9 @@ enum Command {
         /// hand model, `assets/hand_model`].
         #[arg(long)]
         hand_model: Option<PathBuf>,
-        /// Input JSON: `theta` [28] or `euler` [22][3]; optional
-        /// `skeleton_corrective` [22][3], `vertex_offset` [V][3],
-        /// `target_joints` [22][3], `joint_valid` [22]. mm and radians.
+        /// Input JSON: `theta` (28 numbers) or `euler` (22 x 3); optional
+        /// `skeleton_corrective` (22 x 3), `vertex_offset` (V x 3),
+        /// `target_joints` (22 x 3), `joint_valid` (22). mm and radians.
         #[arg(long)]
         input: PathBuf,
         /// Output JSON: `joints`, `vertices`, `losses`.
