@@ -248,7 +248,8 @@ impl LoadedRun {
             },
             None => RootMode::Identity,
         };
-        let theta = self.model.encoder.forward(images);
+        let stem = self.config.stem_kernels_on(self.skinning);
+        let theta = self.model.encoder.forward_with(images, stem);
         let pred = self.model.decode_with_path(
             &self.setup.rig,
             theta,

@@ -358,15 +358,10 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
         let mut mean = EvalReport::new(first.subject, first.split.clone());
         mean.frame = first.frame.clone();
         for r in &reports[1..] {
-            // Same subject, split and frame, or the error of `merge`.
-            mean.clone().merge(EvalReport {
-                models: BTreeMap::new(),
-                notes: Vec::new(),
-                ..r.clone()
-            })?;
+            first.check_comparable(r)?;
         }
         let n = reports.len() as f64;
-        for (name, m0) in &first.models {
+        for name in first.models.keys() {
             let all: Vec<&ModelMetrics> =
                 reports.iter().filter_map(|r| r.models.get(name)).collect();
             if all.len() < reports.len() {
@@ -391,7 +386,7 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                     m_err_reverse_mm: avg(|m| m.m_err_reverse_mm),
                     v_err_mm: avg(|m| m.v_err_mm),
                     samples: all.iter().map(|m| m.samples).sum(),
-                    frames: all.iter().map(|m| m.frames).max().unwrap_or(m0.frames),
+                    frames: all.iter().map(|m| m.frames).max().unwrap_or(0),
                 },
             );
         }
@@ -405,10 +400,9 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
         Ok(mean)
     }
 
-    /// Adds the models of another report of the same subject, split and
-    /// frame; a model present in both takes `other`'s metrics. Notes are
-    /// appended (exact duplicates dropped).
-    pub fn merge(&mut self, other: EvalReport) -> Result<(), ReportError> {
+    /// Whether `other` measures the same subject and split in the same
+    /// frame (else the [`ReportError::MergeMismatch`] naming the field).
+    fn check_comparable(&self, other: &EvalReport) -> Result<(), ReportError> {
         let mismatch = |field, ours: String, theirs: String| {
             Err(ReportError::MergeMismatch {
                 field,
@@ -424,11 +418,19 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
             );
         }
         if self.split != other.split {
-            return mismatch("split", self.split.clone(), other.split);
+            return mismatch("split", self.split.clone(), other.split.clone());
         }
         if self.frame != other.frame {
-            return mismatch("frame", self.frame.clone(), other.frame);
+            return mismatch("frame", self.frame.clone(), other.frame.clone());
         }
+        Ok(())
+    }
+
+    /// Adds the models of another report of the same subject, split and
+    /// frame; a model present in both takes `other`'s metrics. Notes are
+    /// appended (exact duplicates dropped).
+    pub fn merge(&mut self, other: EvalReport) -> Result<(), ReportError> {
+        self.check_comparable(&other)?;
         self.models.extend(other.models);
         for n in other.notes {
             if !self.notes.contains(&n) {

@@ -447,6 +447,16 @@ impl RunConfig {
         self
     }
 
+    /// The stem kernels on a backend that skins on `skinning`'s path: the
+    /// configured ones on the CPU backends (host skinning), the tensor op
+    /// elsewhere. Training, evaluation and inference all use this.
+    pub fn stem_kernels_on(&self, skinning: dhm_skin::SkinningPath) -> Kernels {
+        match skinning {
+            dhm_skin::SkinningPath::Host => self.stem_kernels,
+            dhm_skin::SkinningPath::Tensor => Kernels::Tensor,
+        }
+    }
+
     /// Reads `config.json`; errors name the file, line and column.
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
@@ -535,6 +545,19 @@ mod tests {
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));
+        // The host stem only where the backend skins on the host.
+        assert_eq!(
+            c.stem_kernels_on(dhm_skin::SkinningPath::Host),
+            Kernels::Host
+        );
+        assert_eq!(
+            c.stem_kernels_on(dhm_skin::SkinningPath::Tensor),
+            Kernels::Tensor
+        );
+        assert_eq!(
+            preset().stem_kernels_on(dhm_skin::SkinningPath::Host),
+            Kernels::Tensor
+        );
         assert_eq!(c.optim.learning_rate_at(8), 5e-4);
         assert!((c.optim.learning_rate_at(9) - 5e-5).abs() < 1e-12);
     }

@@ -23,7 +23,6 @@ use dhm_losses::{
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::io::write_atomic;
-use dhm_model::nn::Kernels;
 use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
@@ -639,10 +638,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
     let skinning = options.backend.skinning_path();
     // The host stem is a CPU kernel; wgpu keeps the tensor op.
-    let stem = match skinning {
-        SkinningPath::Host => config.stem_kernels,
-        SkinningPath::Tensor => Kernels::Tensor,
-    };
+    let stem = config.stem_kernels_on(skinning);
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
         BackendKind::Wgpu => AdamConfig::new().init(),
