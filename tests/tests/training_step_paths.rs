@@ -184,6 +184,9 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     let split = backward.gradients(&terms.total, &model, TrainedPart::Whole);
     let mut got = split.encoder;
     let decoder = split.decoder.expect("the decoder trains");
+    let skeleton = split
+        .skeleton
+        .expect("the skeleton corrective has its own gradients");
     // Merge the two sets (disjoint parameters) for the comparison.
     struct Merge<'a>(&'a mut GradientsParams, GradientsParams);
     impl ModuleVisitor for Merge<'_> {
@@ -194,6 +197,11 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
         }
     }
     burn::module::Module::visit(&model.decoder, &mut Merge(&mut got, decoder));
+    // The skeleton corrective's gradients are only in its own set: merging
+    // it adds parameters that the decoder's set did not hold.
+    let before = got.len();
+    burn::module::Module::visit(&model.decoder, &mut Merge(&mut got, skeleton));
+    assert_eq!(got.len(), before + 4, "skeleton fc1/fc2 weight and bias");
 
     for (name, a, b) in [
         ("total", Some(plain_values.total), Some(fast_values.total)),

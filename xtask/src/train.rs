@@ -58,6 +58,10 @@ pub struct TrainArgs {
     /// default: the preset's (1).
     #[arg(long)]
     pub decoder_lr_factor: Option<f64>,
+    /// The skeleton corrective's learning rate relative to the rest of the
+    /// decoder's (full model); default: the preset's (1).
+    #[arg(long)]
+    pub skeleton_lr_factor: Option<f64>,
     /// Skip the LBS-only baseline.
     #[arg(long)]
     pub no_baseline: bool,
@@ -270,6 +274,10 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
                 a.push("--decoder-lr-factor".into());
                 a.push(f.to_string());
             }
+            if let Some(f) = args.skeleton_lr_factor {
+                a.push("--skeleton-lr-factor".into());
+                a.push(f.to_string());
+            }
             if let Some(t) = args.laplacian_target {
                 a.push("--laplacian-target".into());
                 a.push(
@@ -300,6 +308,7 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
             .with_overrides(&TrainOverrides {
                 seed: train_seed,
                 decoder_lr_factor: args.decoder_lr_factor,
+                skeleton_lr_factor: args.skeleton_lr_factor,
                 ..TrainOverrides::default()
             });
         if let Some(t) = args.laplacian_target {

@@ -23,8 +23,9 @@
 //! The subject differs from the template by per-bone length scales, a
 //! per-joint skin thickness change along the vertex normals (blended with the
 //! skinning weights), a palm width scale, and a pose-dependent bulge on the
-//! palm side of flexed joints. Contact deformation (a fingertip pushing the
-//! palm in) is **not** implemented.
+//! palm side of flexed joints. In every frame the palm skin is then pushed
+//! out of the fingertips' volume (contact deformation: a fingertip dents the
+//! palm instead of passing through it; see `ContactModel`).
 //!
 //! Everything is deterministic for a seed: every frame draws from its own
 //! generator seeded by `(seed, frame)`, and the cameras of a frame are
@@ -581,7 +582,9 @@ pub struct SubjectShape {
     /// The resulting skeleton corrective `dS` `[22][3]` (mm, parent frame)
     /// that [`pose_hand_f64`] takes.
     pub skeleton_corrective: Vec<[f64; 3]>,
-    /// Whether contact deformation is modelled (it is not).
+    /// Whether contact deformation is modelled (the palm skin pushed out of
+    /// the fingertips; always on in this studio, recorded so that a reader
+    /// of the file knows what the scans contain).
     pub contact_deformation: bool,
 }
 
@@ -640,7 +643,7 @@ impl SubjectShape {
             skin_rgb,
             background_rgb,
             skeleton_corrective,
-            contact_deformation: false,
+            contact_deformation: true,
         }
     }
 }

@@ -120,7 +120,7 @@ fn synthetic_dataset_reads_back_consistently_and_deterministically() {
     assert_eq!(gt.frames.len(), 2);
     let shape: SubjectShape =
         serde_json::from_str(&std::fs::read_to_string(subject_path(&out, 3)).unwrap()).unwrap();
-    assert!(!shape.contact_deformation);
+    assert!(shape.contact_deformation);
     // The subject differs from the template.
     assert!(
         shape

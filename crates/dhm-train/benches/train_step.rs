@@ -285,8 +285,7 @@ fn default_preset_step(bencher: divan::Bencher) {
             &mut optim,
             m,
             grads,
-            1e-3,
-            f.config.optim.decoder_lr_factor,
+            f.config.optim.learning_rates_at(0),
         ));
     });
 }

@@ -77,6 +77,8 @@ pub struct TrainOverrides {
     pub decoder_warmup_epochs: Option<u64>,
     /// [`OptimConfig::decoder_lr_factor`].
     pub decoder_lr_factor: Option<f64>,
+    /// [`OptimConfig::skeleton_lr_factor`].
+    pub skeleton_lr_factor: Option<f64>,
     /// [`RunConfig::checkpoint_every`].
     pub checkpoint_every: Option<u64>,
     /// [`RunConfig::keep_checkpoints`].
@@ -116,6 +118,25 @@ pub struct OptimConfig {
     /// learning rate for everything, as the paper and the reference).
     #[serde(default = "one")]
     pub decoder_lr_factor: f64,
+    /// The skeleton corrective's learning rate relative to the rest of the
+    /// decoder's (1 = the decoder's; the paper and the reference have one
+    /// learning rate). `dS` is a single `[J, 3]` offset shared by every
+    /// frame, so it moves far faster than the encoder can learn poses and
+    /// can absorb the encoder's systematic pose error; a factor < 1 slows
+    /// it down.
+    #[serde(default = "one")]
+    pub skeleton_lr_factor: f64,
+}
+
+/// The learning rates of one step, per parameter group.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct LearningRates {
+    /// The encoder's.
+    pub encoder: f64,
+    /// The decoder's, the skeleton corrective apart.
+    pub decoder: f64,
+    /// The skeleton corrective's.
+    pub skeleton: f64,
 }
 
 fn one() -> f64 {
@@ -127,6 +148,17 @@ impl OptimConfig {
     pub fn learning_rate_at(&self, epoch: u64) -> f64 {
         let drops = self.lr_milestones.iter().filter(|&&m| epoch >= m).count();
         self.learning_rate * self.lr_gamma.powi(drops as i32)
+    }
+
+    /// The learning rate of each parameter group during `epoch`.
+    pub fn learning_rates_at(&self, epoch: u64) -> LearningRates {
+        let encoder = self.learning_rate_at(epoch);
+        let decoder = encoder * self.decoder_lr_factor;
+        LearningRates {
+            encoder,
+            decoder,
+            skeleton: decoder * self.skeleton_lr_factor,
+        }
     }
 }
 
@@ -339,6 +371,7 @@ impl RunConfig {
                     // 0.1 and 0.3 were tried (sessions 6, 7): better shape
                     // with the ground-truth pose, no better test margins.
                     decoder_lr_factor: 1.0,
+                    skeleton_lr_factor: 1.0,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
@@ -369,6 +402,7 @@ impl RunConfig {
                     lr_gamma: 0.1,
                     decoder_warmup_epochs: 0,
                     decoder_lr_factor: 1.0,
+                    skeleton_lr_factor: 1.0,
                 },
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
@@ -406,6 +440,9 @@ impl RunConfig {
         }
         if let Some(f) = o.decoder_lr_factor {
             optim.decoder_lr_factor = f;
+        }
+        if let Some(f) = o.skeleton_lr_factor {
+            optim.skeleton_lr_factor = f;
         }
         if let Some(c) = o.checkpoint_every {
             self.checkpoint_every = c;
@@ -478,6 +515,11 @@ impl RunConfig {
             "optim.decoder_lr_factor must be finite and > 0, got {}",
             self.optim.decoder_lr_factor
         );
+        anyhow::ensure!(
+            self.optim.skeleton_lr_factor.is_finite() && self.optim.skeleton_lr_factor > 0.0,
+            "optim.skeleton_lr_factor must be finite and > 0, got {}",
+            self.optim.skeleton_lr_factor
+        );
         anyhow::ensure!(self.checkpoint_every > 0, "checkpoint_every must be > 0");
         self.losses
             .validate()
@@ -522,6 +564,7 @@ mod tests {
             lr_milestones: Some(vec![9, 10]),
             decoder_warmup_epochs: Some(3),
             decoder_lr_factor: Some(0.3),
+            skeleton_lr_factor: Some(0.1),
             checkpoint_every: Some(50),
             keep_checkpoints: Some(0),
             stem_kernels: Some(Kernels::Host),
@@ -537,6 +580,7 @@ mod tests {
         expected.optim.lr_milestones = vec![9, 10];
         expected.optim.decoder_warmup_epochs = 3;
         expected.optim.decoder_lr_factor = 0.3;
+        expected.optim.skeleton_lr_factor = 0.1;
         expected.checkpoint_every = 50;
         expected.keep_checkpoints = 0;
         expected.stem_kernels = Kernels::Host;
@@ -560,6 +604,10 @@ mod tests {
         );
         assert_eq!(c.optim.learning_rate_at(8), 5e-4);
         assert!((c.optim.learning_rate_at(9) - 5e-5).abs() < 1e-12);
+        let r = c.optim.learning_rates_at(9);
+        assert!((r.encoder - 5e-5).abs() < 1e-12);
+        assert!((r.decoder - 1.5e-5).abs() < 1e-12);
+        assert!((r.skeleton - 1.5e-6).abs() < 1e-12);
     }
 
     #[test]

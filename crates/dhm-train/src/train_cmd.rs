@@ -36,7 +36,7 @@ use crate::checkpoint::{
     save_checkpoint,
 };
 use crate::plot::{PlotConfig, Series, plot_loss_curves};
-use crate::run_config::RunConfig;
+use crate::run_config::{LearningRates, RunConfig};
 
 /// How a run is driven (not part of the saved config).
 #[derive(Clone, Debug)]
@@ -340,8 +340,12 @@ pub struct StepBackward {
 pub struct StepGradients {
     /// The encoder's.
     pub encoder: GradientsParams,
-    /// The decoder's (`None` when only the encoder trains).
+    /// The decoder's, the skeleton corrective apart (`None` when only the
+    /// encoder trains).
     pub decoder: Option<GradientsParams>,
+    /// The skeleton corrective's (`None` when only the encoder trains or
+    /// the decoder has no skeleton corrective).
+    pub skeleton: Option<GradientsParams>,
 }
 
 impl StepBackward {
@@ -359,33 +363,40 @@ impl StepBackward {
     ) -> StepGradients {
         let mut grads = self.stage.backward(loss);
         let encoder = GradientsParams::from_module(&mut grads, &model.encoder);
-        let decoder = match part {
-            TrainedPart::Encoder => None,
+        let (decoder, skeleton) = match part {
+            TrainedPart::Encoder => (None, None),
             TrainedPart::Whole => {
+                let skeleton = model.decoder.take_skeleton_gradients(&mut grads);
                 let mut params = GradientsParams::from_module(&mut grads, &model.decoder);
                 self.tape
                     .register_grads(&model.decoder, &grads, &mut params);
-                Some(params)
+                (Some(params), skeleton)
             }
         };
-        StepGradients { encoder, decoder }
+        StepGradients {
+            encoder,
+            decoder,
+            skeleton,
+        }
     }
 }
 
-/// One Adam update of `model` from a step's gradients: the encoder at `lr`,
-/// the decoder at `lr * decoder_lr_factor`.
+/// One Adam update of `model` from a step's gradients, each parameter group
+/// at its own learning rate.
 pub fn apply_step(
     optimizer: &mut ModuleOptimizer,
     model: DeepHandMesh,
     grads: StepGradients,
-    lr: f64,
-    decoder_lr_factor: f64,
+    lr: LearningRates,
 ) -> DeepHandMesh {
-    let model = optimizer.step(lr, model, grads.encoder);
-    match grads.decoder {
-        Some(decoder) => optimizer.step(lr * decoder_lr_factor, model, decoder),
-        None => model,
+    let mut model = optimizer.step(lr.encoder, model, grads.encoder);
+    if let Some(decoder) = grads.decoder {
+        model = optimizer.step(lr.decoder, model, decoder);
     }
+    if let Some(skeleton) = grads.skeleton {
+        model = optimizer.step(lr.skeleton, model, skeleton);
+    }
+    model
 }
 
 /// The depth-loss input of one batch through the renderer's host pass:
@@ -700,6 +711,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let step = state.step;
         let epoch = plan.epoch_of(step);
         let lr = config.optim.learning_rate_at(epoch);
+        let rates = config.optim.learning_rates_at(epoch);
         let bt = batch_tensors(&batch, &config, &device);
         let t = Instant::now();
         let theta = model.encoder.forward_with(bt.images.clone(), stem);
@@ -738,13 +750,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             let grads = step_backward.gradients(&terms.total, &model, part);
             times.backward_ms = ms(t);
             let t = Instant::now();
-            model = apply_step(
-                &mut optimizer,
-                model,
-                grads,
-                lr,
-                config.optim.decoder_lr_factor,
-            );
+            model = apply_step(&mut optimizer, model, grads, rates);
             times.optimizer_ms = ms(t);
         } else {
             bar.println(format!(
@@ -832,5 +838,109 @@ mod tests {
         assert!(!g.check(f64::NAN).unwrap());
         let err = g.check(f64::NEG_INFINITY).unwrap_err();
         assert!(err.to_string().contains("3 consecutive"), "{err}");
+    }
+
+    /// Largest `|after - before|` over the float parameters of a module.
+    fn largest_change<M: burn::module::Module>(before: &M, after: &M) -> f64 {
+        fn values<M: burn::module::Module>(m: &M) -> Vec<f64> {
+            struct Collect(Vec<f64>);
+            impl burn::module::ModuleVisitor for Collect {
+                fn visit_float<const D: usize>(&mut self, p: &burn::module::Param<Tensor<D>>) {
+                    let v = p.val().into_data().try_into_vec_as::<f64>().unwrap();
+                    self.0.extend(v);
+                }
+            }
+            let mut c = Collect(Vec::new());
+            m.visit(&mut c);
+            c.0
+        }
+        let (a, b) = (values(before), values(after));
+        assert_eq!(a.len(), b.len());
+        a.iter()
+            .zip(&b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
+    }
+
+    #[test]
+    fn each_parameter_group_steps_at_its_own_learning_rate() {
+        use crate::run_config::{DataConfig, ModelVariant, TrainPreset};
+        use dhm_model::CorrectiveSwitches;
+        const V: usize = 12;
+        let j = dhm_skin::NUM_JOINTS;
+        let device = Device::flex().autodiff();
+        device.seed(5);
+        let config = RunConfig::preset(
+            TrainPreset::Default,
+            ModelVariant::Full,
+            DataConfig {
+                root: "unused".into(),
+                subject: 1,
+                split_file: None,
+                krt: dhm_data::KrtReadConfig::default(),
+            },
+            "unused".into(),
+            V,
+        );
+        let weights = vec![1.0 / j as f32; V * j];
+        let model = config.network.init(&weights, &device);
+        let images = Tensor::<4>::ones([2, 3, 32, 32], &device).mul_scalar(0.5);
+        let theta = model.encoder.forward(images);
+        let euler = Tensor::<3>::zeros([2, j, 3], &device);
+        let out = model.decoder.forward(theta.clone(), euler);
+        let loss = theta.sum()
+            + out.skeleton.unwrap().sum()
+            + out.identity_vertex.unwrap().sum()
+            + out.pose_vertex.unwrap().sum();
+        let mut grads = loss.backward();
+        let encoder = GradientsParams::from_module(&mut grads, &model.encoder);
+        let skeleton = model.decoder.take_skeleton_gradients(&mut grads);
+        let decoder = GradientsParams::from_module(&mut grads, &model.decoder);
+        assert!(skeleton.as_ref().is_some_and(|s| !s.is_empty()));
+        let rates = LearningRates {
+            encoder: 1e-3,
+            decoder: 4e-4,
+            skeleton: 5e-5,
+        };
+        let before = model.clone();
+        let mut optimizer = crate::fused_adam::FusedAdam::default().init();
+        let after = apply_step(
+            &mut optimizer,
+            model,
+            StepGradients {
+                encoder,
+                decoder: Some(decoder),
+                skeleton,
+            },
+            rates,
+        );
+        // Adam's first step moves a parameter by lr g / (|g| + eps'), so
+        // the largest move of each group is its learning rate.
+        let close = |got: f64, lr: f64| (got - lr).abs() <= 0.01 * lr;
+        let enc = largest_change(&before.encoder, &after.encoder);
+        // The decoder split into its skeleton corrective and the rest.
+        let others = CorrectiveSwitches {
+            skeleton: false,
+            ..CorrectiveSwitches::all()
+        };
+        let only_skeleton = CorrectiveSwitches {
+            skeleton: true,
+            ..CorrectiveSwitches::none()
+        };
+        let part = |m: &DeepHandMesh, off| m.decoder.clone().without_correctives(off);
+        let skel = largest_change(&part(&before, others), &part(&after, others));
+        let rest = largest_change(&part(&before, only_skeleton), &part(&after, only_skeleton));
+        assert!(close(enc, rates.encoder), "encoder moved {enc}");
+        assert!(close(skel, rates.skeleton), "skeleton moved {skel}");
+        assert!(close(rest, rates.decoder), "decoder moved {rest}");
+        // The identity code is a buffer: never stepped.
+        let code = |m: &DeepHandMesh| {
+            m.decoder
+                .identity_code()
+                .into_data()
+                .try_into_vec_as::<f64>()
+                .unwrap()
+        };
+        assert_eq!(code(&before), code(&after));
     }
 }

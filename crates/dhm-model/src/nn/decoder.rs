@@ -751,6 +751,16 @@ impl HandDecoder {
         (correctives, VertexCorrectiveTape { identity, pose })
     }
 
+    /// Takes the skeleton corrective's parameter gradients out of `grads`
+    /// (`None` without that corrective), so that it can be stepped with its
+    /// own learning rate; [`GradientsParams::from_module`] on the whole
+    /// decoder afterwards collects the rest.
+    pub fn take_skeleton_gradients(&self, grads: &mut Gradients) -> Option<GradientsParams> {
+        self.skeleton
+            .as_ref()
+            .map(|mlp| GradientsParams::from_module(grads, mlp))
+    }
+
     /// The identity code beta.
     ///
     /// # Shapes

@@ -151,6 +151,10 @@ enum Command {
         /// (presets: 1).
         #[arg(long)]
         decoder_lr_factor: Option<f64>,
+        /// Override the skeleton corrective's learning rate relative to the
+        /// rest of the decoder's (presets: 1).
+        #[arg(long)]
+        skeleton_lr_factor: Option<f64>,
         /// Override the steps between checkpoints.
         #[arg(long)]
         checkpoint_every: Option<u64>,
@@ -345,6 +349,7 @@ fn main() -> Result<()> {
             decoder_warmup_epochs,
             train_seed,
             decoder_lr_factor,
+            skeleton_lr_factor,
             checkpoint_every,
             keep_checkpoints,
             stem_kernels,
@@ -382,6 +387,7 @@ fn main() -> Result<()> {
                 lr_milestones,
                 decoder_warmup_epochs,
                 decoder_lr_factor,
+                skeleton_lr_factor,
                 checkpoint_every,
                 keep_checkpoints,
                 stem_kernels: stem_kernels.map(Into::into),
