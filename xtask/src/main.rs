@@ -1,6 +1,7 @@
 //! `cargo xtask`: developer and user workflows of the DeepHandMesh workspace.
 
 mod ci;
+mod device_kit;
 mod import_hand;
 mod train;
 
@@ -31,6 +32,10 @@ enum Command {
     /// the full model and the LBS-only baseline, evaluate both on the
     /// held-out test gestures, write `OUT/report.json` and print the table.
     Train(train::TrainArgs),
+    /// Build what `xtask/device/check.sh` needs on a GPU machine without
+    /// network or toolchain: the `dhm` binary with wgpu (stripped, xz) and
+    /// the Vulkan/GL loader packages, in `.device-kit/`.
+    DeviceKit(device_kit::DeviceKitArgs),
 }
 
 fn main() -> Result<()> {
@@ -39,5 +44,6 @@ fn main() -> Result<()> {
         Command::ImportHand(args) => import_hand::run(&args),
         Command::Ci(args) => ci::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::DeviceKit(args) => device_kit::run(&args),
     }
 }
