@@ -84,13 +84,13 @@ pub fn run(args: &DeviceKitArgs) -> Result<()> {
     let packed = out.join("dhm.xz");
     ensure!(packed.is_file(), "{}: xz wrote nothing", packed.display());
 
-    if !args.no_loaders {
-        if let Err(e) = download_loaders(out) {
-            eprintln!(
-                "xtask device-kit: loader packages not downloaded ({e:#}); the check needs a \
-                 Vulkan loader on the GPU machine then"
-            );
-        }
+    if !args.no_loaders
+        && let Err(e) = download_loaders(out)
+    {
+        eprintln!(
+            "xtask device-kit: loader packages not downloaded ({e:#}); the check needs a \
+             Vulkan loader on the GPU machine then"
+        );
     }
     let size: u64 = fs::read_dir(out)?
         .filter_map(|e| e.ok()?.metadata().ok())
