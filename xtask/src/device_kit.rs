@@ -62,15 +62,11 @@ pub fn run(args: &DeviceKitArgs) -> Result<()> {
     fs::create_dir_all(out).with_context(|| format!("{}: could not create", out.display()))?;
 
     let cargo = std::env::var("CARGO").unwrap_or_else(|_| "cargo".into());
-    run_checked(Command::new(&cargo).args([
-        "build",
-        "--package",
-        "dhm-train",
-        "--features",
-        "wgpu",
-        "--bin",
-        "dhm",
-    ]))?;
+    run_checked(
+        Command::new(&cargo)
+            .arg("build")
+            .args(crate::train::DHM_WITH_WGPU),
+    )?;
     let built = workspace_root().join("target/debug/dhm");
     ensure!(built.is_file(), "{}: not built", built.display());
     let staged = out.join("dhm");

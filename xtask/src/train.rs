@@ -111,21 +111,25 @@ fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
     Ok(())
 }
 
+/// The cargo arguments that select the `dhm` binary with the wgpu feature
+/// (after `run` or `build`).
+pub const DHM_WITH_WGPU: [&str; 6] = [
+    "--package",
+    "dhm-train",
+    "--features",
+    "wgpu",
+    "--bin",
+    "dhm",
+];
+
 /// `dhm` through cargo with the wgpu feature, for `--backend wgpu`.
 fn dhm_wgpu(args: &[String]) -> Result<()> {
     let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
-    cmd.args([
-        "run",
-        "--package",
-        "dhm-train",
-        "--features",
-        "wgpu",
-        "--bin",
-        "dhm",
-        "--",
-    ])
-    .args(["--backend", "wgpu"])
-    .args(args);
+    cmd.arg("run")
+        .args(DHM_WITH_WGPU)
+        .arg("--")
+        .args(["--backend", "wgpu"])
+        .args(args);
     eprintln!("xtask train: {cmd:?}");
     let status = cmd.status()?;
     if !status.success() {
