@@ -8,7 +8,7 @@ use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_the
 
 use crate::nn::{
     Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, Kernels, PoseEncoder,
-    PoseEncoderConfig, VertexCorrectiveTape,
+    PoseEncoderConfig, SkeletonCorrectiveForm, VertexCorrectiveTape,
 };
 
 fn check_theta(theta: &Tensor<2>) {
@@ -116,7 +116,8 @@ impl DeepHandMesh {
             .decoder
             .forward_with(theta.clone(), euler.clone(), identity);
         // 3. Skeleton, root, FK, LBS.
-        Self::pose_with(rig, theta, euler, correctives, root, skinning)
+        let form = self.decoder.skeleton_form();
+        Self::pose_with(rig, theta, euler, correctives, form, root, skinning)
     }
 
     /// [`DeepHandMesh::decode_with_path`] for training: the vertex
@@ -147,7 +148,15 @@ impl DeepHandMesh {
             self.decoder
                 .forward_with_tape(theta.clone(), euler.clone(), kernels);
         (
-            Self::pose_with(rig, theta, euler, correctives, root, skinning),
+            Self::pose_with(
+                rig,
+                theta,
+                euler,
+                correctives,
+                self.decoder.skeleton_form(),
+                root,
+                skinning,
+            ),
             tape,
         )
     }
@@ -160,10 +169,14 @@ impl DeepHandMesh {
         rig: &Rig,
         theta: Tensor<2>,
         euler: Tensor<3>,
-        correctives: Correctives,
+        mut correctives: Correctives,
+        form: SkeletonCorrectiveForm,
         root: RootMode,
         skinning: SkinningPath,
     ) -> HandPrediction {
+        correctives.skeleton = correctives
+            .skeleton
+            .map(|y| form.apply(y, rig.skeleton().parents(), rig.local_translations()));
         let vertex_offset = match (
             correctives.identity_vertex.clone(),
             correctives.pose_vertex.clone(),

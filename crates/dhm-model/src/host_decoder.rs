@@ -273,10 +273,19 @@ impl HostDecoder {
             rig.parents.len()
         );
         let skeleton_corrective: Option<Vec<[f64; 3]>> = identity.skeleton.map(|s| {
-            host_f32(s)
+            let mut ds: Vec<[f64; 3]> = host_f32(s)
                 .chunks_exact(3)
                 .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
-                .collect()
+                .collect();
+            let local: Vec<[f64; 3]> = rig
+                .local_pose
+                .iter()
+                .map(|m| [m[0][3], m[1][3], m[2][3]])
+                .collect();
+            decoder
+                .skeleton_form()
+                .apply_host(&mut ds, &rig.parents, &local);
+            ds
         });
         let skeleton = HostSkeleton::new(rig, skeleton_corrective.as_deref());
         let mut rest_base: Vec<f32> = rig
@@ -405,7 +414,7 @@ impl HostDecoder {
 mod tests {
     use super::*;
     use crate::DeepHandMesh;
-    use crate::nn::{CorrectiveSwitches, HandDecoderConfig};
+    use crate::nn::{CorrectiveSwitches, HandDecoderConfig, SkeletonCorrectiveForm};
     use burn::tensor::{DType, Device, Tensor, TensorData};
     use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
     use dhm_skin::{Rig, RootMode, SkinningPath, euler_from_theta};
@@ -422,8 +431,15 @@ mod tests {
         let theta = Tensor::<2>::from_data(TensorData::new(theta.to_vec(), [b, NUM_DOF]), &device);
         let euler = euler_from_theta(theta.clone());
         let correctives = decoder.forward(theta.clone(), euler.clone());
-        let pred =
-            DeepHandMesh::pose_with(rig, theta, euler, correctives, root, SkinningPath::Tensor);
+        let pred = DeepHandMesh::pose_with(
+            rig,
+            theta,
+            euler,
+            correctives,
+            decoder.skeleton_form(),
+            root,
+            SkinningPath::Tensor,
+        );
         (host_f32(pred.hand.joints), host_f32(pred.hand.vertices))
     }
 
@@ -443,16 +459,22 @@ mod tests {
         let rig = Rig::new(&data, &device, DType::F32).unwrap();
         let template: Vec<f32> = data.skinning_weights.iter().map(|&w| w as f32).collect();
         let mut rng = SplitMix64::new(9);
-        for (layout, switches) in [
-            (DecoderLayout::Paper, CorrectiveSwitches::paper()),
-            (DecoderLayout::Reference, CorrectiveSwitches::all()),
-            (DecoderLayout::Paper, CorrectiveSwitches::none()),
+        let (free, bones) = (
+            SkeletonCorrectiveForm::Free,
+            SkeletonCorrectiveForm::BoneLength,
+        );
+        for (layout, switches, form) in [
+            (DecoderLayout::Paper, CorrectiveSwitches::paper(), free),
+            (DecoderLayout::Reference, CorrectiveSwitches::all(), free),
+            (DecoderLayout::Paper, CorrectiveSwitches::none(), free),
+            (DecoderLayout::Paper, CorrectiveSwitches::paper(), bones),
         ] {
             device.seed(4);
             // Larger weights than the N(0, 0.01) init, so that every
             // corrective moves the mesh by millimetres.
             let decoder = HandDecoderConfig::new(layout, nv, 32)
                 .with_correctives(switches)
+                .with_skeleton_form(Some(form))
                 .with_init_std(0.05)
                 .init(&template, &device);
             let host = HostDecoder::new(&decoder, &data);
@@ -473,11 +495,65 @@ mod tests {
                     );
                     assert!(
                         dj < 2e-3 && dv < 2e-3,
-                        "{layout:?} {switches:?} B = {b} {root:?}: joints {dj} mm, vertices {dv} mm"
+                        "{layout:?} {switches:?} {form:?} B = {b} {root:?}: joints {dj} mm, vertices {dv} mm"
                     );
                 }
             }
         }
+    }
+
+    /// In bone-length form the refined rest skeleton keeps the direction of
+    /// every finger bone (only lengths change); the free form turns them.
+    #[test]
+    fn bone_length_form_keeps_finger_bone_directions() {
+        let nv = 150;
+        let data = random_reference_rig(6, nv);
+        let device = Device::flex();
+        let rig = Rig::new(&data, &device, DType::F32).unwrap();
+        let template: Vec<f32> = data.skinning_weights.iter().map(|&w| w as f32).collect();
+        let rest = data.rest_joint_positions();
+        let zero = vec![0.0f32; NUM_DOF];
+        // Largest sine of the angle between refined and template finger
+        // bones, and largest change of their lengths (mm).
+        let turn_and_stretch = |form| {
+            device.seed(8);
+            let decoder = HandDecoderConfig::new(DecoderLayout::Paper, nv, 32)
+                .with_correctives(CorrectiveSwitches::paper())
+                .with_skeleton_form(Some(form))
+                .with_init_std(0.05)
+                .init(&template, &device);
+            let (joints, _) = tensor_decode(&decoder, &rig, &zero, 1, RootMode::Rest);
+            let (mut turn, mut stretch) = (0.0f64, 0.0f64);
+            for (j, parent) in data.parents.iter().enumerate() {
+                let Some(p) = *parent else { continue };
+                if data.parents[p].is_none() {
+                    continue;
+                }
+                let a: [f64; 3] = std::array::from_fn(|k| rest[j][k] - rest[p][k]);
+                let b: [f64; 3] =
+                    std::array::from_fn(|k| (joints[3 * j + k] - joints[3 * p + k]) as f64);
+                let norm = |v: [f64; 3]| (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                let cross = [
+                    a[1] * b[2] - a[2] * b[1],
+                    a[2] * b[0] - a[0] * b[2],
+                    a[0] * b[1] - a[1] * b[0],
+                ];
+                turn = turn.max(norm(cross) / (norm(a) * norm(b)));
+                stretch = stretch.max((norm(b) - norm(a)).abs());
+            }
+            (turn, stretch)
+        };
+        let (turn, stretch) = turn_and_stretch(SkeletonCorrectiveForm::BoneLength);
+        assert!(
+            turn < 1e-4,
+            "bone-length form turned a finger bone: sin {turn}"
+        );
+        assert!(
+            stretch > 0.05,
+            "bone-length form changed no length ({stretch} mm)"
+        );
+        let (turn, _) = turn_and_stretch(SkeletonCorrectiveForm::Free);
+        assert!(turn > 1e-3, "the free form should turn bones: sin {turn}");
     }
 
     #[test]

@@ -23,5 +23,5 @@ pub use host_decoder::{HostDecoder, HostHand};
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
     IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,
-    ResNetConfig, ResNetDepth, VertexCorrectiveTape,
+    ResNetConfig, ResNetDepth, SkeletonCorrectiveForm, VertexCorrectiveTape,
 };

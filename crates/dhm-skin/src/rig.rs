@@ -55,6 +55,8 @@ pub struct Rig {
     pub(crate) skinning_weights: Tensor<2>,
     /// The same weights on the host, non-zeros only (the host LBS kernel).
     sparse_skinning_weights: Arc<SparseSkinningWeights>,
+    /// Rest translation of each joint in its parent's frame (joint order).
+    local_translations: Vec<[f64; 3]>,
     num_vertices: usize,
 }
 
@@ -159,6 +161,11 @@ impl Rig {
                 nv,
                 nj,
             )),
+            local_translations: data
+                .local_pose
+                .iter()
+                .map(|m| [m[0][3], m[1][3], m[2][3]])
+                .collect(),
             skeleton,
             num_vertices: nv,
         })
@@ -177,6 +184,16 @@ impl Rig {
     /// Number of template vertices `V`.
     pub fn num_vertices(&self) -> usize {
         self.num_vertices
+    }
+
+    /// Rest translation of each joint in its parent's frame (the
+    /// translation column of `RigData::local_pose`; for the root, its
+    /// model-space position), in joint order, mm.
+    ///
+    /// # Shapes
+    /// - returns: `[J][3]`
+    pub fn local_translations(&self) -> &[[f64; 3]] {
+        &self.local_translations
     }
 
     /// Template vertices.

@@ -9,7 +9,7 @@ use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
     CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoderConfig,
-    ResNetConfig, ResNetDepth,
+    ResNetConfig, ResNetDepth, SkeletonCorrectiveForm,
 };
 use serde::{Deserialize, Serialize};
 
@@ -90,6 +90,9 @@ pub struct TrainOverrides {
     /// The encoder backbone's `base_width` (channels of its stem and first
     /// stage; 16 in the default preset, 64 in torchvision's networks).
     pub encoder_width: Option<usize>,
+    /// The decoder's skeleton-corrective form
+    /// (`HandDecoderConfig::skeleton_form`).
+    pub skeleton_form: Option<SkeletonCorrectiveForm>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
 }
@@ -287,6 +290,25 @@ impl From<AugmentationArg> for Augmentation {
     }
 }
 
+/// Command-line spelling of [`SkeletonCorrectiveForm`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum SkeletonFormArg {
+    /// A free offset per joint (the paper).
+    Free,
+    /// Finger bones change their lengths only; the palm's joints keep free
+    /// offsets.
+    BoneLength,
+}
+
+impl From<SkeletonFormArg> for SkeletonCorrectiveForm {
+    fn from(a: SkeletonFormArg) -> Self {
+        match a {
+            SkeletonFormArg::Free => SkeletonCorrectiveForm::Free,
+            SkeletonFormArg::BoneLength => SkeletonCorrectiveForm::BoneLength,
+        }
+    }
+}
+
 /// Command-line spelling of [`LaplacianTarget`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 pub enum LaplacianTargetArg {
@@ -456,6 +478,9 @@ impl RunConfig {
         if let Some(a) = o.augmentation {
             self.examples.augmentation = a;
         }
+        if let Some(f) = o.skeleton_form {
+            self.network.decoder.skeleton_form = Some(f);
+        }
         if let Some(w) = o.encoder_width {
             self.network.encoder.backbone.base_width = w;
         }
@@ -570,6 +595,7 @@ mod tests {
             stem_kernels: Some(Kernels::Host),
             augmentation: Some(Augmentation::standard()),
             encoder_width: Some(32),
+            skeleton_form: Some(SkeletonCorrectiveForm::BoneLength),
             seed: Some(2),
         };
         let c = preset().with_overrides(&o);
@@ -586,6 +612,7 @@ mod tests {
         expected.stem_kernels = Kernels::Host;
         expected.examples.augmentation = Augmentation::standard();
         expected.network.encoder.backbone.base_width = 32;
+        expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::BoneLength);
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));

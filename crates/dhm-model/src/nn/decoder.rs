@@ -30,7 +30,7 @@ use dhm_skin::NUM_DOF;
 use dhm_skin::synthetic::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-use super::{Kernels, wide_linear};
+use super::{Kernels, SkeletonCorrectiveForm, wide_linear};
 
 /// Hidden width of the decoder MLPs (all but the reference skeleton one).
 pub const DECODER_HIDDEN: usize = 256;
@@ -144,6 +144,10 @@ pub struct HandDecoderConfig {
     pub init_std: f64,
     /// Seed of the identity code (one per subject).
     pub identity_seed: u64,
+    /// How the skeleton corrective's output becomes `dS` (see
+    /// [`SkeletonCorrectiveForm`]); `None` is the paper's free form. An
+    /// option so that configs saved before the field existed still load.
+    pub skeleton_form: Option<SkeletonCorrectiveForm>,
 }
 
 /// `dim` samples of N(0, 1) from `seed`: SplitMix64 uniforms turned into
@@ -209,6 +213,7 @@ impl HandDecoderConfig {
                 })
             }),
             layout: self.layout,
+            skeleton_form: self.skeleton_form.unwrap_or(SkeletonCorrectiveForm::Free),
             num_vertices: v,
             num_joints: j,
         }
@@ -545,6 +550,8 @@ pub struct HandDecoder {
     pub(crate) skinning_weight: Option<SkinningWeightCorrective>,
     #[module(skip)]
     layout: DecoderLayout,
+    #[module(skip)]
+    skeleton_form: SkeletonCorrectiveForm,
     num_vertices: usize,
     num_joints: usize,
 }
@@ -552,8 +559,12 @@ pub struct HandDecoder {
 /// The decoder's outputs; a disabled corrective is `None`.
 #[derive(Clone, Debug)]
 pub struct Correctives {
-    /// Skeleton corrective `dS`, `[B, J, 3]` in mm (the same for every
-    /// sample; added to the local joint translations).
+    /// Skeleton corrective, `[B, J, 3]` in mm (the same for every sample;
+    /// added to the local joint translations). Out of the decoder this is
+    /// the network's output, which is `dS` itself in the paper's
+    /// [`SkeletonCorrectiveForm::Free`] form; in a
+    /// [`crate::HandPrediction`] it is always the applied `dS`
+    /// ([`HandDecoder::skeleton_form`]).
     pub skeleton: Option<Tensor<3>>,
     /// Identity vertex corrective `dM_beta`, `[B, V, 3]` in mm (the same for
     /// every sample).
@@ -574,7 +585,8 @@ pub struct Correctives {
 /// decoder's parameters; reuse them within one training step only.
 #[derive(Clone, Debug)]
 pub struct IdentityCorrectives {
-    /// `dS`, `[1, J, 3]` (mm).
+    /// The skeleton corrective's network output, `[1, J, 3]` (mm; see
+    /// [`Correctives::skeleton`]).
     pub skeleton: Option<Tensor<3>>,
     /// `dM_beta`, `[1, V, 3]` (mm).
     pub identity_vertex: Option<Tensor<3>>,
@@ -774,6 +786,14 @@ impl HandDecoder {
         self.layout
     }
 
+    /// How the skeleton corrective's output is applied: the decoder's
+    /// `Correctives::skeleton` is the network output `y`;
+    /// [`crate::DeepHandMesh`] and [`crate::HostDecoder`] turn it into `dS`
+    /// with the rig's rest bones ([`SkeletonCorrectiveForm::apply`]).
+    pub fn skeleton_form(&self) -> SkeletonCorrectiveForm {
+        self.skeleton_form
+    }
+
     /// Template vertices `V`.
     pub fn num_vertices(&self) -> usize {
         self.num_vertices
@@ -831,6 +851,23 @@ mod tests {
         HandDecoderConfig::new(layout, V, 5)
             .with_num_joints(J)
             .with_correctives(correctives)
+    }
+
+    /// A config saved before the skeleton form existed reads as the free
+    /// form; the bone-length form survives a round trip.
+    #[test]
+    fn skeleton_form_defaults_to_free_in_old_configs() {
+        let c = config(DecoderLayout::Paper, CorrectiveSwitches::paper())
+            .with_skeleton_form(Some(SkeletonCorrectiveForm::BoneLength));
+        let mut json: serde_json::Value = serde_json::to_value(&c).unwrap();
+        let back: HandDecoderConfig = serde_json::from_value(json.clone()).unwrap();
+        assert_eq!(back.skeleton_form, Some(SkeletonCorrectiveForm::BoneLength));
+        json.as_object_mut().unwrap().remove("skeleton_form");
+        let old: HandDecoderConfig = serde_json::from_value(json).unwrap();
+        assert_eq!(old.skeleton_form, None);
+        let device = Device::flex();
+        let decoder = old.init(&template(V, J), &device);
+        assert_eq!(decoder.skeleton_form(), SkeletonCorrectiveForm::Free);
     }
 
     fn inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {

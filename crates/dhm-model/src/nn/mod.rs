@@ -11,6 +11,7 @@ pub mod decoder;
 pub mod encoder;
 pub mod pretrained;
 pub mod resnet;
+pub mod skeleton_form;
 pub mod wide_linear;
 
 pub use decoder::{
@@ -20,6 +21,7 @@ pub use decoder::{
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
 pub use pretrained::{NetworkError, PretrainedReport};
 pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock};
+pub use skeleton_form::SkeletonCorrectiveForm;
 
 /// Where a network's CPU-unfriendly products run: as Burn tensor ops on the
 /// module's device (any backend, any float dtype), or in host kernels for

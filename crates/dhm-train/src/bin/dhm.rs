@@ -176,6 +176,10 @@ enum Command {
         /// for `default`, 64 for `paper`].
         #[arg(long)]
         encoder_width: Option<usize>,
+        /// How the skeleton corrective is applied: free offsets (the paper)
+        /// or finger-bone lengths only [default: free].
+        #[arg(long, value_enum)]
+        skeleton_corrective: Option<dhm_train::run_config::SkeletonFormArg>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -355,6 +359,7 @@ fn main() -> Result<()> {
             stem_kernels,
             augmentation,
             encoder_width,
+            skeleton_corrective,
             splits,
             pretrained,
             hand_model,
@@ -393,6 +398,7 @@ fn main() -> Result<()> {
                 stem_kernels: stem_kernels.map(Into::into),
                 augmentation: augmentation.map(Into::into),
                 encoder_width,
+                skeleton_form: skeleton_corrective.map(Into::into),
                 seed: train_seed,
             });
             let summary = dhm_train::train_cmd::train(
