@@ -370,7 +370,13 @@ impl RunConfig {
                         ResNetConfig::new(ResNetDepth::R18).with_base_width(16),
                         EncoderHead::Paper,
                     ),
-                    decoder,
+                    // Bone lengths only (session 10): over five training
+                    // seeds about the test errors of the paper's free
+                    // offsets (means P_err 16.21 vs 16.07 mm, M_err 5.85 vs
+                    // 5.74) and a far better subject model on the
+                    // ground-truth pose (P_err 3.33 vs 5.23 mm, M_err 1.35
+                    // vs 1.85; the template: 4.00 / 1.53; README).
+                    decoder.with_skeleton_form(Some(SkeletonCorrectiveForm::BoneLength)),
                 ),
                 pretrained_backbone: None,
                 examples: ExampleConfig {
@@ -635,6 +641,21 @@ mod tests {
         assert!((r.encoder - 5e-5).abs() < 1e-12);
         assert!((r.decoder - 1.5e-5).abs() < 1e-12);
         assert!((r.skeleton - 1.5e-6).abs() < 1e-12);
+    }
+
+    #[test]
+    fn default_preset_uses_bone_lengths_and_paper_preset_free_offsets() {
+        let form = |p| {
+            RunConfig::preset(p, ModelVariant::Full, data(), "hm".into(), 10)
+                .network
+                .decoder
+                .skeleton_form
+        };
+        assert_eq!(
+            form(TrainPreset::Default),
+            Some(SkeletonCorrectiveForm::BoneLength)
+        );
+        assert_eq!(form(TrainPreset::Paper), None);
     }
 
     #[test]
