@@ -443,14 +443,17 @@ fn decoder_step_probe(
             vec![v.laplacian.unwrap() as f32],
         ),
     ];
-    let grads = backward
-        .gradients(&terms.total, &net, TrainedPart::Whole)
-        .decoder
-        .expect("the decoder trains");
-    struct Collect<'a>(&'a GradientsParams, Vec<(String, Vec<f32>)>);
+    let split = backward.gradients(&terms.total, &net, TrainedPart::Whole);
+    // The skeleton corrective's gradients come apart from the rest of the
+    // decoder's (its own learning rate); compare both.
+    let grads = [
+        split.decoder.expect("the decoder trains"),
+        split.skeleton.expect("the skeleton corrective trains"),
+    ];
+    struct Collect<'a>(&'a [GradientsParams], Vec<(String, Vec<f32>)>);
     impl ModuleVisitor for Collect<'_> {
         fn visit_float<const D: usize>(&mut self, p: &Param<Tensor<D>>) {
-            if let Some(g) = self.0.get::<D>(p.id) {
+            if let Some(g) = self.0.iter().find_map(|set| set.get::<D>(p.id)) {
                 let n = self.1.len();
                 self.1.push((
                     format!("decoder parameter gradient #{n}"),

@@ -34,6 +34,8 @@ mkdir -p "$OUT" "$WORK"
 exec > >(tee -a "$OUT/check.log") 2>&1
 
 left() { echo $((BUDGET - ($(date +%s) - start))); }
+# Seconds for a stage that must leave `$1` s of the budget, at least 10.
+upto() { local t=$(( $(left) - $1 )); [ "$t" -lt 10 ] && t=10; echo "$t"; }
 say() { echo "[check $(($(date +%s) - start))s] $*"; }
 
 # Loaders, only where the image has none.
@@ -75,7 +77,7 @@ train=("$DHM" --backend wgpu train --data "$DATA" --hand-model "$HAND" --quiet)
 # 2. First steps of the default preset.
 say "stage 2: default preset on wgpu, $FIRST_STEPS steps"
 rm -rf "$run"
-timeout $(($(left) > 60 ? $(left) - 30 : 30)) "${train[@]}" --out "$run" --stop-after "$FIRST_STEPS" \
+timeout "$(upto 30)" "${train[@]}" --out "$run" --stop-after "$FIRST_STEPS" \
     || say "stage 2 did not finish"
 cp "$run/metrics.jsonl" "$OUT/default_metrics.jsonl" 2> /dev/null
 
@@ -100,8 +102,8 @@ if [ "$SKIP_FULL" != 1 ] && [ -f "$run/metrics.jsonl" ]; then
     need=$(( (840 - FIRST_STEPS) * step_ms / 1000 + 90 ))
     if [ "$need" -lt "$(( $(left) - 60 ))" ]; then
         say "stage 3: the rest of the default training (~${need}s at ${step_ms} ms/step) and dhm eval"
-        timeout $(( $(left) - 45 )) "${train[@]}" --out "$run" --resume && \
-            timeout $(( $(left) - 30 )) "$DHM" --backend wgpu eval --run "$run" --renders 1 \
+        timeout "$(upto 45)" "${train[@]}" --out "$run" --resume && \
+            timeout "$(upto 30)" "$DHM" --backend wgpu eval --run "$run" --renders 1 \
             || say "stage 3 did not finish"
         cp "$run/metrics.jsonl" "$OUT/default_metrics.jsonl" 2> /dev/null
         cp "$run/report.md" "$OUT/default_report.md" 2> /dev/null
@@ -117,7 +119,7 @@ if [ "$PAPER_STEPS" -gt 0 ] && [ "$(left)" -gt 90 ]; then
     say "stage 4: paper preset on wgpu, $PAPER_STEPS steps"
     prun=$WORK/run_paper
     rm -rf "$prun"
-    timeout $(( $(left) - 20 )) "${train[@]}" --out "$prun" --preset paper --stop-after "$PAPER_STEPS" \
+    timeout "$(upto 20)" "${train[@]}" --out "$prun" --preset paper --stop-after "$PAPER_STEPS" \
         || say "stage 4 did not finish"
     cp "$prun/metrics.jsonl" "$OUT/paper_metrics.jsonl" 2> /dev/null \
         && summarise "$OUT/paper_metrics.jsonl" "paper preset, wgpu" 1
