@@ -451,13 +451,19 @@ mod tests {
             .fold(0.0, f32::max)
     }
 
-    #[test]
-    fn matches_the_tensor_decoder() {
-        let nv = 150;
-        let data = random_reference_rig(5, nv);
+    /// A random 150-vertex rig: host data, tensors on flex, f32 weights.
+    fn random_rig(seed: u64) -> (RigData, Rig, Vec<f32>, Device) {
+        let data = random_reference_rig(seed, 150);
         let device = Device::flex();
         let rig = Rig::new(&data, &device, DType::F32).unwrap();
         let template: Vec<f32> = data.skinning_weights.iter().map(|&w| w as f32).collect();
+        (data, rig, template, device)
+    }
+
+    #[test]
+    fn matches_the_tensor_decoder() {
+        let nv = 150;
+        let (data, rig, template, device) = random_rig(5);
         let mut rng = SplitMix64::new(9);
         let (free, bones) = (
             SkeletonCorrectiveForm::Free,
@@ -507,10 +513,7 @@ mod tests {
     #[test]
     fn bone_length_form_keeps_finger_bone_directions() {
         let nv = 150;
-        let data = random_reference_rig(6, nv);
-        let device = Device::flex();
-        let rig = Rig::new(&data, &device, DType::F32).unwrap();
-        let template: Vec<f32> = data.skinning_weights.iter().map(|&w| w as f32).collect();
+        let (data, rig, template, device) = random_rig(6);
         let rest = data.rest_joint_positions();
         let zero = vec![0.0f32; NUM_DOF];
         // Largest sine of the angle between refined and template finger
