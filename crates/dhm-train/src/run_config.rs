@@ -370,13 +370,13 @@ impl RunConfig {
                         ResNetConfig::new(ResNetDepth::R18).with_base_width(16),
                         EncoderHead::Paper,
                     ),
-                    // Bone lengths only (session 10): over five training
-                    // seeds about the test errors of the paper's free
-                    // offsets (means P_err 16.21 vs 16.07 mm, M_err 5.85 vs
-                    // 5.74) and a far better subject model on the
-                    // ground-truth pose (P_err 3.33 vs 5.23 mm, M_err 1.35
-                    // vs 1.85; the template: 4.00 / 1.53; README).
-                    decoder.with_skeleton_form(Some(SkeletonCorrectiveForm::BoneLength)),
+                    // The paper's free skeleton offsets. Bone lengths only
+                    // (`--skeleton-corrective bone-length`, session 10) give
+                    // a far better subject skeleton on the ground-truth pose
+                    // (five seeds: P_err 3.33 vs 5.23 mm) but slightly worse
+                    // test errors on 6 of 7 runs over two subjects (means
+                    // 16.21 / 5.85 vs 16.07 / 5.74 mm; README).
+                    decoder,
                 ),
                 pretrained_backbone: None,
                 examples: ExampleConfig {
@@ -644,18 +644,11 @@ mod tests {
     }
 
     #[test]
-    fn default_preset_uses_bone_lengths_and_paper_preset_free_offsets() {
-        let form = |p| {
-            RunConfig::preset(p, ModelVariant::Full, data(), "hm".into(), 10)
-                .network
-                .decoder
-                .skeleton_form
-        };
-        assert_eq!(
-            form(TrainPreset::Default),
-            Some(SkeletonCorrectiveForm::BoneLength)
-        );
-        assert_eq!(form(TrainPreset::Paper), None);
+    fn presets_use_the_papers_free_skeleton_offsets() {
+        for p in [TrainPreset::Default, TrainPreset::Paper] {
+            let c = RunConfig::preset(p, ModelVariant::Full, data(), "hm".into(), 10);
+            assert_eq!(c.network.decoder.skeleton_form, None, "{p:?}");
+        }
     }
 
     #[test]

@@ -177,8 +177,7 @@ enum Command {
         #[arg(long)]
         encoder_width: Option<usize>,
         /// How the skeleton corrective is applied: free offsets (the paper)
-        /// or finger-bone lengths only [default: the preset's; bone-length
-        /// for `default`, free for `paper`].
+        /// or finger-bone lengths only [default: free].
         #[arg(long, value_enum)]
         skeleton_corrective: Option<dhm_train::run_config::SkeletonFormArg>,
         /// Split file (default DATA/splits.json).
