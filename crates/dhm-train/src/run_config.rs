@@ -126,7 +126,8 @@ pub struct OptimConfig {
     /// learning rate). `dS` is a single `[J, 3]` offset shared by every
     /// frame, so it moves far faster than the encoder can learn poses and
     /// can absorb the encoder's systematic pose error; a factor < 1 slows
-    /// it down.
+    /// it down (0.1 over five seeds, session 10: a better ground-truth-pose
+    /// skeleton on three, worse test P_err; see the README).
     #[serde(default = "one")]
     pub skeleton_lr_factor: f64,
 }
