@@ -277,14 +277,9 @@ impl HostDecoder {
                 .chunks_exact(3)
                 .map(|p| [p[0] as f64, p[1] as f64, p[2] as f64])
                 .collect();
-            let local: Vec<[f64; 3]> = rig
-                .local_pose
-                .iter()
-                .map(|m| [m[0][3], m[1][3], m[2][3]])
-                .collect();
             decoder
                 .skeleton_form()
-                .apply_host(&mut ds, &rig.parents, &local);
+                .apply_host(&mut ds, &rig.parents, &rig.local_translations());
             ds
         });
         let skeleton = HostSkeleton::new(rig, skeleton_corrective.as_deref());

@@ -161,11 +161,7 @@ impl Rig {
                 nv,
                 nj,
             )),
-            local_translations: data
-                .local_pose
-                .iter()
-                .map(|m| [m[0][3], m[1][3], m[2][3]])
-                .collect(),
+            local_translations: data.local_translations(),
             skeleton,
             num_vertices: nv,
         })
@@ -186,9 +182,8 @@ impl Rig {
         self.num_vertices
     }
 
-    /// Rest translation of each joint in its parent's frame (the
-    /// translation column of `RigData::local_pose`; for the root, its
-    /// model-space position), in joint order, mm.
+    /// [`RigData::local_translations`], kept with the tensors (joint order,
+    /// mm).
     ///
     /// # Shapes
     /// - returns: `[J][3]`
@@ -230,6 +225,15 @@ impl Rig {
 }
 
 impl RigData {
+    /// Rest translation of each joint in its parent's frame (translation
+    /// columns of `local_pose`; for the root, its model-space position). `[J][3]`
+    pub fn local_translations(&self) -> Vec<[f64; 3]> {
+        self.local_pose
+            .iter()
+            .map(|m| [m[0][3], m[1][3], m[2][3]])
+            .collect()
+    }
+
     /// Rest joint positions (translation columns of `global_pose`). `[J][3]`
     pub fn rest_joint_positions(&self) -> Vec<[f64; 3]> {
         self.global_pose

@@ -710,7 +710,6 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         };
         let step = state.step;
         let epoch = plan.epoch_of(step);
-        let lr = config.optim.learning_rate_at(epoch);
         let rates = config.optim.learning_rates_at(epoch);
         let bt = batch_tensors(&batch, &config, &device);
         let t = Instant::now();
@@ -762,7 +761,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         rows.push(MetricsRow {
             step,
             epoch,
-            lr,
+            lr: rates.encoder,
             loss: values,
             skipped: !finite,
             times,

@@ -16,10 +16,15 @@
 //! With a rest bone `t_j` (joint `j`'s translation in its parent's frame)
 //! and its unit direction `u_j = t_j / |t_j|`, bone-length form:
 //! `dS_j = (y_j . u_j) u_j` for a finger joint, `dS_j = y_j` for the root and
-//! its children, where `y_j` is the network's output for joint `j`.
+//! its children, where `y_j` is the network's output for joint `j`. A finger
+//! bone of zero length has no direction to grow along: its `u_j` is 0, so it
+//! keeps its (zero) length instead of getting an arbitrary direction.
 
 use burn::config::Config;
 use burn::tensor::{Tensor, TensorData, assert_shape};
+
+/// A finger bone shorter than this (mm) counts as zero-length.
+const ZERO_BONE_MM: f64 = 1e-9;
 
 /// How the skeleton corrective's output is applied (see the
 /// [module docs](self)).
@@ -33,15 +38,14 @@ pub enum SkeletonCorrectiveForm {
 }
 
 impl SkeletonCorrectiveForm {
-    /// Per joint, the unit axis its offset is projected onto, or `None`
-    /// where the offset stays free.
+    /// Per joint, the unit axis its offset is projected onto (zero for a
+    /// zero-length finger bone), or `None` where the offset stays free.
     ///
     /// # Shapes
     /// - parents: `[J]`; local_translations: `[J][3]` (mm)
     ///
     /// # Panics
-    /// If the lengths differ, or a finger bone has zero length (a
-    /// validated rig has none).
+    /// If the lengths differ (a bug of the caller).
     pub fn bone_axes(
         self,
         parents: &[Option<usize>],
@@ -55,14 +59,16 @@ impl SkeletonCorrectiveForm {
         parents
             .iter()
             .zip(local_translations)
-            .enumerate()
-            .map(|(j, (&parent, t))| match (self, parent) {
+            .map(|(&parent, t)| match (self, parent) {
                 (Self::Free, _) | (_, None) => None,
                 (Self::BoneLength, Some(p)) if parents[p].is_none() => None,
                 (Self::BoneLength, Some(_)) => {
                     let n = (t[0] * t[0] + t[1] * t[1] + t[2] * t[2]).sqrt();
-                    assert!(n > 1e-9, "bone_axes: joint {j} has a zero-length bone");
-                    Some([t[0] / n, t[1] / n, t[2] / n])
+                    Some(if n > ZERO_BONE_MM {
+                        [t[0] / n, t[1] / n, t[2] / n]
+                    } else {
+                        [0.0; 3]
+                    })
                 }
             })
             .collect()
@@ -188,6 +194,13 @@ mod tests {
         let mut free = offsets();
         SkeletonCorrectiveForm::Free.apply_host(&mut free, &parents, &t);
         assert_eq!(free, offsets());
+        // A zero-length finger bone gets no offset (and no panic).
+        let mut flat = t.clone();
+        flat[3] = [0.0; 3];
+        let mut y = offsets();
+        SkeletonCorrectiveForm::BoneLength.apply_host(&mut y, &parents, &flat);
+        assert_eq!(y[3], [0.0; 3]);
+        assert!((y[2][0] - 6.6).abs() < 1e-12 && y[1] == offsets()[1]);
     }
 
     fn tensor(rows: &[[f64; 3]], b: usize, device: &Device) -> Tensor<3> {
