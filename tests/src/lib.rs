@@ -6,7 +6,9 @@ use std::path::{Path, PathBuf};
 use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{
+    DataConfig, ModelVariant, RunConfig, Schedule, ScheduleArg, TrainOverrides, TrainPreset,
+};
 
 /// A directory removed on drop.
 pub struct TempDir(pub PathBuf);
@@ -68,7 +70,13 @@ pub fn tiny_config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig
             ..KrtReadConfig::default()
         },
     };
-    let mut c = RunConfig::preset(TrainPreset::Default, variant, data, hm, nv);
+    // The paper's end-to-end schedule (the staged one has `tiny_staged_config`).
+    let mut c = RunConfig::preset(TrainPreset::Default, variant, data, hm, nv).with_overrides(
+        &TrainOverrides {
+            schedule: Some(ScheduleArg::EndToEnd),
+            ..TrainOverrides::default()
+        },
+    );
     c.examples.input = ImageSize {
         width: 64,
         height: 64,
@@ -82,5 +90,24 @@ pub fn tiny_config(root: &Path, variant: ModelVariant, epochs: u64) -> RunConfig
     c.optim.epochs = epochs;
     c.optim.decoder_warmup_epochs = 1;
     c.checkpoint_every = 3;
+    c
+}
+
+/// [`tiny_config`] of the full model with the staged schedule, sized like
+/// it: 4 IK steps, 5 model-building steps of 2 frames, then `epochs` of the
+/// encoder.
+pub fn tiny_staged_config(root: &Path, epochs: u64) -> RunConfig {
+    let mut c = tiny_config(root, ModelVariant::Full, epochs).with_overrides(&TrainOverrides {
+        schedule: Some(ScheduleArg::Staged),
+        ..TrainOverrides::default()
+    });
+    c.optim.decoder_warmup_epochs = 0;
+    if let Schedule::Staged(st) = &mut c.schedule {
+        st.ik_steps = 4;
+        st.fit_steps = 5;
+        st.fit_batch_frames = 2;
+        st.fit_views = 2;
+        st.fit_lr_milestones = vec![3];
+    }
     c
 }

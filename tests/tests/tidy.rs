@@ -1,6 +1,6 @@
 //! Tidy checks of the workspace's invariants (see ARCHITECTURE.md), as
 //! ordinary tests: dependency direction, no backend choice in libraries, crate
-//! docs present, no stubs.
+//! docs present, no stubs, no work-log words or issue numbers in docs and code.
 
 use std::path::{Path, PathBuf};
 
@@ -145,4 +145,145 @@ fn the_skeleton_copies_agree() {
         dhm_model::files::REFERENCE_PARENTS,
         dhm_skin::skeleton::REFERENCE_PARENTS
     );
+}
+
+/// Files under `dir` (recursively, build output skipped) whose name ends in
+/// `.{ext}`.
+fn files_with_extension(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
+    for entry in std::fs::read_dir(dir).unwrap() {
+        let p = entry.unwrap().path();
+        if p.is_dir() {
+            if p.file_name().is_some_and(|n| n != "target") {
+                files_with_extension(&p, ext, out);
+            }
+        } else if p.extension().is_some_and(|e| e == ext) {
+            out.push(p);
+        }
+    }
+}
+
+/// Whether `line` holds `word` (lower-case ASCII), or its plural in `s`, as a
+/// word of its own, ignoring case.
+fn has_word(line: &str, word: &str) -> bool {
+    let lower = line.to_ascii_lowercase();
+    let b = lower.as_bytes();
+    let is_word = |c: u8| c.is_ascii_alphanumeric() || c == b'_';
+    let mut from = 0;
+    while let Some(i) = lower[from..].find(word) {
+        let start = from + i;
+        let mut end = start + word.len();
+        if b.get(end) == Some(&b's') {
+            end += 1;
+        }
+        let before = start == 0 || !is_word(b[start - 1]);
+        let after = end == b.len() || !is_word(b[end]);
+        if before && after {
+            return true;
+        }
+        from = start + 1;
+    }
+    false
+}
+
+/// Whether `line` refers to an issue by number: a `#` and a digit after a
+/// space or an opening parenthesis, or the word "issue" (or "issues") and
+/// then a space and a digit. Rust attributes (`#[`) and markdown headings
+/// (`# `) are not followed by a digit.
+fn has_issue_number(line: &str) -> bool {
+    let b = line.as_bytes();
+    let hash = b
+        .windows(3)
+        .any(|w| matches!(w[0], b' ' | b'(') && w[1] == b'#' && w[2].is_ascii_digit());
+    let lower = line.to_ascii_lowercase();
+    let word = lower.match_indices("issue").any(|(i, _)| {
+        let rest = lower[i + "issue".len()..].trim_start_matches('s');
+        let before = i == 0 || !lower.as_bytes()[i - 1].is_ascii_alphanumeric();
+        before
+            && rest.starts_with(' ')
+            && rest[1..].starts_with(|c: char| c.is_ascii_digit() || c == '#')
+    });
+    hash || word
+}
+
+/// The docs and the code say what is, not when or in which round of work it
+/// came to be: the README, ARCHITECTURE.md, every markdown file under
+/// `docs/` and every Rust file under `crates/`, `tests/` and `xtask/` are
+/// free of the word below (a word of its own, any case) and of issue
+/// numbers. Findings go to `docs/experiments.md`, speed to
+/// `docs/benchmarks.md`, stated as findings.
+#[test]
+fn docs_and_code_carry_no_work_log_words_or_issue_numbers() {
+    // Spelled in two pieces so that this file passes its own check.
+    let work_log_word = concat!("sess", "ion");
+    // Exact line fragments that may use the word (e.g. an external API's
+    // name), each with a comment saying why. None is needed today.
+    let allowed: &[&str] = &[];
+    let root = root();
+    let mut files = vec![root.join("README.md"), root.join("ARCHITECTURE.md")];
+    files_with_extension(&root.join("docs"), "md", &mut files);
+    for dir in ["crates", "tests", "xtask"] {
+        files_with_extension(&root.join(dir), "rs", &mut files);
+    }
+    let mut hits = Vec::new();
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let name = f.strip_prefix(&root).unwrap_or(f).display().to_string();
+        for (n, line) in text.lines().enumerate() {
+            if allowed.iter().any(|a| line.contains(a)) {
+                continue;
+            }
+            if has_word(line, work_log_word) {
+                hits.push(format!(
+                    "{name}:{}: the word `{work_log_word}`: {line}",
+                    n + 1
+                ));
+            }
+            if has_issue_number(line) {
+                hits.push(format!("{name}:{}: an issue number: {line}", n + 1));
+            }
+        }
+    }
+    assert!(
+        hits.is_empty(),
+        "state findings, not the history of the work:\n{}",
+        hits.join("\n")
+    );
+}
+
+#[test]
+fn the_work_log_scan_finds_what_it_should() {
+    // Built from pieces so that this file passes the scan above.
+    let word = concat!("sess", "ion");
+    let capital = concat!("Sess", "ion");
+    for hit in [
+        format!("In {capital} 5 we"),
+        format!("{word}s 6, 7"),
+        format!("({word}-10 runs)"),
+        format!("this {word}'s build"),
+    ] {
+        assert!(has_word(&hit, word), "{hit}");
+    }
+    for miss in ["obsessional", "a_session_id", "lease of the device"] {
+        assert!(!has_word(miss, word), "{miss}");
+    }
+    let h = '#';
+    for hit in [
+        format!("see issue {h}12"),
+        format!("fixed ({h}3)"),
+        format!("issue {}", 5),
+        format!("Issues {} and 6", 2),
+    ] {
+        assert!(has_issue_number(&hit), "{hit}");
+    }
+    for miss in [
+        "#[derive(Debug)]",
+        "## Heading",
+        "# 1. numbered heading",
+        "colour \"#1f77b4\"",
+        "r#\"raw\"#",
+        "the issue's target",
+        "issue tracker",
+    ] {
+        assert!(!has_issue_number(miss), "{miss}");
+    }
 }

@@ -11,11 +11,11 @@ use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
 use dhm_train::BackendKind;
-use dhm_train::checkpoint::latest_checkpoint;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, REPORT_JSON};
 use dhm_train::run_config::{
-    DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
+    DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, ScheduleArg,
+    TrainOverrides, TrainPreset,
 };
 use dhm_train::synth_cmd::{SynthPresetArg, run_synth};
 use dhm_train::train_cmd::{TrainOptions, TrainSummary, train};
@@ -65,6 +65,14 @@ pub struct TrainArgs {
     /// Skip the LBS-only baseline.
     #[arg(long)]
     pub no_baseline: bool,
+    /// How the full model is trained; default: the preset's (`staged` for
+    /// `default`, `end-to-end` for `paper`).
+    #[arg(long, value_enum)]
+    pub schedule: Option<ScheduleArg>,
+    /// Skip the second full model trained end to end (the paper's
+    /// procedure, `OUT/end_to_end`) that a staged main run is compared with.
+    #[arg(long)]
+    pub no_end_to_end: bool,
     /// Which mesh the Laplacian smooths (both runs); default: the preset's.
     #[arg(long, value_enum)]
     pub laplacian_target: Option<LaplacianTargetArg>,
@@ -89,7 +97,7 @@ fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
         );
         return Ok(());
     }
-    let resume = latest_checkpoint(run)?.is_some();
+    let resume = dhm_train::train_cmd::has_progress(run)?;
     let t = Instant::now();
     let s = train(
         config,
@@ -227,6 +235,16 @@ fn print_report(args: &TrainArgs, report: &EvalReport) {
         pct(m.m_err_percent),
         pct(m.v_err_percent)
     );
+    let e2e = dhm_train::report::FULL_END_TO_END_MODEL;
+    if report.models.contains_key(e2e) {
+        let m = report.margin_percent(e2e, BASELINE_MODEL);
+        println!(
+            "full model trained end to end (the paper's procedure) vs baseline: P_err {}, M_err {}, V_err {}",
+            pct(m.p_err_percent),
+            pct(m.m_err_percent),
+            pct(m.v_err_percent)
+        );
+    }
     let gt = |n: &str| format!("{n}{}", dhm_train::eval_cmd::GT_POSE_SUFFIX);
     if report.models.contains_key(&gt(FULL_MODEL)) {
         let m = report.margin_percent(&gt(FULL_MODEL), &gt(BASELINE_MODEL));
@@ -244,13 +262,24 @@ fn print_report(args: &TrainArgs, report: &EvalReport) {
 /// seed `train_seed` (`None`: the preset's), evaluates both and returns the
 /// report written to `out`.
 fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> Result<EvalReport> {
-    let mut variants = vec![(ModelVariant::Full, out.to_path_buf())];
+    let mut variants = vec![(ModelVariant::Full, out.to_path_buf(), args.schedule)];
     if !args.no_baseline {
-        variants.push((ModelVariant::Baseline, out.join("baseline")));
+        variants.push((ModelVariant::Baseline, out.join("baseline"), None));
+    }
+    let staged_main = match args.schedule {
+        Some(s) => s == ScheduleArg::Staged,
+        None => args.preset == TrainPreset::Default,
+    };
+    if staged_main && !args.no_end_to_end {
+        variants.push((
+            ModelVariant::Full,
+            out.join(dhm_train::eval_cmd::END_TO_END_DIR),
+            Some(ScheduleArg::EndToEnd),
+        ));
     }
     if args.backend == BackendKind::Wgpu {
         let s = |p: &Path| p.display().to_string();
-        for (variant, run) in &variants {
+        for (variant, run, schedule) in &variants {
             let mut a = vec![
                 "train".to_string(),
                 "--data".into(),
@@ -267,12 +296,21 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
             if finished(run)? {
                 continue;
             }
-            if latest_checkpoint(run)?.is_some() {
+            if dhm_train::train_cmd::has_progress(run)? {
                 a.push("--resume".into());
             }
             if let Some(seed) = train_seed {
                 a.push("--train-seed".into());
                 a.push(seed.to_string());
+            }
+            if let Some(schedule) = schedule {
+                a.push("--schedule".into());
+                a.push(
+                    clap::ValueEnum::to_possible_value(schedule)
+                        .expect("every schedule has a name")
+                        .get_name()
+                        .to_string(),
+                );
             }
             if let Some(f) = args.decoder_lr_factor {
                 a.push("--decoder-lr-factor".into());
@@ -301,7 +339,7 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
         .rig_data()
         .template_vertices
         .len();
-    for (variant, run) in &variants {
+    for (variant, run, schedule) in &variants {
         let data = DataConfig {
             root: args.data.clone(),
             subject: args.subject,
@@ -313,6 +351,7 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
                 seed: train_seed,
                 decoder_lr_factor: args.decoder_lr_factor,
                 skeleton_lr_factor: args.skeleton_lr_factor,
+                schedule: *schedule,
                 ..TrainOverrides::default()
             });
         if let Some(t) = args.laplacian_target {

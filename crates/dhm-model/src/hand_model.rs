@@ -7,7 +7,8 @@ use burn::tensor::{DType, Device};
 use dhm_skin::{Rig, RigData};
 
 use crate::error::HandModelError;
-use crate::files::{HandModelFiles, read_hand_model_dir};
+use crate::files::{HandModelFiles, ValidationTolerance, read_hand_model_dir_with};
+use crate::personalised::{read_bind_offset, tolerance_for_offset};
 use crate::io::write_atomic;
 
 /// A template hand: mesh, 22-joint skeleton, skinning weights.
@@ -30,9 +31,14 @@ pub fn bundled_low_res_hand_model_dir() -> PathBuf {
 }
 
 impl HandModel {
-    /// Loads and validates a directory in the reference format.
+    /// Loads and validates a directory in the reference format (a
+    /// personalised model's declared bind offset,
+    /// [`crate::personalised::BIND_OFFSET_FILE`], widens the inverse-bind
+    /// check to it).
     pub fn load(dir: &Path) -> Result<Self, HandModelError> {
-        let mut model = Self::from_files(read_hand_model_dir(dir)?)?;
+        let tolerance = tolerance_for_offset(read_bind_offset(dir)?);
+        let files = read_hand_model_dir_with(dir, &tolerance)?;
+        let mut model = Self::from_files_with(files, &tolerance)?;
         model.source = Some(dir.to_path_buf());
         Ok(model)
     }
@@ -44,7 +50,15 @@ impl HandModel {
 
     /// Validates in-memory files and builds the rig.
     pub fn from_files(files: HandModelFiles) -> Result<Self, HandModelError> {
-        files.validate()?;
+        Self::from_files_with(files, &ValidationTolerance::default())
+    }
+
+    /// [`HandModel::from_files`] with a validation tolerance.
+    pub fn from_files_with(
+        files: HandModelFiles,
+        tolerance: &ValidationTolerance,
+    ) -> Result<Self, HandModelError> {
+        files.validate_with(tolerance)?;
         let rig = RigData {
             parents: files.parents.clone(),
             local_pose: files.local_pose.clone(),

@@ -13,6 +13,7 @@ pub mod hand_model;
 pub mod host_decoder;
 pub mod io;
 pub mod nn;
+pub mod personalised;
 
 pub use deep_hand_mesh::{DeepHandMesh, DeepHandMeshConfig, HandPrediction};
 pub use error::HandModelError;
@@ -20,6 +21,7 @@ pub use hand_model::{
     HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
 };
 pub use host_decoder::{HostDecoder, HostHand};
+pub use personalised::{PersonalisedHandModel, personalised_hand_model, write_personalised_hand_model};
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
     IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,

@@ -39,9 +39,9 @@ struct Latest {
 }
 
 /// Writes a checkpoint of `model`, `optimizer` and `state` atomically.
-pub fn save_checkpoint(
+pub fn save_checkpoint<M: Module>(
     run: &Path,
-    model: &DeepHandMesh,
+    model: &M,
     optimizer: &ModuleOptimizer,
     state: &TrainState,
 ) -> Result<PathBuf> {
@@ -152,8 +152,15 @@ pub fn read_state(dir: &Path) -> Result<TrainState> {
 
 /// Loads the weights of a checkpoint into `model` (same architecture).
 pub fn load_model(dir: &Path, model: DeepHandMesh) -> Result<DeepHandMesh> {
+    load_module(dir, model)
+}
+
+/// Loads the weights of a checkpoint into any module of the saved
+/// architecture (a [`DeepHandMesh`], or a staged run's
+/// [`crate::staged::FitModel`]).
+pub fn load_module<M: Module>(dir: &Path, module: M) -> Result<M> {
     let path = dir.join("model.bpk");
-    model
+    module
         .try_load_file(&path)
         .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
 }

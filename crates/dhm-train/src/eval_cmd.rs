@@ -24,7 +24,9 @@ use crate::mesh_view::{
     ComparisonConfig, FramingConfig, error_colormap, frame_mesh, render_comparison_png,
     write_obj_with_colors,
 };
-use crate::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, ModelAccumulator, REPORT_JSON};
+use crate::report::{
+    BASELINE_MODEL, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL, ModelAccumulator, REPORT_JSON,
+};
 use crate::run_config::{ModelVariant, RunConfig};
 use crate::train_cmd::{Setup, setup, template_weights};
 
@@ -533,8 +535,13 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
     Ok((!frames.is_empty()).then_some(acc))
 }
 
+/// `RUN/end_to_end`: a full model trained end to end beside a staged run
+/// (`cargo xtask train` puts it there), evaluated as
+/// [`FULL_END_TO_END_MODEL`].
+pub const END_TO_END_DIR: &str = "end_to_end";
+
 /// `dhm eval --run RUN`: evaluates RUN (named after its variant) and, when
-/// `RUN/baseline` holds a trained run, that too; writes `RUN/report.json`
+/// `RUN/baseline` (or `RUN/end_to_end`) holds a trained run, that too; writes `RUN/report.json`
 /// and `RUN/report.md`, merging with models already in the report.
 pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     let config = RunConfig::read(&run.join("config.json"))?;
@@ -557,6 +564,10 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     let baseline = run.join("baseline");
     if config.variant == ModelVariant::Full && baseline.join("config.json").is_file() {
         runs.push((baseline, BASELINE_MODEL, &[]));
+    }
+    let end_to_end = run.join(END_TO_END_DIR);
+    if config.variant == ModelVariant::Full && end_to_end.join("config.json").is_file() {
+        runs.push((end_to_end, FULL_END_TO_END_MODEL, &[]));
     }
     let subject = options.subject.unwrap_or(config.data.subject);
     let (json_name, md_name) = options.split.report_files();

@@ -6,6 +6,7 @@ pub mod alloc;
 pub mod backend;
 pub mod checkpoint;
 pub mod eval_cmd;
+pub mod export_cmd;
 pub mod fused_adam;
 pub mod infer_cmd;
 pub mod inspect_cmd;
@@ -15,6 +16,7 @@ pub mod pose_cmd;
 pub mod render_cmd;
 pub mod report;
 pub mod run_config;
+pub mod staged;
 pub mod synth_cmd;
 pub mod train_cmd;
 

@@ -223,7 +223,56 @@ pub fn pose_losses(
     Ok(map)
 }
 
+/// When the hand-model directory holds an exported pose corrective
+/// ([`dhm_model::personalised::POSE_CORRECTIVE_FILE`]), adds its `dM_theta`
+/// for the request's pose to the request's vertex offsets.
+fn add_pose_corrective(
+    dir: &Path,
+    model: &HandModel,
+    req: &mut PoseRequest,
+    input: &Path,
+) -> Result<()> {
+    use dhm_model::personalised::{POSE_CORRECTIVE_FILE, PoseCorrectiveInput, PoseCorrectiveWeights};
+    let path = dir.join(POSE_CORRECTIVE_FILE);
+    if !path.is_file() {
+        return Ok(());
+    }
+    let weights = PoseCorrectiveWeights::read(&path)?;
+    anyhow::ensure!(
+        weights.num_vertices() == model.num_vertices(),
+        "{}: the pose corrective has {} vertices, the hand model {}",
+        path.display(),
+        weights.num_vertices(),
+        model.num_vertices()
+    );
+    let x: Vec<f64> = match (weights.input, &req.theta, &req.euler) {
+        (PoseCorrectiveInput::Theta, Some(theta), _) => theta.clone(),
+        (PoseCorrectiveInput::Theta, None, _) => bail!(
+            "{}: the hand model's pose corrective ({}) reads the 28 pose parameters: give `theta`, not `euler`",
+            input.display(),
+            path.display()
+        ),
+        (PoseCorrectiveInput::Euler, Some(theta), _) => dhm_skin::reference::euler_from_theta_f64(theta)
+            .into_iter()
+            .flatten()
+            .collect(),
+        (PoseCorrectiveInput::Euler, None, Some(e)) => e.iter().flatten().copied().collect(),
+        (PoseCorrectiveInput::Euler, None, None) => unreachable!("checked by PoseRequest::read"),
+    };
+    let offsets = weights.offsets(&x);
+    req.vertex_offset = Some(match req.vertex_offset.take() {
+        Some(given) => given
+            .iter()
+            .zip(&offsets)
+            .map(|(a, b)| [a[0] + b[0], a[1] + b[1], a[2] + b[2]])
+            .collect(),
+        None => offsets,
+    });
+    Ok(())
+}
+
 /// The whole command: read, pose, write `output` (and `obj`), atomically.
+/// A hand model exported with its pose corrective applies it.
 pub fn run_pose(
     hand_model: &Path,
     input: &Path,
@@ -233,7 +282,8 @@ pub fn run_pose(
     dtype: DType,
 ) -> Result<()> {
     let model = HandModel::load(hand_model)?;
-    let req = PoseRequest::read(input, model.num_vertices())?;
+    let mut req = PoseRequest::read(input, model.num_vertices())?;
+    add_pose_corrective(hand_model, &model, &mut req, input)?;
     let posed = pose_request(&model, &req, device, dtype);
     let losses = pose_losses(&model, &req, &posed, device, dtype)?;
     let response = PoseResponse {

@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 pub const FULL_MODEL: &str = "full";
 /// Model key of the comparison baseline (e.g. without the correctives).
 pub const BASELINE_MODEL: &str = "baseline";
+/// Row name of the full model trained end to end (the paper's procedure)
+/// beside a staged one: `RUN/end_to_end`.
+pub const FULL_END_TO_END_MODEL: &str = "full_end_to_end";
 /// Model key of the trained full model with every corrective removed at
 /// test time (`dhm eval --without all-correctives`).
 pub const FULL_WITHOUT_CORRECTIVES_MODEL: &str = "full_without_correctives";

@@ -39,6 +39,130 @@ pub enum ModelVariant {
     Baseline,
 }
 
+/// How the full model is trained.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Schedule {
+    /// The paper's procedure: encoder and decoder trained together from the
+    /// first step, on the images (the `paper` preset; configs saved before
+    /// the field existed read as this).
+    #[default]
+    EndToEnd,
+    /// The model built first, the encoder second (see [`StagedSchedule`]).
+    Staged(StagedSchedule),
+}
+
+/// The staged schedule of a full model, in three phases:
+///
+/// 1. **Inverse kinematics**: one free pose vector per training frame,
+///    fitted to that frame's 3D joints through the untrained decoder
+///    (template skeleton), all frames in every step, pose loss only.
+/// 2. **Model building**: those pose vectors and the decoder's correctives
+///    optimised together on the pose, depth, penetration and Laplacian
+///    losses (no images, no encoder), so the identity correctives cannot
+///    absorb an encoder's pose error.
+/// 3. **Encoder**: a fresh encoder trained on the images against the frozen
+///    decoder with the [`OptimConfig`] schedule, on the pose loss (and
+///    optionally all losses) plus an L1 loss towards the frame's fitted pose
+///    vector (`theta_weight`).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct StagedSchedule {
+    /// Inverse-kinematics steps (phase 1).
+    pub ik_steps: u64,
+    /// Adam learning rate of the pose vectors in phase 1 (radians).
+    pub ik_lr: f64,
+    /// Model-building steps (phase 2).
+    pub fit_steps: u64,
+    /// Frames per model-building step (one random input camera each; its
+    /// depth views are drawn as in training).
+    pub fit_batch_frames: usize,
+    /// Depth views per frame in phase 2.
+    pub fit_views: usize,
+    /// The decoder's Adam learning rate in phase 2 (the skeleton
+    /// corrective's is this times [`OptimConfig::skeleton_lr_factor`]).
+    pub fit_lr: f64,
+    /// The pose vectors' Adam learning rate in phase 2 (radians).
+    pub fit_pose_lr: f64,
+    /// Phase-2 steps at which both phase-2 learning rates are multiplied by
+    /// [`OptimConfig::lr_gamma`].
+    pub fit_lr_milestones: Vec<u64>,
+    /// Losses of phase 3.
+    pub encoder_losses: EncoderStageLosses,
+    /// Weight of phase 3's L1 loss `mean |theta - theta_fit|` (radians)
+    /// towards the fitted pose vectors; 0 = off.
+    pub theta_weight: f64,
+}
+
+/// The losses of the encoder phase of a [`StagedSchedule`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum EncoderStageLosses {
+    /// The pose (joint) loss only: no rendering, no mesh losses.
+    Pose,
+    /// Every configured loss, as in end-to-end training.
+    All,
+}
+
+impl StagedSchedule {
+    /// The CPU-sized schedule of the `default` preset.
+    pub fn default_preset() -> Self {
+        Self {
+            ik_steps: 300,
+            ik_lr: 0.03,
+            fit_steps: 1500,
+            fit_batch_frames: 8,
+            fit_views: 6,
+            fit_lr: 1e-3,
+            fit_pose_lr: 3e-3,
+            fit_lr_milestones: vec![1200],
+            encoder_losses: EncoderStageLosses::Pose,
+            theta_weight: 30.0,
+        }
+    }
+
+    /// The learning rates of phase-2 step `step`: decoder (the skeleton
+    /// corrective apart) and pose vectors.
+    pub fn fit_rates_at(&self, step: u64, gamma: f64) -> (f64, f64) {
+        let drops = self.fit_lr_milestones.iter().filter(|&&m| step >= m).count();
+        let f = gamma.powi(drops as i32);
+        (self.fit_lr * f, self.fit_pose_lr * f)
+    }
+
+    fn validate(&self) -> anyhow::Result<()> {
+        let positive = |name: &str, v: f64| {
+            anyhow::ensure!(
+                v.is_finite() && v > 0.0,
+                "schedule.staged.{name} must be finite and > 0, got {v}"
+            );
+            Ok(())
+        };
+        positive("ik_lr", self.ik_lr)?;
+        positive("fit_lr", self.fit_lr)?;
+        positive("fit_pose_lr", self.fit_pose_lr)?;
+        anyhow::ensure!(
+            self.theta_weight.is_finite() && self.theta_weight >= 0.0,
+            "schedule.staged.theta_weight must be finite and >= 0, got {}",
+            self.theta_weight
+        );
+        anyhow::ensure!(
+            self.fit_batch_frames > 0,
+            "schedule.staged.fit_batch_frames must be > 0"
+        );
+        anyhow::ensure!(self.fit_views > 0, "schedule.staged.fit_views must be > 0");
+        Ok(())
+    }
+}
+
+/// Command-line spelling of the [`Schedule`] kinds.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
+pub enum ScheduleArg {
+    /// The paper's end-to-end training (with the paper's free skeleton
+    /// offsets unless `--skeleton-corrective` says otherwise).
+    EndToEnd,
+    /// Model building first, then the encoder against the frozen decoder.
+    Staged,
+}
+
 /// Where the capture is.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct DataConfig {
@@ -95,6 +219,9 @@ pub struct TrainOverrides {
     pub skeleton_form: Option<SkeletonCorrectiveForm>,
     /// [`RunConfig::seed`].
     pub seed: Option<u64>,
+    /// [`RunConfig::schedule`]: `EndToEnd` also restores the paper's free
+    /// skeleton offsets unless `skeleton_form` is given.
+    pub schedule: Option<ScheduleArg>,
 }
 
 /// Optimiser and schedule.
@@ -126,7 +253,7 @@ pub struct OptimConfig {
     /// learning rate). `dS` is a single `[J, 3]` offset shared by every
     /// frame, so it moves far faster than the encoder can learn poses and
     /// can absorb the encoder's systematic pose error; a factor < 1 slows
-    /// it down (0.1 over five seeds, session 10: a better ground-truth-pose
+    /// it down (0.1 over five seeds: a better ground-truth-pose
     /// skeleton on three, worse test P_err; see the README).
     #[serde(default = "one")]
     pub skeleton_lr_factor: f64,
@@ -197,8 +324,12 @@ pub struct RunConfig {
     pub pretrained_backbone: Option<PathBuf>,
     /// Crops and views.
     pub examples: ExampleConfig,
-    /// Optimiser.
+    /// Optimiser (of the encoder phase in a staged schedule).
     pub optim: OptimConfig,
+    /// End-to-end or staged (full model only; the baseline always trains
+    /// end to end).
+    #[serde(default)]
+    pub schedule: Schedule,
     /// Loss terms and weights.
     pub losses: LossConfig,
     /// Steps between checkpoints (and one at the end).
@@ -356,6 +487,20 @@ impl RunConfig {
             1000 + data.subject as u64,
         )
         .with_correctives(correctives);
+        // The default preset builds the full model in stages (model first,
+        // encoder second) with bone-length skeleton offsets, the form of the
+        // subjects this studio and real hands differ by; `--schedule
+        // end-to-end` restores the paper's procedure and free offsets.
+        let default_schedule = match variant {
+            ModelVariant::Full => Schedule::Staged(StagedSchedule::default_preset()),
+            ModelVariant::Baseline => Schedule::EndToEnd,
+        };
+        let default_decoder = match default_schedule {
+            Schedule::Staged(_) => decoder
+                .clone()
+                .with_skeleton_form(Some(SkeletonCorrectiveForm::BoneLength)),
+            Schedule::EndToEnd => decoder.clone(),
+        };
         let size = |s: u32| ImageSize {
             width: s,
             height: s,
@@ -372,12 +517,12 @@ impl RunConfig {
                         EncoderHead::Paper,
                     ),
                     // The paper's free skeleton offsets. Bone lengths only
-                    // (`--skeleton-corrective bone-length`, session 10) give
+                    // (`--skeleton-corrective bone-length`) give
                     // a far better subject skeleton on the ground-truth pose
                     // (five seeds: P_err 3.33 vs 5.23 mm) but slightly worse
                     // test errors on 6 of 7 runs over two subjects (means
                     // 16.21 / 5.85 vs 16.07 / 5.74 mm; README).
-                    decoder,
+                    default_decoder,
                 ),
                 pretrained_backbone: None,
                 examples: ExampleConfig {
@@ -393,15 +538,16 @@ impl RunConfig {
                     lr_milestones: vec![6],
                     lr_gamma: 0.1,
                     // 2 (the encoder alone first) was the default until
-                    // session 7: training everything from the start, as the
+                    // measured against 0: training everything from the start, as the
                     // paper does, gave better P_err, V_err and shape on
                     // both seeds (README).
                     decoder_warmup_epochs: 0,
-                    // 0.1 and 0.3 were tried (sessions 6, 7): better shape
+                    // 0.1 and 0.3 were tried: better shape
                     // with the ground-truth pose, no better test margins.
                     decoder_lr_factor: 1.0,
                     skeleton_lr_factor: 1.0,
                 },
+                schedule: default_schedule,
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
                 keep_checkpoints: default_keep_checkpoints(),
@@ -433,6 +579,7 @@ impl RunConfig {
                     decoder_lr_factor: 1.0,
                     skeleton_lr_factor: 1.0,
                 },
+                schedule: Schedule::EndToEnd,
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
                 keep_checkpoints: default_keep_checkpoints(),
@@ -484,6 +631,19 @@ impl RunConfig {
         }
         if let Some(a) = o.augmentation {
             self.examples.augmentation = a;
+        }
+        match o.schedule {
+            None => {}
+            Some(ScheduleArg::EndToEnd) => {
+                self.schedule = Schedule::EndToEnd;
+                self.network.decoder.skeleton_form = None;
+            }
+            Some(ScheduleArg::Staged) => {
+                if !matches!(self.schedule, Schedule::Staged(_)) {
+                    self.schedule = Schedule::Staged(StagedSchedule::default_preset());
+                    self.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::BoneLength);
+                }
+            }
         }
         if let Some(f) = o.skeleton_form {
             self.network.decoder.skeleton_form = Some(f);
@@ -553,6 +713,9 @@ impl RunConfig {
             self.optim.skeleton_lr_factor
         );
         anyhow::ensure!(self.checkpoint_every > 0, "checkpoint_every must be > 0");
+        if let Schedule::Staged(staged) = &self.schedule {
+            staged.validate()?;
+        }
         self.losses
             .validate()
             .map_err(|e| anyhow::anyhow!("losses: {e}"))?;
@@ -602,8 +765,9 @@ mod tests {
             stem_kernels: Some(Kernels::Host),
             augmentation: Some(Augmentation::standard()),
             encoder_width: Some(32),
-            skeleton_form: Some(SkeletonCorrectiveForm::BoneLength),
+            skeleton_form: Some(SkeletonCorrectiveForm::Free),
             seed: Some(2),
+            schedule: None,
         };
         let c = preset().with_overrides(&o);
         let mut expected = preset();
@@ -619,7 +783,7 @@ mod tests {
         expected.stem_kernels = Kernels::Host;
         expected.examples.augmentation = Augmentation::standard();
         expected.network.encoder.backbone.base_width = 32;
-        expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::BoneLength);
+        expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::Free);
         expected.seed = 2;
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));
@@ -645,11 +809,64 @@ mod tests {
     }
 
     #[test]
-    fn presets_use_the_papers_free_skeleton_offsets() {
-        for p in [TrainPreset::Default, TrainPreset::Paper] {
-            let c = RunConfig::preset(p, ModelVariant::Full, data(), "hm".into(), 10);
-            assert_eq!(c.network.decoder.skeleton_form, None, "{p:?}");
+    fn schedules_of_the_presets_and_their_skeleton_forms() {
+        let full = |p| RunConfig::preset(p, ModelVariant::Full, data(), "hm".into(), 10);
+        // The paper: end to end, free offsets.
+        let paper = full(TrainPreset::Paper);
+        assert_eq!(paper.schedule, Schedule::EndToEnd);
+        assert_eq!(paper.network.decoder.skeleton_form, None);
+        // The default: staged, bone lengths.
+        let default = full(TrainPreset::Default);
+        assert!(matches!(default.schedule, Schedule::Staged(_)));
+        assert_eq!(
+            default.network.decoder.skeleton_form,
+            Some(SkeletonCorrectiveForm::BoneLength)
+        );
+        // `--schedule end-to-end` on the default is its earlier procedure
+        // exactly: end to end with the paper's free offsets.
+        let e2e = |form| {
+            full(TrainPreset::Default).with_overrides(&TrainOverrides {
+                schedule: Some(ScheduleArg::EndToEnd),
+                skeleton_form: form,
+                ..TrainOverrides::default()
+            })
+        };
+        assert_eq!(e2e(None).schedule, Schedule::EndToEnd);
+        assert_eq!(e2e(None).network.decoder.skeleton_form, None);
+        assert_eq!(
+            e2e(Some(SkeletonCorrectiveForm::BoneLength))
+                .network
+                .decoder
+                .skeleton_form,
+            Some(SkeletonCorrectiveForm::BoneLength)
+        );
+        // `--schedule staged` on the paper preset.
+        let staged = full(TrainPreset::Paper).with_overrides(&TrainOverrides {
+            schedule: Some(ScheduleArg::Staged),
+            ..TrainOverrides::default()
+        });
+        assert!(matches!(staged.schedule, Schedule::Staged(_)));
+        // The baseline always trains end to end.
+        let b = RunConfig::preset(
+            TrainPreset::Default,
+            ModelVariant::Baseline,
+            data(),
+            "hm".into(),
+            10,
+        );
+        assert_eq!(b.schedule, Schedule::EndToEnd);
+        // A config saved before schedules existed reads as end to end.
+        let mut v = serde_json::to_value(&paper).unwrap();
+        v.as_object_mut().unwrap().remove("schedule");
+        let old: RunConfig = serde_json::from_value(v).unwrap();
+        assert_eq!(old.schedule, Schedule::EndToEnd);
+        // Staged values are validated.
+        let mut bad = full(TrainPreset::Default);
+        if let Schedule::Staged(st) = &mut bad.schedule {
+            st.fit_pose_lr = f64::NAN;
         }
+        let e = bad.validate().unwrap_err().to_string();
+        assert!(e.contains("schedule.staged.fit_pose_lr"), "{e}");
     }
 
     #[test]

@@ -1,4 +1,4 @@
-//! `dhm synth`: the synthetic capture studio (issue 5) — writes a dataset in
+//! `dhm synth`: the synthetic capture studio — writes a dataset in
 //! the reference layout with [`dhm_data::synth::synthesize`].
 
 use std::path::Path;

@@ -12,6 +12,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
+use burn::module::Module;
 use burn::optim::{AdamConfig, GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::SplitConfig;
@@ -23,7 +24,7 @@ use dhm_losses::{
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::io::write_atomic;
-use dhm_model::{DeepHandMesh, HandModel, VertexCorrectiveTape};
+use dhm_model::{DeepHandMesh, HandDecoder, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{PosedHand, Rig, RootMode, SkinningPath, StagedBackward};
@@ -36,7 +37,11 @@ use crate::checkpoint::{
     save_checkpoint,
 };
 use crate::plot::{PlotConfig, Series, plot_loss_curves};
-use crate::run_config::{LearningRates, RunConfig};
+use crate::run_config::{LearningRates, RunConfig, Schedule};
+use crate::staged::{
+    Built, FIT_DIR, FITTED_POSES, build_subject_model, encoder_stage_losses, frozen,
+    model_building_steps,
+};
 
 /// How a run is driven (not part of the saved config).
 #[derive(Clone, Debug)]
@@ -88,6 +93,10 @@ pub struct MetricsRow {
     pub skipped: bool,
     /// Timings.
     pub times: StepTimes,
+    /// The encoder phase's L1 loss towards the fitted pose vectors of a
+    /// staged run (radians, unweighted; `None` elsewhere).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub theta_loss: Option<f64>,
 }
 
 /// What a finished (or stopped) run reports.
@@ -361,15 +370,31 @@ impl StepBackward {
         model: &DeepHandMesh,
         part: TrainedPart,
     ) -> StepGradients {
+        let decoder = match part {
+            TrainedPart::Encoder => None,
+            TrainedPart::Whole => Some(&model.decoder),
+        };
+        self.gradients_for(loss, &model.encoder, decoder)
+    }
+
+    /// [`StepBackward::gradients`] with any source of theta (the encoder,
+    /// or a staged run's per-frame pose vectors): its gradients go to
+    /// [`StepGradients::encoder`]; the decoder's are collected when
+    /// `decoder` is given (the decoder the step ran).
+    pub fn gradients_for<M: Module>(
+        self,
+        loss: &Tensor<1>,
+        theta_source: &M,
+        decoder: Option<&HandDecoder>,
+    ) -> StepGradients {
         let mut grads = self.stage.backward(loss);
-        let encoder = GradientsParams::from_module(&mut grads, &model.encoder);
-        let (decoder, skeleton) = match part {
-            TrainedPart::Encoder => (None, None),
-            TrainedPart::Whole => {
-                let skeleton = model.decoder.take_skeleton_gradients(&mut grads);
-                let mut params = GradientsParams::from_module(&mut grads, &model.decoder);
-                self.tape
-                    .register_grads(&model.decoder, &grads, &mut params);
+        let encoder = GradientsParams::from_module(&mut grads, theta_source);
+        let (decoder, skeleton) = match decoder {
+            None => (None, None),
+            Some(decoder) => {
+                let skeleton = decoder.take_skeleton_gradients(&mut grads);
+                let mut params = GradientsParams::from_module(&mut grads, decoder);
+                self.tape.register_grads(decoder, &grads, &mut params);
                 (Some(params), skeleton)
             }
         };
@@ -378,6 +403,16 @@ impl StepBackward {
             decoder,
             skeleton,
         }
+    }
+
+    /// A fresh leaf with the value of `t` for a loss of its own beside the
+    /// step's (e.g. on the encoder's theta): its gradient reaches `t`'s
+    /// graph through the same two-stage backward.
+    ///
+    /// # Shapes
+    /// - t: any `[A, B, C]`; returns the same shape
+    pub fn cut(&mut self, t: Tensor<3>) -> Tensor<3> {
+        self.stage.cut(t)
     }
 }
 
@@ -491,7 +526,7 @@ pub(crate) fn batch_tensors(batch: &Batch, config: &RunConfig, device: &Device) 
     }
 }
 
-fn write_metrics(run: &Path, rows: &[MetricsRow]) -> Result<()> {
+pub(crate) fn write_metrics(run: &Path, rows: &[MetricsRow]) -> Result<()> {
     let mut jsonl = String::new();
     let mut csv = String::from(
         "step,epoch,lr,total,pose,depth,penetration,penetration_rigid,penetration_non_rigid,laplacian,skipped,step_ms\n",
@@ -564,14 +599,23 @@ pub fn plot_metrics(run: &Path, rows: &[MetricsRow], title: &str) -> Result<Path
     Ok(path)
 }
 
-/// Runs (or resumes) training into `run`.
+/// Whether `run` holds a started run: a checkpoint, or a staged run's
+/// model-building directory.
+pub fn has_progress(run: &Path) -> Result<bool> {
+    Ok(latest_checkpoint(run)?.is_some() || run.join(FIT_DIR).join("checkpoints").is_dir())
+}
+
+/// Runs (or resumes) training into `run`. A staged full model
+/// ([`Schedule::Staged`]) first builds the subject's model in `RUN/fit`
+/// ([`crate::staged`]), then trains the encoder; `stop_after` counts the
+/// encoder's steps.
 pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     let config_path = run.join("config.json");
     let config = if options.resume {
         RunConfig::read(&config_path)?
     } else {
         anyhow::ensure!(
-            latest_checkpoint(run)?.is_none(),
+            !has_progress(run)?,
             "{} already holds a run; pass --resume to continue it or choose another --out",
             run.display()
         );
@@ -616,6 +660,52 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         report.skipped_missing_depth
     );
     let n_samples = samples.len();
+    // A staged run builds the subject's model first (or finds it built).
+    let mut stop_after = options.stop_after;
+    let mut building_steps = 0;
+    let staged = match (config.variant, &config.schedule) {
+        (crate::run_config::ModelVariant::Full, Schedule::Staged(st)) => {
+            building_steps = model_building_steps(st);
+            match build_subject_model(
+                &config,
+                st,
+                run,
+                &s,
+                &samples,
+                options.backend,
+                options.progress,
+                stop_after,
+                &device,
+            )? {
+                Built::Done(built, fitted) => {
+                    stop_after = stop_after.map(|n| n.saturating_sub(building_steps));
+                    Some((st.clone(), built.decoder, fitted))
+                }
+                Built::Stopped(done) => {
+                    let plan = BatchPlan {
+                        samples: n_samples,
+                        batch_size: config.optim.batch_size,
+                        seed: config.seed,
+                    };
+                    let summary = TrainSummary {
+                        steps_done: done,
+                        total_steps: building_steps
+                            + plan.steps_per_epoch() * config.optim.epochs,
+                        skipped_steps: 0,
+                        mean_step_ms: 0.0,
+                        samples: n_samples,
+                        checkpoint: latest_checkpoint(&run.join(FIT_DIR))?.unwrap_or_default(),
+                    };
+                    write_atomic(
+                        &run.join("train_summary.json"),
+                        serde_json::to_string_pretty(&summary)?.as_bytes(),
+                    )?;
+                    return Ok(summary);
+                }
+            }
+        }
+        _ => None,
+    };
     let loader = Arc::new(ExampleLoader::new(
         s.layout.clone(),
         config.data.subject,
@@ -636,6 +726,15 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     let mut model = config
         .network
         .init(&template_weights(&s.hand_model), &device);
+    // The encoder phase of a staged run trains against the built decoder,
+    // frozen, on its own losses (and optionally towards the fitted poses).
+    let mut encoder_phase = None;
+    if let Some((st, decoder, fitted)) = staged {
+        model.decoder = frozen(decoder);
+        let losses = encoder_stage_losses(&s, &config, &st)?;
+        encoder_phase = Some((st, losses, fitted));
+    }
+    let fitted_path = run.join(FIT_DIR).join(FITTED_POSES);
     if let Some(path) = &config.pretrained_backbone {
         let (encoder, rep) = model.encoder.load_torchvision_backbone(path)?;
         model.encoder = encoder;
@@ -664,6 +763,9 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let dir = latest_checkpoint(run)?
             .with_context(|| format!("{}: no checkpoint to resume from", run.display()))?;
         model = load_model(&dir, model)?;
+        if encoder_phase.is_some() {
+            model.decoder = frozen(model.decoder);
+        }
         optimizer = load_optimizer(&dir, optimizer)?;
         state = read_state(&dir)?;
         rows = read_metrics(run)?;
@@ -675,9 +777,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             total_steps
         );
     }
-    let end = options
-        .stop_after
-        .map_or(total_steps, |s| s.min(total_steps));
+    let end = stop_after.map_or(total_steps, |s| s.min(total_steps));
     let raster = RasterConfig::default();
     let bar = if options.progress {
         let bar = ProgressBar::new(total_steps);
@@ -687,14 +787,19 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             )
             .expect("valid template"),
         );
-        bar.set_prefix(format!("train {:?}", config.variant).to_lowercase());
+        bar.set_prefix(if encoder_phase.is_some() {
+            "train encoder".to_string()
+        } else {
+            format!("train {:?}", config.variant).to_lowercase()
+        });
         bar.set_position(state.step);
         bar.reset_eta();
         bar
     } else {
         ProgressBar::hidden()
     };
-    let mut prefetch = PrefetchLoader::start(loader, plan, state.step, end, config.prefetch);
+    let mut prefetch =
+        PrefetchLoader::start(loader.clone(), plan, state.step, end, config.prefetch);
     let mut guard = NanGuard::new(config.nan_guard.max_consecutive_skips, state.skipped_steps);
     let started = Instant::now();
     let first_step = state.step;
@@ -715,13 +820,14 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let t = Instant::now();
         let theta = model.encoder.forward_with(bt.images.clone(), stem);
         times.encoder_ms = ms(t);
+        let losses = encoder_phase.as_ref().map_or(&s.losses, |(_, l, _)| l);
         let step_inputs = StepInputs {
             rig: &s.rig,
-            losses: &s.losses,
+            losses,
             joints: bt.joints.clone(),
             valid: bt.valid.clone(),
-            depth: config
-                .losses
+            depth: losses
+                .config()
                 .depth
                 .term
                 .is_enabled()
@@ -734,13 +840,35 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
                 }),
             skinning,
         };
-        let (terms, step_backward) = step_losses(&model, theta, &step_inputs, &mut times)?;
-        let values = terms.values();
+        let (mut terms, mut step_backward) =
+            step_losses(&model, theta.clone(), &step_inputs, &mut times)?;
+        let mut values = terms.values();
+        let mut theta_loss = None;
+        if let Some((st, _, fitted)) = encoder_phase.as_ref().filter(|(st, _, _)| st.theta_weight > 0.0) {
+            let b = batch.examples.len();
+            let batch_samples: Vec<&dhm_data::layout::Sample> = batch
+                .examples
+                .iter()
+                .map(|e| &loader.samples()[e.sample])
+                .collect();
+            let target = Tensor::<2>::from_data(
+                TensorData::new(fitted.thetas_of(&batch_samples, &fitted_path)?, [b, dhm_skin::NUM_DOF]),
+                (&device, DType::F32),
+            );
+            let leaf = step_backward
+                .cut(theta.reshape([b, dhm_skin::NUM_DOF, 1]))
+                .reshape([b, dhm_skin::NUM_DOF]);
+            let l = (leaf - target).abs().mean();
+            let lv = l.clone().into_data().convert::<f64>().as_slice::<f64>().map_or(f64::NAN, |v| v[0]);
+            terms.total = terms.total + l.mul_scalar(st.theta_weight);
+            values.total += st.theta_weight * lv;
+            theta_loss = Some(lv);
+        }
         let finite = guard.check(values.total)?;
         state.skipped_steps = guard.skipped;
         if finite {
             let t = Instant::now();
-            let part = if epoch < config.optim.decoder_warmup_epochs {
+            let part = if epoch < config.optim.decoder_warmup_epochs || encoder_phase.is_some() {
                 // Warm-up: only the encoder's parameters get an update.
                 TrainedPart::Encoder
             } else {
@@ -765,6 +893,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             loss: values,
             skipped: !finite,
             times,
+            theta_loss,
         });
         state.step += 1;
         bar.set_position(state.step);
@@ -796,8 +925,8 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     }
     let done = state.step - first_step;
     let summary = TrainSummary {
-        steps_done: state.step,
-        total_steps,
+        steps_done: building_steps + state.step,
+        total_steps: building_steps + total_steps,
         skipped_steps: state.skipped_steps,
         mean_step_ms: if done > 0 {
             started.elapsed().as_secs_f64() * 1000.0 / done as f64
@@ -814,7 +943,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     Ok(summary)
 }
 
-fn ms(t: Instant) -> f64 {
+pub(crate) fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1000.0
 }
 

@@ -177,9 +177,17 @@ enum Command {
         #[arg(long)]
         encoder_width: Option<usize>,
         /// How the skeleton corrective is applied: free offsets (the paper)
-        /// or finger-bone lengths only [default: free].
+        /// or finger-bone lengths only [default: the schedule's; bone
+        /// lengths for `staged`, free offsets for `end-to-end`].
         #[arg(long, value_enum)]
         skeleton_corrective: Option<dhm_train::run_config::SkeletonFormArg>,
+        /// How the full model is trained: `staged` (the `default` preset's:
+        /// the subject's model built from the 3D joints and depth maps with
+        /// per-frame poses first, then the encoder against the frozen
+        /// decoder) or `end-to-end` (the paper's, the `paper` preset's)
+        /// [default: the preset's].
+        #[arg(long, value_enum)]
+        schedule: Option<dhm_train::run_config::ScheduleArg>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -243,6 +251,27 @@ enum Command {
         /// Output OBJ (theta and joints go to the same name with `.json`).
         #[arg(long)]
         out: PathBuf,
+    },
+    /// Write a trained run's subject as a hand model in the reference
+    /// format (refined rest skeleton, rest mesh with the identity
+    /// corrective, skinning weights with dW_beta where trained):
+    /// `dhm pose --hand-model DIR` then poses it like the run's decoder with
+    /// the pose corrective off.
+    Export {
+        /// Run directory.
+        #[arg(long)]
+        run: PathBuf,
+        /// Output hand-model directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Also write the rest mesh as `DIR/rest_mesh.obj` (mm).
+        #[arg(long)]
+        obj: bool,
+        /// Also write the pose corrective's weights
+        /// (`DIR/pose_corrective.safetensors`); `dhm pose --hand-model DIR`
+        /// applies them.
+        #[arg(long)]
+        with_pose_corrective: bool,
     },
     /// Dataset tools.
     Data {
@@ -360,6 +389,7 @@ fn main() -> Result<()> {
             augmentation,
             encoder_width,
             skeleton_corrective,
+            schedule,
             splits,
             pretrained,
             hand_model,
@@ -400,6 +430,7 @@ fn main() -> Result<()> {
                 encoder_width,
                 skeleton_form: skeleton_corrective.map(Into::into),
                 seed: train_seed,
+                schedule,
             });
             let summary = dhm_train::train_cmd::train(
                 &config,
@@ -458,6 +489,32 @@ fn main() -> Result<()> {
                 out.display(),
                 o.joints.len(),
                 &o.theta[..3]
+            );
+            Ok(())
+        }
+        Command::Export {
+            run,
+            out,
+            obj,
+            with_pose_corrective,
+        } => {
+            let e = dhm_train::export_cmd::run_export(
+                &run,
+                &out,
+                obj,
+                with_pose_corrective,
+                cli.backend,
+            )?;
+            println!(
+                "wrote {} from {} (largest joint displacement {:.3} mm, largest vertex offset {:.3} mm{})",
+                e.out.display(),
+                e.checkpoint.display(),
+                e.bind_offset_mm,
+                e.max_vertex_offset_mm,
+                e.obj
+                    .as_ref()
+                    .map(|p| format!("; rest mesh {}", p.display()))
+                    .unwrap_or_default()
             );
             Ok(())
         }
