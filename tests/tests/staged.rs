@@ -61,11 +61,16 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
     let device = burn::tensor::Device::flex();
     let init = || config.network.init(&template_weights(&hm), &device);
     let fit_dir = latest_checkpoint(&run.join(FIT_DIR)).unwrap().unwrap();
-    let poses = burn::module::Param::from_tensor(burn::tensor::Tensor::<2>::zeros(
-        [3, 28],
-        &device,
-    ));
-    let built = load_module(&fit_dir, FitModel { model: init(), poses }).unwrap();
+    let poses =
+        burn::module::Param::from_tensor(burn::tensor::Tensor::<2>::zeros([3, 28], &device));
+    let built = load_module(
+        &fit_dir,
+        FitModel {
+            model: init(),
+            poses,
+        },
+    )
+    .unwrap();
     let trained = load_model(&latest_checkpoint(&run).unwrap().unwrap(), init()).unwrap();
     let (a, b) = (
         built.model.decoder.identity_correctives(),
@@ -77,8 +82,14 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
         host(b.identity_vertex.unwrap())
     );
     // ... and the fitted poses saved are the pose vectors of that checkpoint.
-    let table = built.poses.val().try_into_vec_as::<f64>().unwrap();
-    let saved: Vec<f64> = fitted.frames.iter().flat_map(|f| f.theta.clone()).collect();
+    // (f32 values; serde_json's parsing of their f64 text may differ in the
+    // last bit of the f64, never of the f32.)
+    let table = built.poses.val().try_into_vec_as::<f32>().unwrap();
+    let saved: Vec<f32> = fitted
+        .frames
+        .iter()
+        .flat_map(|f| f.theta.iter().map(|&t| t as f32))
+        .collect();
     assert_eq!(table, saved);
 
     // Interrupted during model building, then during the encoder phase:
@@ -96,7 +107,11 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
     let fit_resumed = read_metrics(&other.join(FIT_DIR)).unwrap();
     let enc_resumed = read_metrics(&other).unwrap();
     assert_eq!((fit_resumed.len(), enc_resumed.len()), (9, 4));
-    for (a, b) in fit.iter().zip(&fit_resumed).chain(enc.iter().zip(&enc_resumed)) {
+    for (a, b) in fit
+        .iter()
+        .zip(&fit_resumed)
+        .chain(enc.iter().zip(&enc_resumed))
+    {
         assert_eq!(a.step, b.step);
         assert_eq!(a.loss, b.loss, "step {}: resumed losses differ", a.step);
         assert_eq!(a.theta_loss, b.theta_loss);
@@ -128,6 +143,41 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
     assert!(e.obj.as_ref().unwrap().is_file());
     let exported = HandModel::load(&out).unwrap();
     assert_eq!(exported.num_vertices(), hm.num_vertices());
+    // `dhm pose` on the exported model (with its pose corrective) poses it
+    // as the run's own decoder does, in the wrist frame.
+    let theta: Vec<f64> = (0..28).map(|i| 0.05 * i as f64 - 0.6).collect();
+    let request = dir.0.join("pose.json");
+    std::fs::write(&request, serde_json::json!({ "theta": theta }).to_string()).unwrap();
+    let response = dir.0.join("posed.json");
+    dhm_train::pose_cmd::run_pose(
+        &out,
+        &request,
+        &response,
+        None,
+        &device,
+        burn::tensor::DType::F64,
+    )
+    .unwrap();
+    let posed: dhm_train::pose_cmd::PoseResponse =
+        serde_json::from_str(&std::fs::read_to_string(&response).unwrap()).unwrap();
+    let rig = hm.rig(&device, burn::tensor::DType::F32);
+    let t = burn::tensor::Tensor::<2>::from_data(
+        burn::tensor::TensorData::new(theta.iter().map(|&x| x as f32).collect::<Vec<_>>(), [1, 28]),
+        &device,
+    );
+    let pred = trained.decode(&rig, t, dhm_skin::RootMode::Identity);
+    let want = pred.hand.vertices.try_into_vec_as::<f64>().unwrap();
+    let worst = posed
+        .vertices
+        .iter()
+        .flatten()
+        .zip(&want)
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0, f64::max);
+    assert!(
+        worst < 1e-2,
+        "dhm pose on the export is {worst} mm off the run's decoder (f32)"
+    );
     // A folder that is not a run says so.
     let err = run_export(&data, &out, false, false, BackendKind::Cpu).unwrap_err();
     assert!(err.to_string().contains("not a run directory"), "{err}");

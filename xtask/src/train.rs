@@ -14,8 +14,8 @@ use dhm_train::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, REPORT_JSON};
 use dhm_train::run_config::{
-    DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, ScheduleArg,
-    TrainOverrides, TrainPreset,
+    DataConfig, LaplacianTargetArg, ModelVariant, RunConfig, ScheduleArg, TrainOverrides,
+    TrainPreset,
 };
 use dhm_train::synth_cmd::{SynthPresetArg, run_synth};
 use dhm_train::train_cmd::{TrainOptions, TrainSummary, train};

@@ -8,8 +8,8 @@ use dhm_skin::{Rig, RigData};
 
 use crate::error::HandModelError;
 use crate::files::{HandModelFiles, ValidationTolerance, read_hand_model_dir_with};
-use crate::personalised::{read_bind_offset, tolerance_for_offset};
 use crate::io::write_atomic;
+use crate::personalised::{read_bind_offset, tolerance_for_offset};
 
 /// A template hand: mesh, 22-joint skeleton, skinning weights.
 #[derive(Debug, Clone)]

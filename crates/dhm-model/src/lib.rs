@@ -21,9 +21,11 @@ pub use hand_model::{
     HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
 };
 pub use host_decoder::{HostDecoder, HostHand};
-pub use personalised::{PersonalisedHandModel, personalised_hand_model, write_personalised_hand_model};
 pub use nn::{
     CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
     IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,
     ResNetConfig, ResNetDepth, SkeletonCorrectiveForm, VertexCorrectiveTape,
+};
+pub use personalised::{
+    PersonalisedHandModel, personalised_hand_model, write_personalised_hand_model,
 };

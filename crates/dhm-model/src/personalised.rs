@@ -20,7 +20,7 @@ use dhm_skin::RigData;
 use dhm_skin::reference::{Mat4, mul4};
 
 use crate::error::HandModelError;
-use crate::files::{HandModelFiles, ValidationTolerance, write_hand_model_dir};
+use crate::files::{HandModelFiles, ValidationTolerance, write_hand_model_dir_with};
 use crate::io::write_atomic;
 use crate::nn::HandDecoder;
 
@@ -130,13 +130,17 @@ pub fn write_personalised_hand_model(
     dir: &Path,
     model: &PersonalisedHandModel,
 ) -> Result<(), HandModelError> {
-    model
-        .files
-        .validate_with(&tolerance_for_offset(Some(model.bind_offset_mm)))?;
-    write_hand_model_dir(dir, &model.files)?;
+    let tolerance = tolerance_for_offset(Some(model.bind_offset_mm));
+    model.files.validate_with(&tolerance)?;
+    std::fs::create_dir_all(dir).map_err(|source| HandModelError::Io {
+        path: dir.to_path_buf(),
+        source,
+    })?;
+    // The declaration first: the six files are then never on disk without it.
     let path = dir.join(BIND_OFFSET_FILE);
     let text = format!("inverse_bind_offset_mm {}\n", model.bind_offset_mm);
-    write_atomic(&path, text.as_bytes()).map_err(|source| HandModelError::Io { path, source })
+    write_atomic(&path, text.as_bytes()).map_err(|source| HandModelError::Io { path, source })?;
+    write_hand_model_dir_with(dir, &model.files, &tolerance)
 }
 
 /// The default tolerance, widened to a declared bind offset.
@@ -263,7 +267,10 @@ mod tests {
             let _ = std::fs::remove_dir_all(&tmp);
             std::fs::create_dir_all(&tmp).unwrap();
             write_personalised_hand_model(&tmp, &exported).unwrap();
-            assert_eq!(read_bind_offset(&tmp).unwrap(), Some(exported.bind_offset_mm));
+            assert_eq!(
+                read_bind_offset(&tmp).unwrap(),
+                Some(exported.bind_offset_mm)
+            );
             // Without the declared offset the strict validator refuses it.
             assert!(read_hand_model_dir_with(&tmp, &ValidationTolerance::default()).is_err());
             let loaded = HandModel::load(&tmp).unwrap();
@@ -276,9 +283,8 @@ mod tests {
                 let euler = euler_from_theta_f64(&theta);
                 let want = run_side(&d, template.rig_data(), &euler);
                 let zero = vec![[0.0; 3]; dhm_skin::NUM_JOINTS];
-                let got =
-                    pose_hand_f64(loaded.rig_data(), &euler, &zero, None, &RootF64::Identity)
-                        .vertices;
+                let got = pose_hand_f64(loaded.rig_data(), &euler, &zero, None, &RootF64::Identity)
+                    .vertices;
                 let plain =
                     pose_hand_f64(template.rig_data(), &euler, &zero, None, &RootF64::Identity)
                         .vertices;
@@ -290,7 +296,10 @@ mod tests {
                 }
             }
             assert!(worst <= 1e-3, "{form:?}: exported model off by {worst} mm");
-            assert!(moved > 1.0, "{form:?}: the correctives must matter ({moved} mm)");
+            assert!(
+                moved > 1.0,
+                "{form:?}: the correctives must matter ({moved} mm)"
+            );
         }
         let _ = std::fs::remove_dir_all(&tmp);
     }
@@ -306,10 +315,15 @@ mod tests {
         w.write(&path).unwrap();
         let back = PoseCorrectiveWeights::read(&path).unwrap();
         assert_eq!(back, w);
-        let theta: Vec<f64> = (0..dhm_skin::NUM_DOF).map(|i| 0.1 * i as f64 - 1.0).collect();
+        let theta: Vec<f64> = (0..dhm_skin::NUM_DOF)
+            .map(|i| 0.1 * i as f64 - 1.0)
+            .collect();
         let device = Device::flex();
         let t = burn::tensor::Tensor::<2>::from_data(
-            burn::tensor::TensorData::new(theta.iter().map(|&x| x as f32).collect::<Vec<_>>(), [1, 28]),
+            burn::tensor::TensorData::new(
+                theta.iter().map(|&x| x as f32).collect::<Vec<_>>(),
+                [1, 28],
+            ),
             &device,
         );
         let e = dhm_skin::euler_from_theta(t.clone());
@@ -327,7 +341,10 @@ mod tests {
         let bytes = std::fs::read(&path).unwrap();
         std::fs::write(&path, &bytes[..bytes.len() - 8]).unwrap();
         let err = PoseCorrectiveWeights::read(&path).unwrap_err().to_string();
-        assert!(err.contains(POSE_CORRECTIVE_FILE) && err.contains("fc2.bias"), "{err}");
+        assert!(
+            err.contains(POSE_CORRECTIVE_FILE) && err.contains("fc2.bias"),
+            "{err}"
+        );
         let _ = std::fs::remove_dir_all(&tmp);
     }
 
@@ -336,7 +353,11 @@ mod tests {
         let tmp = std::env::temp_dir().join(format!("dhm_bind_offset_{}", std::process::id()));
         std::fs::create_dir_all(&tmp).unwrap();
         for (text, line, needle) in [
-            ("# c\ninverse_bind_offset_mm x\n", 2, "inverse_bind_offset_mm"),
+            (
+                "# c\ninverse_bind_offset_mm x\n",
+                2,
+                "inverse_bind_offset_mm",
+            ),
             ("offset 3\n", 1, "expected"),
             ("inverse_bind_offset_mm -1\n", 1, ">= 0"),
             ("", 1, "empty"),
@@ -480,8 +501,8 @@ impl PoseCorrectiveWeights {
             );
             offset = end;
         }
-        let mut json = serde_json::to_vec(&serde_json::Value::Object(header))
-            .expect("a JSON map serialises");
+        let mut json =
+            serde_json::to_vec(&serde_json::Value::Object(header)).expect("a JSON map serialises");
         while json.len() % 8 != 0 {
             json.push(b' ');
         }
@@ -543,7 +564,11 @@ impl PoseCorrectiveWeights {
             let shape: Vec<usize> = t
                 .get("shape")
                 .and_then(serde_json::Value::as_array)
-                .map(|a| a.iter().filter_map(|v| v.as_u64().map(|x| x as usize)).collect())
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_u64().map(|x| x as usize))
+                        .collect()
+                })
                 .unwrap_or_default();
             if shape.len() != rank {
                 return Err(invalid(format!("{name}.shape must have {rank} entries")));
@@ -551,14 +576,22 @@ impl PoseCorrectiveWeights {
             let off: Vec<usize> = t
                 .get("data_offsets")
                 .and_then(serde_json::Value::as_array)
-                .map(|a| a.iter().filter_map(|v| v.as_u64().map(|x| x as usize)).collect())
+                .map(|a| {
+                    a.iter()
+                        .filter_map(|v| v.as_u64().map(|x| x as usize))
+                        .collect()
+                })
                 .unwrap_or_default();
             let count: usize = shape.iter().product();
             let ok = off.len() == 2 && off[1] >= off[0] && off[1] - off[0] == 4 * count;
             let raw = data
                 .get(off.first().copied().unwrap_or(0)..off.get(1).copied().unwrap_or(0))
                 .filter(|_| ok)
-                .ok_or_else(|| invalid(format!("{name}.data_offsets do not match its shape and the file")))?;
+                .ok_or_else(|| {
+                    invalid(format!(
+                        "{name}.data_offsets do not match its shape and the file"
+                    ))
+                })?;
             let values: Vec<f32> = raw
                 .chunks_exact(4)
                 .map(|c| f32::from_le_bytes(c.try_into().expect("4 bytes")))
@@ -587,6 +620,12 @@ impl PoseCorrectiveWeights {
                 s1[0], input
             )));
         }
-        Ok(Self { input, w1, b1, w2, b2 })
+        Ok(Self {
+            input,
+            w1,
+            b1,
+            w2,
+            b2,
+        })
     }
 }

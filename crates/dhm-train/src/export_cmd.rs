@@ -68,9 +68,7 @@ pub fn run_export(
     let checkpoint = latest_checkpoint(run)?
         .with_context(|| format!("{}: no checkpoint (train first)", run.display()))?;
     let device = backend.device()?;
-    let model = config
-        .network
-        .init(&template_weights(&template), &device);
+    let model = config.network.init(&template_weights(&template), &device);
     let model = load_model(&checkpoint, model)?;
     let exported = personalised_hand_model(&model.decoder, template.files(), template.rig_data());
     std::fs::create_dir_all(out).with_context(|| format!("{}", out.display()))?;
@@ -91,7 +89,10 @@ pub fn run_export(
     };
     let pose_corrective = if with_pose_corrective {
         let weights = PoseCorrectiveWeights::of(&model.decoder).with_context(|| {
-            format!("{}: the run has no pose corrective to export", run.display())
+            format!(
+                "{}: the run has no pose corrective to export",
+                run.display()
+            )
         })?;
         let path = out.join(POSE_CORRECTIVE_FILE);
         weights.write(&path)?;

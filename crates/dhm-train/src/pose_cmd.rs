@@ -232,7 +232,9 @@ fn add_pose_corrective(
     req: &mut PoseRequest,
     input: &Path,
 ) -> Result<()> {
-    use dhm_model::personalised::{POSE_CORRECTIVE_FILE, PoseCorrectiveInput, PoseCorrectiveWeights};
+    use dhm_model::personalised::{
+        POSE_CORRECTIVE_FILE, PoseCorrectiveInput, PoseCorrectiveWeights,
+    };
     let path = dir.join(POSE_CORRECTIVE_FILE);
     if !path.is_file() {
         return Ok(());
@@ -252,10 +254,12 @@ fn add_pose_corrective(
             input.display(),
             path.display()
         ),
-        (PoseCorrectiveInput::Euler, Some(theta), _) => dhm_skin::reference::euler_from_theta_f64(theta)
-            .into_iter()
-            .flatten()
-            .collect(),
+        (PoseCorrectiveInput::Euler, Some(theta), _) => {
+            dhm_skin::reference::euler_from_theta_f64(theta)
+                .into_iter()
+                .flatten()
+                .collect()
+        }
         (PoseCorrectiveInput::Euler, None, Some(e)) => e.iter().flatten().copied().collect(),
         (PoseCorrectiveInput::Euler, None, None) => unreachable!("checked by PoseRequest::read"),
     };

@@ -107,14 +107,14 @@ impl StagedSchedule {
     /// The CPU-sized schedule of the `default` preset.
     pub fn default_preset() -> Self {
         Self {
-            ik_steps: 300,
+            ik_steps: 150,
             ik_lr: 0.03,
-            fit_steps: 1500,
+            fit_steps: 700,
             fit_batch_frames: 8,
-            fit_views: 6,
+            fit_views: 4,
             fit_lr: 1e-3,
             fit_pose_lr: 3e-3,
-            fit_lr_milestones: vec![1200],
+            fit_lr_milestones: vec![500],
             encoder_losses: EncoderStageLosses::Pose,
             theta_weight: 30.0,
         }
@@ -123,7 +123,11 @@ impl StagedSchedule {
     /// The learning rates of phase-2 step `step`: decoder (the skeleton
     /// corrective apart) and pose vectors.
     pub fn fit_rates_at(&self, step: u64, gamma: f64) -> (f64, f64) {
-        let drops = self.fit_lr_milestones.iter().filter(|&&m| step >= m).count();
+        let drops = self
+            .fit_lr_milestones
+            .iter()
+            .filter(|&&m| step >= m)
+            .count();
         let f = gamma.powi(drops as i32);
         (self.fit_lr * f, self.fit_pose_lr * f)
     }

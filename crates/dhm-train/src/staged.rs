@@ -84,8 +84,7 @@ pub struct FittedPoses {
 impl FittedPoses {
     /// Reads the file; errors name it.
     pub fn read(path: &Path) -> Result<Self> {
-        let text =
-            std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
+        let text = std::fs::read_to_string(path).with_context(|| format!("{}", path.display()))?;
         serde_json::from_str(&text)
             .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))
     }
@@ -241,8 +240,9 @@ pub(crate) fn build_subject_model(
     let mut fit = FitModel { model, poses };
     let poses_path = fit_run.join(FITTED_POSES);
     if poses_path.is_file() {
-        let dir = latest_checkpoint(&fit_run)?
-            .with_context(|| format!("{}: no checkpoint beside {FITTED_POSES}", fit_run.display()))?;
+        let dir = latest_checkpoint(&fit_run)?.with_context(|| {
+            format!("{}: no checkpoint beside {FITTED_POSES}", fit_run.display())
+        })?;
         fit = load_module(&dir, fit)?;
         let fitted = FittedPoses::read(&poses_path)?;
         anyhow::ensure!(
@@ -294,7 +294,13 @@ pub(crate) fn build_subject_model(
     let all_valid: Vec<f32> = frames
         .first_sample
         .iter()
-        .flat_map(|&i| samples[i].joints.valid.iter().map(|&v| f32::from(u8::from(v))))
+        .flat_map(|&i| {
+            samples[i]
+                .joints
+                .valid
+                .iter()
+                .map(|&v| f32::from(u8::from(v)))
+        })
         .collect();
     let all_joints = Tensor::<3>::from_data(TensorData::new(all_joints, [nf, nj, 3]), opts);
     let all_valid = Tensor::<2>::from_data(TensorData::new(all_valid, [nf, nj]), opts);
@@ -357,7 +363,8 @@ pub(crate) fn build_subject_model(
             let (terms, backward) = step_losses(&fit.model, theta, &inputs, &mut times)?;
             // Cosine decay of the IK rate to a tenth.
             let progress = step as f64 / staged.ik_steps.max(1) as f64;
-            let lr = staged.ik_lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
+            let lr =
+                staged.ik_lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
             (terms, backward, lr, 0.0)
         } else {
             let batch = prefetch
@@ -451,7 +458,11 @@ pub(crate) fn build_subject_model(
         return Ok(Built::Stopped(state.step));
     }
     if !rows.is_empty() {
-        plot_metrics(&fit_run, &rows, "model building (IK, then poses + correctives)")?;
+        plot_metrics(
+            &fit_run,
+            &rows,
+            "model building (IK, then poses + correctives)",
+        )?;
     }
     if ik_pose_loss.is_nan() {
         ik_pose_loss = rows
@@ -478,10 +489,16 @@ pub(crate) fn build_subject_model(
             })
             .collect(),
         ik_pose_loss,
-        fit_losses: rows.last().filter(|r| r.step >= staged.ik_steps).map(|r| r.loss.clone()),
+        fit_losses: rows
+            .last()
+            .filter(|r| r.step >= staged.ik_steps)
+            .map(|r| r.loss.clone()),
     };
-    write_atomic(&poses_path, serde_json::to_string_pretty(&fitted)?.as_bytes())
-        .with_context(|| format!("{}", poses_path.display()))?;
+    write_atomic(
+        &poses_path,
+        serde_json::to_string_pretty(&fitted)?.as_bytes(),
+    )
+    .with_context(|| format!("{}", poses_path.display()))?;
     eprintln!(
         "model building: {} frames; pose loss after IK {:.3} mm, last step {:?} ({})",
         nf,

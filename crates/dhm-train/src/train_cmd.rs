@@ -689,8 +689,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
                     };
                     let summary = TrainSummary {
                         steps_done: done,
-                        total_steps: building_steps
-                            + plan.steps_per_epoch() * config.optim.epochs,
+                        total_steps: building_steps + plan.steps_per_epoch() * config.optim.epochs,
                         skipped_steps: 0,
                         mean_step_ms: 0.0,
                         samples: n_samples,
@@ -759,9 +758,15 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         skipped_steps: 0,
     };
     let mut rows = Vec::new();
-    if options.resume {
-        let dir = latest_checkpoint(run)?
-            .with_context(|| format!("{}: no checkpoint to resume from", run.display()))?;
+    // A staged run resumed right after its model building has no encoder
+    // checkpoint yet: its encoder phase starts fresh.
+    let resume_from = match (options.resume, latest_checkpoint(run)?) {
+        (false, _) => None,
+        (true, Some(dir)) => Some(dir),
+        (true, None) if encoder_phase.is_some() => None,
+        (true, None) => anyhow::bail!("{}: no checkpoint to resume from", run.display()),
+    };
+    if let Some(dir) = resume_from {
         model = load_model(&dir, model)?;
         if encoder_phase.is_some() {
             model.decoder = frozen(model.decoder);
@@ -844,7 +849,10 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             step_losses(&model, theta.clone(), &step_inputs, &mut times)?;
         let mut values = terms.values();
         let mut theta_loss = None;
-        if let Some((st, _, fitted)) = encoder_phase.as_ref().filter(|(st, _, _)| st.theta_weight > 0.0) {
+        if let Some((st, _, fitted)) = encoder_phase
+            .as_ref()
+            .filter(|(st, _, _)| st.theta_weight > 0.0)
+        {
             let b = batch.examples.len();
             let batch_samples: Vec<&dhm_data::layout::Sample> = batch
                 .examples
@@ -852,14 +860,22 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
                 .map(|e| &loader.samples()[e.sample])
                 .collect();
             let target = Tensor::<2>::from_data(
-                TensorData::new(fitted.thetas_of(&batch_samples, &fitted_path)?, [b, dhm_skin::NUM_DOF]),
+                TensorData::new(
+                    fitted.thetas_of(&batch_samples, &fitted_path)?,
+                    [b, dhm_skin::NUM_DOF],
+                ),
                 (&device, DType::F32),
             );
             let leaf = step_backward
                 .cut(theta.reshape([b, dhm_skin::NUM_DOF, 1]))
                 .reshape([b, dhm_skin::NUM_DOF]);
             let l = (leaf - target).abs().mean();
-            let lv = l.clone().into_data().convert::<f64>().as_slice::<f64>().map_or(f64::NAN, |v| v[0]);
+            let lv = l
+                .clone()
+                .into_data()
+                .convert::<f64>()
+                .as_slice::<f64>()
+                .map_or(f64::NAN, |v| v[0]);
             terms.total = terms.total + l.mul_scalar(st.theta_weight);
             values.total += st.theta_weight * lv;
             theta_loss = Some(lv);
