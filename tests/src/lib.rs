@@ -111,3 +111,17 @@ pub fn tiny_staged_config(root: &Path, epochs: u64) -> RunConfig {
     }
     c
 }
+
+/// How the end-to-end tests drive `dhm train`: the CPU backend, no
+/// progress bar.
+pub fn cpu_train_options(
+    resume: bool,
+    stop_after: Option<u64>,
+) -> dhm_train::train_cmd::TrainOptions {
+    dhm_train::train_cmd::TrainOptions {
+        backend: dhm_train::BackendKind::Cpu,
+        resume,
+        stop_after,
+        progress: false,
+    }
+}

@@ -14,12 +14,7 @@ use dhm_train::staged::{FIT_DIR, FITTED_POSES, FitModel, FittedPoses};
 use dhm_train::train_cmd::{TrainOptions, read_metrics, template_weights, train};
 
 fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
-    TrainOptions {
-        backend: BackendKind::Cpu,
-        resume,
-        stop_after,
-        progress: false,
-    }
+    dhm_tests::cpu_train_options(resume, stop_after)
 }
 
 fn host(t: burn::tensor::Tensor<3>) -> Vec<f32> {

@@ -11,12 +11,7 @@ use dhm_train::run_config::ModelVariant;
 use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
 
 fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
-    TrainOptions {
-        backend: BackendKind::Cpu,
-        resume,
-        stop_after,
-        progress: false,
-    }
+    dhm_tests::cpu_train_options(resume, stop_after)
 }
 
 #[test]

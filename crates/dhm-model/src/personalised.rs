@@ -561,27 +561,21 @@ impl PoseCorrectiveWeights {
             if t.get("dtype").and_then(serde_json::Value::as_str) != Some("F32") {
                 return Err(invalid(format!("{name}.dtype must be F32")));
             }
-            let shape: Vec<usize> = t
-                .get("shape")
-                .and_then(serde_json::Value::as_array)
-                .map(|a| {
-                    a.iter()
-                        .filter_map(|v| v.as_u64().map(|x| x as usize))
-                        .collect()
-                })
-                .unwrap_or_default();
+            let usizes = |key: &str| -> Vec<usize> {
+                t.get(key)
+                    .and_then(serde_json::Value::as_array)
+                    .map(|a| {
+                        a.iter()
+                            .filter_map(|v| v.as_u64().map(|x| x as usize))
+                            .collect()
+                    })
+                    .unwrap_or_default()
+            };
+            let shape = usizes("shape");
             if shape.len() != rank {
                 return Err(invalid(format!("{name}.shape must have {rank} entries")));
             }
-            let off: Vec<usize> = t
-                .get("data_offsets")
-                .and_then(serde_json::Value::as_array)
-                .map(|a| {
-                    a.iter()
-                        .filter_map(|v| v.as_u64().map(|x| x as usize))
-                        .collect()
-                })
-                .unwrap_or_default();
+            let off = usizes("data_offsets");
             let count: usize = shape.iter().product();
             let ok = off.len() == 2 && off[1] >= off[0] && off[1] - off[0] == 4 * count;
             let raw = data

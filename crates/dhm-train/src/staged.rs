@@ -37,8 +37,8 @@ use crate::checkpoint::{
 };
 use crate::run_config::{EncoderStageLosses, RunConfig, StagedSchedule};
 use crate::train_cmd::{
-    DepthInputs, MetricsRow, NanGuard, Setup, StepInputs, StepTimes, batch_tensors, ms,
-    plot_metrics, read_metrics, step_losses, template_weights, write_metrics,
+    MetricsRow, NanGuard, Setup, StepInputs, StepTimes, batch_tensors, ms, plot_metrics,
+    read_metrics, step_losses, template_weights, write_metrics,
 };
 
 /// `RUN/fit`: the model-building phases of a staged run.
@@ -376,25 +376,7 @@ pub(crate) fn build_subject_model(
             let index =
                 Tensor::<1, Int>::from_data(TensorData::new(rows.clone(), [rows.len()]), device);
             let theta = fit.poses.val().select(0, index);
-            let inputs = StepInputs {
-                rig: &s.rig,
-                losses: &s.losses,
-                joints: bt.joints.clone(),
-                valid: bt.valid.clone(),
-                depth: config
-                    .losses
-                    .depth
-                    .term
-                    .is_enabled()
-                    .then_some(DepthInputs {
-                        faces: &s.faces,
-                        cameras: &bt.cameras,
-                        raster: &raster,
-                        target: &bt.depth,
-                        beta_mm: config.losses.depth.beta_mm,
-                    }),
-                skinning,
-            };
+            let inputs = StepInputs::of_batch(s, &s.losses, &bt, &raster, skinning);
             let (terms, backward) = step_losses(&fit.model, theta, &inputs, &mut times)?;
             let (decoder_lr, pose_lr) =
                 staged.fit_rates_at(step - staged.ik_steps, config.optim.lr_gamma);

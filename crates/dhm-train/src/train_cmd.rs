@@ -268,6 +268,34 @@ pub struct StepInputs<'a> {
     pub skinning: SkinningPath,
 }
 
+impl<'a> StepInputs<'a> {
+    /// The inputs of one loaded batch: its joints and, when `losses` has
+    /// the depth term, its depth targets and cameras.
+    pub(crate) fn of_batch(
+        s: &'a Setup,
+        losses: &'a DeepHandMeshLoss,
+        bt: &'a BatchTensors,
+        raster: &'a RasterConfig,
+        skinning: SkinningPath,
+    ) -> Self {
+        let depth = &losses.config().depth;
+        StepInputs {
+            rig: &s.rig,
+            losses,
+            joints: bt.joints.clone(),
+            valid: bt.valid.clone(),
+            depth: depth.term.is_enabled().then_some(DepthInputs {
+                faces: &s.faces,
+                cameras: &bt.cameras,
+                raster,
+                target: &bt.depth,
+                beta_mm: depth.beta_mm,
+            }),
+            skinning,
+        }
+    }
+}
+
 /// The forward half of a training step after the encoder: decoder, Kabsch
 /// root, FK and LBS, then all losses on the hand behind a graph cut
 /// ([`StagedBackward`]: host LBS in the middle). Backpropagate with
@@ -826,25 +854,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let theta = model.encoder.forward_with(bt.images.clone(), stem);
         times.encoder_ms = ms(t);
         let losses = encoder_phase.as_ref().map_or(&s.losses, |(_, l, _)| l);
-        let step_inputs = StepInputs {
-            rig: &s.rig,
-            losses,
-            joints: bt.joints.clone(),
-            valid: bt.valid.clone(),
-            depth: losses
-                .config()
-                .depth
-                .term
-                .is_enabled()
-                .then_some(DepthInputs {
-                    faces: &s.faces,
-                    cameras: &bt.cameras,
-                    raster: &raster,
-                    target: &bt.depth,
-                    beta_mm: config.losses.depth.beta_mm,
-                }),
-            skinning,
-        };
+        let step_inputs = StepInputs::of_batch(&s, losses, &bt, &raster, skinning);
         let (mut terms, mut step_backward) =
             step_losses(&model, theta.clone(), &step_inputs, &mut times)?;
         let mut values = terms.values();
