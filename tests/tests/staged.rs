@@ -133,7 +133,13 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
 
     // Export: a hand model in the reference format that loads.
     let out = dir.0.join("subject");
-    let e = run_export(&run, &out, true, true, BackendKind::Cpu).unwrap();
+    let e = run_export(&run, &out, true, true, true, BackendKind::Cpu).unwrap();
+    // An independent glTF reader takes the GLB: one mesh, every vertex.
+    let glb = gltf::Gltf::from_slice(&std::fs::read(e.glb.as_ref().unwrap()).unwrap()).unwrap();
+    let prim = glb.meshes().next().unwrap().primitives().next().unwrap();
+    let positions = prim.get(&gltf::Semantic::Positions).unwrap();
+    assert_eq!(positions.count(), hm.num_vertices());
+    assert_eq!(prim.indices().unwrap().count(), 3 * hm.faces().len());
     assert!(e.pose_corrective.as_ref().unwrap().is_file());
     assert!(e.obj.as_ref().unwrap().is_file());
     let exported = HandModel::load(&out).unwrap();
@@ -174,6 +180,6 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
         "dhm pose on the export is {worst} mm off the run's decoder (f32)"
     );
     // A folder that is not a run says so.
-    let err = run_export(&data, &out, false, false, BackendKind::Cpu).unwrap_err();
+    let err = run_export(&data, &out, false, false, false, BackendKind::Cpu).unwrap_err();
     assert!(err.to_string().contains("not a run directory"), "{err}");
 }

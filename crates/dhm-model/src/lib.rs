@@ -9,6 +9,7 @@
 pub mod deep_hand_mesh;
 pub mod error;
 pub mod files;
+pub mod glb;
 pub mod hand_model;
 pub mod host_decoder;
 pub mod io;

@@ -29,17 +29,22 @@ pub struct ExportSummary {
     pub max_vertex_offset_mm: f64,
     /// The rest mesh as OBJ (mm), when asked for.
     pub obj: Option<PathBuf>,
+    /// The rest mesh as binary glTF (metres, the format's unit), when asked
+    /// for.
+    pub glb: Option<PathBuf>,
     /// The pose corrective's weights, when asked for.
     pub pose_corrective: Option<PathBuf>,
 }
 
 /// Exports `run`'s newest checkpoint into `out`; `obj` also writes the rest
-/// mesh as a Wavefront OBJ in millimetres, `with_pose_corrective` the pose
+/// mesh as a Wavefront OBJ in millimetres, `glb` as binary glTF (metres),
+/// `with_pose_corrective` the pose
 /// corrective's weights (which `dhm pose --hand-model DIR` then applies).
 pub fn run_export(
     run: &Path,
     out: &Path,
     obj: bool,
+    glb: bool,
     with_pose_corrective: bool,
     backend: BackendKind,
 ) -> Result<ExportSummary> {
@@ -87,6 +92,13 @@ pub fn run_export(
     } else {
         None
     };
+    let glb = if glb {
+        let path = out.join("rest_mesh.glb");
+        dhm_model::glb::write_glb_mm(&path, &exported.files.vertices, &exported.files.faces)?;
+        Some(path)
+    } else {
+        None
+    };
     let pose_corrective = if with_pose_corrective {
         let weights = PoseCorrectiveWeights::of(&model.decoder).with_context(|| {
             format!(
@@ -106,6 +118,7 @@ pub fn run_export(
         None
     };
     Ok(ExportSummary {
+        glb,
         pose_corrective,
         checkpoint,
         out: out.to_path_buf(),

@@ -267,6 +267,10 @@ enum Command {
         /// Also write the rest mesh as `DIR/rest_mesh.obj` (mm).
         #[arg(long)]
         obj: bool,
+        /// Also write the rest mesh as `DIR/rest_mesh.glb` (binary glTF, in
+        /// metres as the format prescribes).
+        #[arg(long)]
+        glb: bool,
         /// Also write the pose corrective's weights
         /// (`DIR/pose_corrective.safetensors`); `dhm pose --hand-model DIR`
         /// applies them.
@@ -496,12 +500,14 @@ fn main() -> Result<()> {
             run,
             out,
             obj,
+            glb,
             with_pose_corrective,
         } => {
             let e = dhm_train::export_cmd::run_export(
                 &run,
                 &out,
                 obj,
+                glb,
                 with_pose_corrective,
                 cli.backend,
             )?;
