@@ -94,7 +94,7 @@ pub struct StagedSchedule {
 }
 
 /// The losses of the encoder phase of a [`StagedSchedule`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "snake_case")]
 pub enum EncoderStageLosses {
     /// The pose (joint) loss only: no rendering, no mesh losses.
@@ -226,6 +226,10 @@ pub struct TrainOverrides {
     /// [`RunConfig::schedule`]: `EndToEnd` also restores the paper's free
     /// skeleton offsets unless `skeleton_form` is given.
     pub schedule: Option<ScheduleArg>,
+    /// [`StagedSchedule::encoder_losses`] (staged runs only).
+    pub encoder_losses: Option<EncoderStageLosses>,
+    /// [`StagedSchedule::theta_weight`] (staged runs only).
+    pub theta_weight: Option<f64>,
 }
 
 /// Optimiser and schedule.
@@ -652,6 +656,14 @@ impl RunConfig {
         if let Some(f) = o.skeleton_form {
             self.network.decoder.skeleton_form = Some(f);
         }
+        if let Schedule::Staged(st) = &mut self.schedule {
+            if let Some(l) = o.encoder_losses {
+                st.encoder_losses = l;
+            }
+            if let Some(w) = o.theta_weight {
+                st.theta_weight = w;
+            }
+        }
         if let Some(w) = o.encoder_width {
             self.network.encoder.backbone.base_width = w;
         }
@@ -772,6 +784,8 @@ mod tests {
             skeleton_form: Some(SkeletonCorrectiveForm::Free),
             seed: Some(2),
             schedule: None,
+            encoder_losses: Some(EncoderStageLosses::All),
+            theta_weight: Some(3.0),
         };
         let c = preset().with_overrides(&o);
         let mut expected = preset();
@@ -789,6 +803,10 @@ mod tests {
         expected.network.encoder.backbone.base_width = 32;
         expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::Free);
         expected.seed = 2;
+        if let Schedule::Staged(st) = &mut expected.schedule {
+            st.encoder_losses = EncoderStageLosses::All;
+            st.theta_weight = 3.0;
+        }
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));
         // The host stem only where the backend skins on the host.

@@ -188,6 +188,15 @@ enum Command {
         /// [default: the preset's].
         #[arg(long, value_enum)]
         schedule: Option<dhm_train::run_config::ScheduleArg>,
+        /// Losses of a staged run's encoder phase: `pose` (the pose loss, no
+        /// rendering) or `all` (every configured loss through the frozen
+        /// decoder) [default: pose].
+        #[arg(long, value_enum)]
+        encoder_losses: Option<dhm_train::run_config::EncoderStageLosses>,
+        /// Weight of a staged run's L1 loss towards the fitted poses
+        /// (radians; 0 = off) [default: 30].
+        #[arg(long)]
+        theta_weight: Option<f64>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -394,6 +403,8 @@ fn main() -> Result<()> {
             encoder_width,
             skeleton_corrective,
             schedule,
+            encoder_losses,
+            theta_weight,
             splits,
             pretrained,
             hand_model,
@@ -435,6 +446,8 @@ fn main() -> Result<()> {
                 skeleton_form: skeleton_corrective.map(Into::into),
                 seed: train_seed,
                 schedule,
+                encoder_losses,
+                theta_weight,
             });
             let summary = dhm_train::train_cmd::train(
                 &config,
