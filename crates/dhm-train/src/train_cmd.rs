@@ -636,7 +636,7 @@ pub fn has_progress(run: &Path) -> Result<bool> {
 /// Runs (or resumes) training into `run`. A staged full model
 /// ([`Schedule::Staged`]) first builds the subject's model in `RUN/fit`
 /// ([`crate::staged`]), then trains the encoder; `stop_after` counts the
-/// encoder's steps.
+/// steps of the whole schedule (model building first).
 pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<TrainSummary> {
     let config_path = run.join("config.json");
     let config = if options.resume {
@@ -759,9 +759,11 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     if let Some((st, decoder, fitted)) = staged {
         model.decoder = frozen(decoder);
         let losses = encoder_stage_losses(&s, &config, &st)?;
-        encoder_phase = Some((st, losses, fitted));
+        // Every training sample's fitted pose, `[N * 28]`, looked up once.
+        let all: Vec<&dhm_data::layout::Sample> = loader.samples().iter().collect();
+        let sample_thetas = fitted.thetas_of(&all, &run.join(FIT_DIR).join(FITTED_POSES))?;
+        encoder_phase = Some((st, losses, sample_thetas));
     }
-    let fitted_path = run.join(FIT_DIR).join(FITTED_POSES);
     if let Some(path) = &config.pretrained_backbone {
         let (encoder, rep) = model.encoder.load_torchvision_backbone(path)?;
         model.encoder = encoder;
@@ -864,18 +866,14 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             .filter(|(st, _, _)| st.theta_weight > 0.0)
         {
             let b = batch.examples.len();
-            let batch_samples: Vec<&dhm_data::layout::Sample> = batch
+            let nd = dhm_skin::NUM_DOF;
+            let rows: Vec<f32> = batch
                 .examples
                 .iter()
-                .map(|e| &loader.samples()[e.sample])
+                .flat_map(|e| fitted[e.sample * nd..(e.sample + 1) * nd].iter().copied())
                 .collect();
-            let target = Tensor::<2>::from_data(
-                TensorData::new(
-                    fitted.thetas_of(&batch_samples, &fitted_path)?,
-                    [b, dhm_skin::NUM_DOF],
-                ),
-                (&device, DType::F32),
-            );
+            let target =
+                Tensor::<2>::from_data(TensorData::new(rows, [b, nd]), (&device, DType::F32));
             let leaf = step_backward
                 .cut(theta.reshape([b, dhm_skin::NUM_DOF, 1]))
                 .reshape([b, dhm_skin::NUM_DOF]);
