@@ -3,8 +3,11 @@
 //! - encoder inference, B = 1, 256 x 256: ResNet-18 and ResNet-50 at
 //!   torchvision width (the paper reports 100 fps for the encoder on a
 //!   Titan V);
-//! - encoder forward + backward, B = 16, ResNet-18 at widths 16 and 32,
-//!   96 and 128 px (the CPU presets);
+//! - encoder inference on the host kernels, the same sizes;
+//! - encoder forward + backward with every gradient collected, on Burn's
+//!   tensor convolutions and on the host kernels: ResNet-18 width 16 at
+//!   128 px, B = 8 and 16 (the default preset), ResNet-50 at 256 px,
+//!   B = 4 (the paper's encoder);
 //! - decoder (paper layout, V = 12,553) forward and forward + backward at
 //!   B = 32.
 //!
@@ -14,6 +17,7 @@
 //! Run: `cargo bench -p dhm-model --bench networks`
 
 use burn::module::Module;
+use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor};
 use dhm_model::nn::{
     CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoder,
@@ -56,34 +60,61 @@ fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
     });
 }
 
+/// The encoder workloads of a training step: `(depth, width, side, B)`.
+fn workload(name: &str) -> (ResNetDepth, usize, usize, usize) {
+    match name {
+        // The default preset's encoder.
+        "R18/w16/128px/B8" => (ResNetDepth::R18, 16, 128, 8),
+        "R18/w16/128px/B16" => (ResNetDepth::R18, 16, 128, 16),
+        // The paper's encoder.
+        "R50/w64/256px/B4" => (ResNetDepth::R50, 64, 256, 4),
+        other => panic!("unknown workload {other}"),
+    }
+}
+
 /// One training step's network work: forward, backward to every weight
-/// (batch statistics), B = 16.
-fn encoder_train(bencher: divan::Bencher, width: usize, side: usize, stem: Kernels) {
+/// (batch statistics), every gradient collected as the optimizer gets it.
+fn encoder_train(bencher: divan::Bencher, name: &str, kernels: Kernels) {
+    let (depth, width, side, b) = workload(name);
     let device = Device::flex().autodiff();
-    let model = encoder(ResNetDepth::R18, width, &device);
-    let x = images(16, side, &device);
-    let up = Tensor::<2>::random([16, NUM_DOF], Distribution::Default, &device);
+    let model = encoder(depth, width, &device);
+    let x = images(b, side, &device);
+    let up = Tensor::<2>::random([b, NUM_DOF], Distribution::Default, &device);
     bencher.bench_local(|| {
-        let theta = model.forward_with(x.clone(), stem);
-        let grads = (theta * up.clone()).sum().backward();
-        divan::black_box(grad_probe(&model, &grads));
+        let (theta, tape) = model.forward_with(x.clone(), kernels);
+        let mut grads = (theta * up.clone()).sum().backward();
+        let mut params = GradientsParams::from_module(&mut grads, &model);
+        tape.register_grads(&grads, &mut params);
+        divan::black_box(params.len());
     });
 }
 
-#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
-fn encoder_forward_backward_r18_b16_128px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 128, Kernels::Tensor);
+/// Burn's tensor convolutions (the wgpu/CUDA path; the CPU reference).
+#[divan::bench(args = ["R18/w16/128px/B8", "R18/w16/128px/B16", "R50/w64/256px/B4"], sample_count = 3, sample_size = 1)]
+fn encoder_forward_backward_tensor(bencher: divan::Bencher, name: &str) {
+    encoder_train(bencher, name, Kernels::Tensor);
 }
 
-/// [`encoder_forward_backward_r18_b16_128px`] with the host-patch stem.
-#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
-fn encoder_forward_backward_r18_b16_128px_host_stem(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 128, Kernels::Host);
+/// The host backbone kernels (the CPU training path).
+#[divan::bench(args = ["R18/w16/128px/B8", "R18/w16/128px/B16", "R50/w64/256px/B4"], sample_count = 10, sample_size = 1)]
+fn encoder_forward_backward_host(bencher: divan::Bencher, name: &str) {
+    encoder_train(bencher, name, Kernels::Host);
 }
 
-#[divan::bench(args = [16, 32], sample_count = 5, sample_size = 1)]
-fn encoder_forward_backward_r18_b16_96px(bencher: divan::Bencher, width: usize) {
-    encoder_train(bencher, width, 96, Kernels::Tensor);
+/// Encoder inference on the host kernels, one 256 x 256 image.
+#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 10, sample_size = 1)]
+fn encoder_forward_b1_256px_host(bencher: divan::Bencher, net: &str) {
+    let depth = match net {
+        "R18/w64" => ResNetDepth::R18,
+        _ => ResNetDepth::R50,
+    };
+    let device = Device::flex();
+    let model = encoder(depth, 64, &device);
+    let x = images(1, 256, &device);
+    bencher.bench_local(|| {
+        let (theta, _) = model.forward_with(x.clone(), Kernels::Host);
+        divan::black_box(theta.into_data());
+    });
 }
 
 fn decoder_inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {

@@ -23,9 +23,10 @@ pub use hand_model::{
 };
 pub use host_decoder::{HostDecoder, HostHand};
 pub use nn::{
-    CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder, HandDecoderConfig,
-    IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig, PretrainedReport, ResNet,
-    ResNetConfig, ResNetDepth, SkeletonCorrectiveForm, VertexCorrectiveTape,
+    BackboneTape, CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder,
+    HandDecoderConfig, IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig,
+    PretrainedReport, ResNet, ResNetConfig, ResNetDepth, SkeletonCorrectiveForm,
+    VertexCorrectiveTape,
 };
 pub use personalised::{
     PersonalisedHandModel, personalised_hand_model, write_personalised_hand_model,

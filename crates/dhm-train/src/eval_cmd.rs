@@ -250,8 +250,8 @@ impl LoadedRun {
             },
             None => RootMode::Identity,
         };
-        let stem = self.config.stem_kernels_on(self.skinning);
-        let theta = self.model.encoder.forward_with(images, stem);
+        let stem = self.config.encoder_kernels_on(self.skinning);
+        let theta = self.model.encoder.forward_with(images, stem).0;
         let pred = self.model.decode_with_path(
             &self.setup.rig,
             theta,

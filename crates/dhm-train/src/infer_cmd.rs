@@ -63,8 +63,8 @@ pub fn run_infer(
         // CPU backends: the decoder half on host buffers (`HostDecoder`,
         // tested against the tensor path), the encoder in Burn.
         SkinningPath::Host => {
-            let stem = loaded.config.stem_kernels_on(loaded.skinning);
-            let theta = loaded.model.encoder.forward_with(images, stem);
+            let stem = loaded.config.encoder_kernels_on(loaded.skinning);
+            let theta = loaded.model.encoder.forward_with(images, stem).0;
             let theta = theta.try_into_vec_as::<f32>().context("theta to host")?;
             let decoder = HostDecoder::with_identity(
                 &loaded.model.decoder,

@@ -211,8 +211,8 @@ pub struct TrainOverrides {
     pub checkpoint_every: Option<u64>,
     /// [`RunConfig::keep_checkpoints`].
     pub keep_checkpoints: Option<usize>,
-    /// [`RunConfig::stem_kernels`].
-    pub stem_kernels: Option<Kernels>,
+    /// [`RunConfig::encoder_kernels`].
+    pub encoder_kernels: Option<Kernels>,
     /// [`ExampleConfig::augmentation`].
     pub augmentation: Option<Augmentation>,
     /// The encoder backbone's `base_width` (channels of its stem and first
@@ -347,12 +347,15 @@ pub struct RunConfig {
     /// default preset is ~230 MB.
     #[serde(default = "default_keep_checkpoints")]
     pub keep_checkpoints: usize,
-    /// Where the encoder's stem convolution runs on the CPU backends
-    /// (wgpu always uses the tensor op). Default: the tensor op; `host`
-    /// trains ~8 % faster on the CPU with the same math, but its f32
-    /// rounding differs, so a run is not bit-identical to a default one.
-    #[serde(default)]
-    pub stem_kernels: Kernels,
+    /// Where the encoder's backbone runs on the CPU backends (wgpu and
+    /// CUDA always use Burn's tensor convolutions): `host`, the presets'
+    /// choice, runs every convolution, batch norm and pool on the host
+    /// kernels (several times faster in training, the same math up to f32
+    /// rounding); `tensor` on Burn's ops. A config without the field (or
+    /// with its older name `stem_kernels`) reads as `tensor`, so older runs
+    /// resume unchanged.
+    #[serde(default, alias = "stem_kernels")]
+    pub encoder_kernels: Kernels,
     /// Seed of the batches and view draws.
     pub seed: u64,
     /// Data worker threads.
@@ -396,9 +399,9 @@ pub struct Ablations {
 /// Command-line spelling of [`Kernels`].
 #[derive(Clone, Copy, Debug, PartialEq, Eq, clap::ValueEnum)]
 pub enum KernelsArg {
-    /// Burn's convolution (the default).
+    /// Burn's tensor convolutions.
     Tensor,
-    /// Patches gathered on the host and one matmul (CPU backends).
+    /// The host backbone kernels (CPU backends; the presets' choice).
     Host,
 }
 
@@ -559,7 +562,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 100,
                 keep_checkpoints: default_keep_checkpoints(),
-                stem_kernels: Kernels::Tensor,
+                encoder_kernels: Kernels::Host,
                 seed: 7,
                 prefetch: PrefetchConfig::default(),
                 nan_guard: NanGuardConfig {
@@ -591,7 +594,7 @@ impl RunConfig {
                 losses: LossConfig::default(),
                 checkpoint_every: 1000,
                 keep_checkpoints: default_keep_checkpoints(),
-                stem_kernels: Kernels::Tensor,
+                encoder_kernels: Kernels::Host,
                 seed: 7,
                 prefetch: PrefetchConfig {
                     workers: 4,
@@ -634,8 +637,8 @@ impl RunConfig {
         if let Some(k) = o.keep_checkpoints {
             self.keep_checkpoints = k;
         }
-        if let Some(k) = o.stem_kernels {
-            self.stem_kernels = k;
+        if let Some(k) = o.encoder_kernels {
+            self.encoder_kernels = k;
         }
         if let Some(a) = o.augmentation {
             self.examples.augmentation = a;
@@ -692,12 +695,12 @@ impl RunConfig {
         self
     }
 
-    /// The stem kernels on a backend that skins on `skinning`'s path: the
-    /// configured ones on the CPU backends (host skinning), the tensor op
-    /// elsewhere. Training, evaluation and inference all use this.
-    pub fn stem_kernels_on(&self, skinning: dhm_skin::SkinningPath) -> Kernels {
+    /// The encoder kernels on a backend that skins on `skinning`'s path:
+    /// the configured ones on the CPU backends (host skinning), the tensor
+    /// ops elsewhere. Training, evaluation and inference all use this.
+    pub fn encoder_kernels_on(&self, skinning: dhm_skin::SkinningPath) -> Kernels {
         match skinning {
-            dhm_skin::SkinningPath::Host => self.stem_kernels,
+            dhm_skin::SkinningPath::Host => self.encoder_kernels,
             dhm_skin::SkinningPath::Tensor => Kernels::Tensor,
         }
     }
@@ -778,7 +781,7 @@ mod tests {
             skeleton_lr_factor: Some(0.1),
             checkpoint_every: Some(50),
             keep_checkpoints: Some(0),
-            stem_kernels: Some(Kernels::Host),
+            encoder_kernels: Some(Kernels::Tensor),
             augmentation: Some(Augmentation::standard()),
             encoder_width: Some(32),
             skeleton_form: Some(SkeletonCorrectiveForm::Free),
@@ -798,7 +801,7 @@ mod tests {
         expected.optim.skeleton_lr_factor = 0.1;
         expected.checkpoint_every = 50;
         expected.keep_checkpoints = 0;
-        expected.stem_kernels = Kernels::Host;
+        expected.encoder_kernels = Kernels::Tensor;
         expected.examples.augmentation = Augmentation::standard();
         expected.network.encoder.backbone.base_width = 32;
         expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::Free);
@@ -809,17 +812,17 @@ mod tests {
         }
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));
-        // The host stem only where the backend skins on the host.
+        // The host kernels only where the backend skins on the host.
         assert_eq!(
-            c.stem_kernels_on(dhm_skin::SkinningPath::Host),
-            Kernels::Host
-        );
-        assert_eq!(
-            c.stem_kernels_on(dhm_skin::SkinningPath::Tensor),
+            c.encoder_kernels_on(dhm_skin::SkinningPath::Host),
             Kernels::Tensor
         );
         assert_eq!(
-            preset().stem_kernels_on(dhm_skin::SkinningPath::Host),
+            preset().encoder_kernels_on(dhm_skin::SkinningPath::Host),
+            Kernels::Host
+        );
+        assert_eq!(
+            preset().encoder_kernels_on(dhm_skin::SkinningPath::Tensor),
             Kernels::Tensor
         );
         assert_eq!(c.optim.learning_rate_at(8), 5e-4);

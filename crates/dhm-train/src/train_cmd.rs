@@ -24,7 +24,7 @@ use dhm_losses::{
     LossTerms, LossValues, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::io::write_atomic;
-use dhm_model::{DeepHandMesh, HandDecoder, HandModel, VertexCorrectiveTape};
+use dhm_model::{BackboneTape, DeepHandMesh, HandDecoder, HandModel, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{PosedHand, Rig, RootMode, SkinningPath, StagedBackward};
@@ -353,7 +353,14 @@ pub fn step_losses(
         vertex_corrective,
     })?;
     times.losses_ms = ms(t);
-    Ok((terms, StepBackward { stage, tape }))
+    Ok((
+        terms,
+        StepBackward {
+            stage,
+            tape,
+            backbone: BackboneTape::default(),
+        },
+    ))
 }
 
 /// Which parameters a step trains.
@@ -370,6 +377,7 @@ pub enum TrainedPart {
 pub struct StepBackward {
     stage: StagedBackward,
     tape: VertexCorrectiveTape,
+    backbone: BackboneTape,
 }
 
 /// The parameter gradients of one step, per network (see
@@ -416,7 +424,8 @@ impl StepBackward {
         decoder: Option<&HandDecoder>,
     ) -> StepGradients {
         let mut grads = self.stage.backward(loss);
-        let encoder = GradientsParams::from_module(&mut grads, theta_source);
+        let mut encoder = GradientsParams::from_module(&mut grads, theta_source);
+        self.backbone.register_grads(&grads, &mut encoder);
         let (decoder, skeleton) = match decoder {
             None => (None, None),
             Some(decoder) => {
@@ -431,6 +440,13 @@ impl StepBackward {
             decoder,
             skeleton,
         }
+    }
+
+    /// This step's theta came from an encoder whose backbone ran on the
+    /// host: its gradients are collected with the encoder's
+    /// ([`dhm_model::BackboneTape::register_grads`]).
+    pub fn with_backbone(self, backbone: BackboneTape) -> Self {
+        Self { backbone, ..self }
     }
 
     /// A fresh leaf with the value of `t` for a loss of its own beside the
@@ -776,8 +792,8 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     // The same Adam update either way; fused on the host for the CPU
     // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
     let skinning = options.backend.skinning_path();
-    // The host stem is a CPU kernel; wgpu keeps the tensor op.
-    let stem = config.stem_kernels_on(skinning);
+    // The host backbone is a CPU kernel; wgpu keeps the tensor ops.
+    let stem = config.encoder_kernels_on(skinning);
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
         BackendKind::Wgpu => AdamConfig::new().init(),
@@ -853,12 +869,13 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let rates = config.optim.learning_rates_at(epoch);
         let bt = batch_tensors(&batch, &config, &device);
         let t = Instant::now();
-        let theta = model.encoder.forward_with(bt.images.clone(), stem);
+        let (theta, backbone) = model.encoder.forward_with(bt.images.clone(), stem);
         times.encoder_ms = ms(t);
         let losses = encoder_phase.as_ref().map_or(&s.losses, |(_, l, _)| l);
         let step_inputs = StepInputs::of_batch(&s, losses, &bt, &raster, skinning);
-        let (mut terms, mut step_backward) =
+        let (mut terms, step_backward) =
             step_losses(&model, theta.clone(), &step_inputs, &mut times)?;
+        let mut step_backward = step_backward.with_backbone(backbone);
         let mut values = terms.values();
         let mut theta_loss = None;
         if let Some((st, _, fitted)) = encoder_phase

@@ -16,6 +16,7 @@ use burn::tensor::{Device, Tensor, assert_shape};
 use dhm_skin::NUM_DOF;
 
 use super::Kernels;
+use super::host_backbone::BackboneTape;
 use super::pretrained::{NetworkError, PretrainedReport};
 use super::resnet::{ResNet, ResNetConfig};
 
@@ -94,17 +95,25 @@ impl PoseEncoder {
     /// - `images`: `[B, 3, H, W]`, RGB / 255 in `[0, 1]`
     /// - returns `theta`: `[B, 28]`, each entry strictly inside `(-pi, pi)`
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        self.forward_with(images, Kernels::Tensor)
+        assert_shape!(images, [_, 3, _, _]);
+        self.head(self.backbone.forward(images))
     }
 
-    /// [`Self::forward`] with the backbone's stem convolution on `stem`'s
-    /// kernels ([`ResNet::forward_with`]).
+    /// [`Self::forward`] with the backbone on `kernels`
+    /// ([`ResNet::forward_with`]). On an autodiff device with host kernels
+    /// the backbone's gradients come from the returned tape's
+    /// [`BackboneTape::register_grads`]; the head's flow through the graph.
     ///
     /// # Shapes
     /// - `images`: `[B, 3, H, W]` -> `theta`: `[B, 28]`
-    pub fn forward_with(&self, images: Tensor<4>, stem: Kernels) -> Tensor<2> {
+    pub fn forward_with(&self, images: Tensor<4>, kernels: Kernels) -> (Tensor<2>, BackboneTape) {
         assert_shape!(images, [_, 3, _, _]);
-        let mut x = self.backbone.forward_with(images, stem);
+        let (features, tape) = self.backbone.forward_with(images, kernels);
+        (self.head(features), tape)
+    }
+
+    /// FC layers and `pi * tanh` on the pooled features.
+    fn head(&self, mut x: Tensor<2>) -> Tensor<2> {
         for layer in &self.hidden {
             x = relu(layer.forward(x));
         }

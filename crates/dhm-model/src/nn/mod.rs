@@ -9,6 +9,8 @@
 
 pub mod decoder;
 pub mod encoder;
+mod host_backbone;
+mod host_conv;
 pub mod pretrained;
 pub mod resnet;
 pub mod skeleton_form;
@@ -19,6 +21,7 @@ pub use decoder::{
     IdentityCorrectives, REFERENCE_SKELETON_HIDDEN, VertexCorrectiveTape, identity_code_from_seed,
 };
 pub use encoder::{ENCODER_HIDDEN, EncoderHead, PoseEncoder, PoseEncoderConfig, THETA_LIMIT};
+pub use host_backbone::BackboneTape;
 pub use pretrained::{NetworkError, PretrainedReport};
 pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock};
 pub use skeleton_form::SkeletonCorrectiveForm;
@@ -28,11 +31,11 @@ pub use skeleton_form::SkeletonCorrectiveForm;
 /// the f32 CPU backends, with the same math up to f32 rounding. Used for
 /// the vertex correctives' weight gradients in training
 /// ([`HandDecoder::forward_with_tape`], [`wide_linear`]) and the encoder's
-/// stem convolution ([`ResNet::forward_with`]: patches of the images, which
-/// never need a gradient, gathered on the host, then one matmul; Burn's CPU
-/// convolution takes a scalar path for three input channels). Inputs the
-/// host kernels do not cover (other dtypes, an image that needs a
-/// gradient) take the tensor ops.
+/// whole backbone ([`ResNet::forward_with`]: every convolution as patches
+/// times weights through one GEMM, forward and backward, channel-major;
+/// Burn's CPU convolution runs at a few per cent of the CPU's peak at
+/// these widths). Inputs the host kernels do not cover (other dtypes, an
+/// image that needs a gradient) take the tensor ops.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Kernels {

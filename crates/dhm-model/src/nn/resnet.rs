@@ -16,9 +16,10 @@ use burn::nn::conv::{Conv2d, Conv2dConfig};
 use burn::nn::pool::{MaxPool2d, MaxPool2dConfig};
 use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig2d};
 use burn::tensor::activation::relu;
-use burn::tensor::{DType, Device, Tensor, TensorData, assert_shape};
+use burn::tensor::{Device, Tensor, assert_shape};
 
 use super::Kernels;
+use super::host_backbone::BackboneTape;
 
 /// Which ResNet: the number of blocks per stage and the block type.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
@@ -151,15 +152,15 @@ fn batch_norm(channels: usize, device: &Device) -> BatchNorm {
 /// would put its variant name into every path.
 #[derive(Module, Debug)]
 pub struct ResidualBlock {
-    conv1: Conv2d,
-    bn1: BatchNorm,
-    conv2: Conv2d,
-    bn2: BatchNorm,
-    conv3: Option<Conv2d>,
-    bn3: Option<BatchNorm>,
+    pub(crate) conv1: Conv2d,
+    pub(crate) bn1: BatchNorm,
+    pub(crate) conv2: Conv2d,
+    pub(crate) bn2: BatchNorm,
+    pub(crate) conv3: Option<Conv2d>,
+    pub(crate) bn3: Option<BatchNorm>,
     /// 1x1 convolution + batch norm on the shortcut when the block changes
     /// resolution or width; paths `downsample.0.*` and `downsample.1.*`.
-    downsample: Option<(Conv2d, BatchNorm)>,
+    pub(crate) downsample: Option<(Conv2d, BatchNorm)>,
 }
 
 impl ResidualBlock {
@@ -219,65 +220,6 @@ impl ResidualBlock {
     }
 }
 
-/// `conv(x)` as `patches(x) W^T`: the patches of the detached input are
-/// gathered on the host (`[B Ho Wo, C k k]`, zero padding), the product and
-/// its weight gradient are ordinary tensor ops. Equals `conv.forward(x)` up
-/// to f32 rounding (`tests::host_patch_stem_equals_conv2d`).
-///
-/// # Shapes
-/// - `x`: `[B, C, H, W]` (f32) -> `[B, C_out, Ho, Wo]`
-fn conv_by_host_patches(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
-    use rayon::prelude::*;
-    let [b, c, h, w] = x.dims();
-    let [out, c_w, k, k2] = conv.weight.dims();
-    assert_eq!((c_w, conv.groups), (c, 1), "conv_by_host_patches: groups");
-    assert_eq!(conv.dilation, [1, 1], "conv_by_host_patches: dilation");
-    let PaddingConfig2d::Explicit(top, left, bottom, right) = conv.padding else {
-        panic!("conv_by_host_patches: explicit padding expected");
-    };
-    let [sy, sx] = conv.stride;
-    let ho = (h + top + bottom - k) / sy + 1;
-    let wo = (w + left + right - k2) / sx + 1;
-    let device = x.device();
-    let image: Vec<f32> = x
-        .into_data()
-        .try_into_vec::<f32>()
-        .expect("an f32 tensor converts to f32");
-    let ckk = c * k * k2;
-    let mut patches = vec![0.0f32; b * ho * wo * ckk];
-    patches
-        .par_chunks_mut(wo * ckk)
-        .enumerate()
-        .for_each(|(row, dst)| {
-            let (bi, oy) = (row / ho, row % ho);
-            let src = &image[bi * c * h * w..(bi + 1) * c * h * w];
-            for (ox, patch) in dst.chunks_exact_mut(ckk).enumerate() {
-                for ci in 0..c {
-                    for ky in 0..k {
-                        let Some(iy) = (oy * sy + ky).checked_sub(top).filter(|&y| y < h) else {
-                            continue;
-                        };
-                        for kx in 0..k2 {
-                            if let Some(ix) = (ox * sx + kx).checked_sub(left).filter(|&x| x < w) {
-                                patch[(ci * k + ky) * k2 + kx] = src[(ci * h + iy) * w + ix];
-                            }
-                        }
-                    }
-                }
-            }
-        });
-    let patches = Tensor::<2>::from_data(
-        TensorData::new(patches, [b * ho * wo, ckk]),
-        (&device, DType::F32),
-    );
-    let weight = conv.weight.val().reshape([out, ckk]).transpose();
-    let mut y = patches.matmul(weight);
-    if let Some(bias) = &conv.bias {
-        y = y + bias.val().unsqueeze_dim::<2>(0);
-    }
-    y.reshape([b, ho, wo, out]).permute([0, 3, 1, 2])
-}
-
 /// A ResNet backbone without its classifier: stem (7x7/2 convolution,
 /// batch norm, ReLU, 3x3/2 max pool), four residual stages, global average
 /// pool.
@@ -285,7 +227,7 @@ fn conv_by_host_patches(conv: &Conv2d, x: Tensor<4>) -> Tensor<4> {
 pub struct ResNet {
     pub(crate) conv1: Conv2d,
     pub(crate) bn1: BatchNorm,
-    maxpool: MaxPool2d,
+    pub(crate) maxpool: MaxPool2d,
     pub(crate) layer1: Vec<ResidualBlock>,
     pub(crate) layer2: Vec<ResidualBlock>,
     pub(crate) layer3: Vec<ResidualBlock>,
@@ -304,37 +246,48 @@ impl ResNet {
     /// - `images`: `[B, 3, H, W]`, `H, W >= 1`
     /// - returns `[B, feature_dim]`
     pub fn forward(&self, images: Tensor<4>) -> Tensor<2> {
-        self.forward_with(images, Kernels::Tensor)
+        assert_shape!(images, [_, 3, _, _]);
+        self.forward_tensor(images)
     }
 
-    /// [`Self::forward`] with the stem convolution on `stem`'s kernels (the
-    /// same values up to f32 rounding).
+    /// [`Self::forward`] on `kernels`: Burn's tensor ops, or the host
+    /// kernels of [`crate::nn::host_backbone`] for f32 images that need no
+    /// gradient (other inputs take the tensor ops). The same values up to
+    /// f32 rounding. On an autodiff device with host kernels the features
+    /// are a leaf: the backbone's parameter gradients come from the
+    /// returned tape's [`BackboneTape::register_grads`]; otherwise the tape
+    /// is empty and the gradients flow through the graph.
     ///
     /// # Shapes
     /// - `images`: `[B, 3, H, W]`, `H, W >= 1`
     /// - returns `[B, feature_dim]`
-    pub fn forward_with(&self, images: Tensor<4>, stem: Kernels) -> Tensor<2> {
+    pub fn forward_with(&self, images: Tensor<4>, kernels: Kernels) -> (Tensor<2>, BackboneTape) {
         assert_shape!(images, [_, 3, _, _]);
-        let host =
-            stem == Kernels::Host && images.dtype() == DType::F32 && !images.is_require_grad();
-        let y = if host {
-            conv_by_host_patches(&self.conv1, images)
-        } else {
-            self.conv1.forward(images)
-        };
-        let mut x = relu(self.bn1.forward(y));
-        x = self.maxpool.forward(x);
-        for block in self
-            .layer1
-            .iter()
-            .chain(&self.layer2)
-            .chain(&self.layer3)
-            .chain(&self.layer4)
+        if kernels == Kernels::Host
+            && let Some(out) = self.forward_host(&images)
         {
+            return out;
+        }
+        (self.forward_tensor(images), BackboneTape::default())
+    }
+
+    fn forward_tensor(&self, images: Tensor<4>) -> Tensor<2> {
+        let mut x = relu(self.bn1.forward(self.conv1.forward(images)));
+        x = self.maxpool.forward(x);
+        for block in self.blocks() {
             x = block.forward(x);
         }
         let [b, c, h, w] = x.dims();
         x.reshape([b, c, h * w]).mean_dim(2).reshape([b, c])
+    }
+
+    /// The residual blocks of `layer1..layer4`, in order.
+    pub(crate) fn blocks(&self) -> impl Iterator<Item = &ResidualBlock> {
+        self.layer1
+            .iter()
+            .chain(&self.layer2)
+            .chain(&self.layer3)
+            .chain(&self.layer4)
     }
 
     /// Length of the feature vector [`forward`](Self::forward) returns.
@@ -352,82 +305,7 @@ impl ResNet {
 mod tests {
     use super::*;
     use burn::module::{ModuleVisitor, Param};
-    use burn::tensor::Distribution;
-
-    /// The host-patch stem against Burn's `conv2d`: values and the weight
-    /// (and bias) gradient of a loss with random weights, odd sizes,
-    /// strides 2 and 1, with and without bias, asymmetric padding.
-    #[test]
-    fn host_patch_stem_equals_conv2d() {
-        let device = Device::flex().autodiff();
-        device.seed(4);
-        let cases = [
-            (7, [2, 2], (3, 3, 3, 3), false, [3, 3, 37, 29]),
-            (3, [1, 2], (1, 0, 2, 1), true, [2, 3, 9, 11]),
-            (7, [2, 2], (3, 3, 3, 3), false, [1, 3, 6, 5]),
-        ];
-        for (k, stride, (top, left, bottom, right), bias, shape) in cases {
-            let conv = Conv2dConfig::new([3, 5], [k, k])
-                .with_stride(stride)
-                .with_padding(PaddingConfig2d::Explicit(top, left, bottom, right))
-                .with_bias(bias)
-                .init(&device);
-            let x = Tensor::<4>::random(shape, Distribution::Uniform(-1.0, 1.0), &device);
-            let (direct, host) = (conv.forward(x.clone()), conv_by_host_patches(&conv, x));
-            assert_eq!(direct.dims(), host.dims());
-            let r = Tensor::<4>::random(direct.dims(), Distribution::Uniform(-1.0, 1.0), &device);
-            let values = |t: Tensor<4>| t.into_data().try_to_vec::<f32>().unwrap();
-            let close = |a: Vec<f32>, b: Vec<f32>, what: &str| {
-                let scale = a.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-                for (p, q) in a.iter().zip(&b) {
-                    assert!((p - q).abs() <= 1e-5 * scale, "{what} (k {k}): {p} vs {q}");
-                }
-            };
-            close(values(direct.clone()), values(host.clone()), "values");
-            let gd = (direct * r.clone()).sum().backward();
-            let gh = (host * r).sum().backward();
-            let grad = |g: &burn::tensor::Gradients| {
-                conv.weight
-                    .grad(g)
-                    .unwrap()
-                    .into_data()
-                    .try_to_vec::<f32>()
-                    .unwrap()
-            };
-            close(grad(&gd), grad(&gh), "weight gradient");
-            if let Some(b) = &conv.bias {
-                let bg = |g: &burn::tensor::Gradients| {
-                    b.grad(g).unwrap().into_data().try_to_vec::<f32>().unwrap()
-                };
-                close(bg(&gd), bg(&gh), "bias gradient");
-            }
-        }
-    }
-
-    /// A whole backbone gives the same features with either stem.
-    #[test]
-    fn stem_kernels_give_the_same_features() {
-        let device = Device::flex();
-        device.seed(5);
-        let net = ResNetConfig::new(ResNetDepth::R18)
-            .with_base_width(8)
-            .init(&device);
-        let x = Tensor::<4>::random([2, 3, 40, 36], Distribution::Uniform(0.0, 1.0), &device);
-        let a = net
-            .forward(x.clone())
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let b = net
-            .forward_with(x, Kernels::Host)
-            .into_data()
-            .try_to_vec::<f32>()
-            .unwrap();
-        let scale = a.iter().fold(1e-6f32, |m, v| m.max(v.abs()));
-        for (p, q) in a.iter().zip(&b) {
-            assert!((p - q).abs() <= 1e-4 * scale, "{p} vs {q}");
-        }
-    }
+    use burn::tensor::{Distribution, TensorData};
 
     /// Counts the trainable float parameters (not the batch-norm running
     /// statistics, which are buffers in torchvision's count too).

@@ -162,11 +162,11 @@ enum Command {
         /// deleted; 0 keeps all) [default: 2].
         #[arg(long)]
         keep_checkpoints: Option<usize>,
-        /// Where the encoder's stem convolution runs on the CPU backends:
-        /// `host` is ~8 % faster per step, with different f32 rounding
-        /// [default: tensor].
-        #[arg(long, value_enum)]
-        stem_kernels: Option<dhm_train::run_config::KernelsArg>,
+        /// Where the encoder's backbone runs on the CPU backends: `host`
+        /// kernels or Burn's `tensor` convolutions (same math, different
+        /// f32 rounding) [default: host].
+        #[arg(long, value_enum, alias = "stem-kernels")]
+        encoder_kernels: Option<dhm_train::run_config::KernelsArg>,
         /// Augmentation of the training input crops (rotation, zoom, shift,
         /// colour; labels unchanged) [default: the preset's].
         #[arg(long, value_enum)]
@@ -398,7 +398,7 @@ fn main() -> Result<()> {
             skeleton_lr_factor,
             checkpoint_every,
             keep_checkpoints,
-            stem_kernels,
+            encoder_kernels,
             augmentation,
             encoder_width,
             skeleton_corrective,
@@ -440,7 +440,7 @@ fn main() -> Result<()> {
                 skeleton_lr_factor,
                 checkpoint_every,
                 keep_checkpoints,
-                stem_kernels: stem_kernels.map(Into::into),
+                encoder_kernels: encoder_kernels.map(Into::into),
                 augmentation: augmentation.map(Into::into),
                 encoder_width,
                 skeleton_form: skeleton_corrective.map(Into::into),

@@ -1,0 +1,1064 @@
+//! Host kernels of the encoder backbone on the CPU, channel-major: a
+//! batch of feature maps is a row-major `[C, B H W]` matrix (channel
+//! planes, the batch inside), so every GEMM runs along the pixels, its
+//! long side, and batch norm reads each channel as one contiguous row.
+//!
+//! - Convolution: `Y = W P(X)`, where `P(X)` (`[C_in kh kw, B Ho Wo]`,
+//!   zero padding) are the input's patches and `W` the weights in Burn's
+//!   `[C_out, C_in kh kw]` layout. One GEMM forward; the weight gradient
+//!   `dW = dY P(X)^T` is one GEMM; the input gradient is one GEMM, `dP =
+//!   W^T dY`, then the patch gradients added back into the input's
+//!   positions ([`add_patches_into`]). A 1x1 stride-1 convolution uses `X`
+//!   itself as `P(X)`.
+//! - Batch norm over each channel's `B H W` values, with batch or running
+//!   statistics, its ReLU fused ([`normalize`], [`normalize_backward`]).
+//! - Max pool with the index of each window's maximum, and its backward.
+//! - Global average pool and its backward.
+//!
+//! The GEMMs are the `gemm` crate's (the one Burn's CPU backend uses for
+//! its matmul), picked per instruction set at run time. Every kernel is
+//! generic over [`Real`] (`f32` for training, `f64` for gradient checks).
+//! `tests` compares them with direct loops; [`crate::nn::host_backbone`]'s
+//! tests compare the whole backbone with Burn's tensor ops.
+
+#[cfg(test)]
+use std::borrow::Cow;
+use std::ops::{Add, AddAssign, Div, Mul, Sub};
+
+use rayon::prelude::*;
+
+/// A float type the kernels run in.
+pub trait Real:
+    Copy
+    + Default
+    + Send
+    + Sync
+    + PartialOrd
+    + Add<Output = Self>
+    + Sub<Output = Self>
+    + Mul<Output = Self>
+    + Div<Output = Self>
+    + AddAssign
+    + std::fmt::Debug
+    + 'static
+{
+    /// Zero.
+    const ZERO: Self;
+    /// One.
+    const ONE: Self;
+    /// From an f64 (rounding for f32).
+    fn from_f64(v: f64) -> Self;
+    /// To an f64 (exact).
+    fn to_f64(self) -> f64;
+}
+
+impl Real for f32 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v as f32
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        f64::from(self)
+    }
+}
+
+impl Real for f64 {
+    const ZERO: Self = 0.0;
+    const ONE: Self = 1.0;
+    #[inline(always)]
+    fn from_f64(v: f64) -> Self {
+        v
+    }
+    #[inline(always)]
+    fn to_f64(self) -> f64 {
+        self
+    }
+}
+
+/// A strided row-major view of a `[rows, cols]` matrix in a slice:
+/// entry `(r, c)` is `data[r * row_stride + c * col_stride]`.
+#[derive(Clone, Copy, Debug)]
+pub(crate) struct MatRef<'a, T> {
+    pub data: &'a [T],
+    pub rows: usize,
+    pub cols: usize,
+    pub row_stride: usize,
+    pub col_stride: usize,
+}
+
+impl<'a, T> MatRef<'a, T> {
+    /// A contiguous row-major `[rows, cols]` matrix.
+    pub fn rows(data: &'a [T], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: cols,
+            col_stride: 1,
+        }
+    }
+
+    /// The transpose of a contiguous row-major `[cols, rows]` matrix.
+    pub fn transposed(data: &'a [T], rows: usize, cols: usize) -> Self {
+        Self {
+            data,
+            rows,
+            cols,
+            row_stride: 1,
+            col_stride: rows,
+        }
+    }
+
+    /// Every entry lies inside `data`.
+    fn check(&self, what: &str) {
+        if self.rows == 0 || self.cols == 0 {
+            return;
+        }
+        let last = (self.rows - 1) * self.row_stride + (self.cols - 1) * self.col_stride;
+        assert!(
+            last < self.data.len(),
+            "gemm: {what} [{}, {}] (strides {}, {}) needs {} values, has {}",
+            self.rows,
+            self.cols,
+            self.row_stride,
+            self.col_stride,
+            last + 1,
+            self.data.len()
+        );
+    }
+}
+
+/// Products at least this large (`m n k`) use every rayon thread.
+const PARALLEL_GEMM_WORK: usize = 1 << 21;
+
+/// How a contiguous `[m, n]` result is stored.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum Layout {
+    /// Entry `(r, c)` at `r n + c`.
+    RowMajor,
+    /// Entry `(r, c)` at `r + c m`.
+    ColumnMajor,
+}
+
+/// `dst = a b` (or `dst += a b` with `accumulate`), `dst` a contiguous
+/// `[a.rows, b.cols]` matrix in `layout`. The GEMM vectorises along the
+/// columns of a column-major result (rows of a row-major one).
+#[allow(unsafe_code)]
+pub(crate) fn gemm<T: Real>(
+    dst: &mut [T],
+    accumulate: bool,
+    layout: Layout,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "gemm: inner dimensions {k} and {}", b.rows);
+    assert_eq!(
+        dst.len(),
+        m * n,
+        "gemm: dst has {} values, expected {m} x {n}",
+        dst.len()
+    );
+    a.check("lhs");
+    b.check("rhs");
+    if m == 0 || n == 0 {
+        return;
+    }
+    if k == 0 {
+        if !accumulate {
+            dst.fill(T::ZERO);
+        }
+        return;
+    }
+    let (dst_cs, dst_rs) = match layout {
+        Layout::RowMajor => (1, n as isize),
+        Layout::ColumnMajor => (m as isize, 1),
+    };
+    let parallelism = if m * n * k >= PARALLEL_GEMM_WORK {
+        gemm::Parallelism::Rayon(0)
+    } else {
+        gemm::Parallelism::None
+    };
+    // SAFETY: `gemm::gemm` reads `lhs` at `r * lhs_rs + c * lhs_cs` for
+    // r < m, c < k and `rhs` at `r * rhs_rs + c * rhs_cs` for r < k, c < n,
+    // inside their slices by `MatRef::check`; it writes `dst` at
+    // `r * dst_rs + c * dst_cs` for r < m, c < n, at most m n - 1 in
+    // either layout, inside `dst` (length m n, asserted).
+    // The three slices are distinct borrows (one is `&mut`), so they do not
+    // alias. `T` is f32 or f64 (the only `Real`s), types `gemm` supports.
+    unsafe {
+        gemm::gemm(
+            m,
+            n,
+            k,
+            dst.as_mut_ptr(),
+            dst_cs,
+            dst_rs,
+            accumulate,
+            a.data.as_ptr(),
+            a.col_stride as isize,
+            a.row_stride as isize,
+            b.data.as_ptr(),
+            b.col_stride as isize,
+            b.row_stride as isize,
+            T::ONE,
+            T::ONE,
+            false,
+            false,
+            false,
+            parallelism,
+        );
+    }
+}
+
+/// The geometry of one convolution on a channel-major batch (no
+/// dilation, one group).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct ConvGeometry {
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub c_in: usize,
+    pub c_out: usize,
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    /// Top, left, bottom, right.
+    pub padding: [usize; 4],
+    pub out_height: usize,
+    pub out_width: usize,
+}
+
+impl ConvGeometry {
+    /// # Panics
+    /// If the padded input is smaller than the kernel or a stride is 0.
+    pub fn new(
+        batch: usize,
+        [height, width]: [usize; 2],
+        [c_in, c_out]: [usize; 2],
+        kernel: [usize; 2],
+        stride: [usize; 2],
+        padding: [usize; 4],
+    ) -> Self {
+        assert!(stride[0] > 0 && stride[1] > 0, "conv: stride must be > 0");
+        let (ph, pw) = (
+            height + padding[0] + padding[2],
+            width + padding[1] + padding[3],
+        );
+        assert!(
+            ph >= kernel[0] && pw >= kernel[1],
+            "conv: padded input {ph}x{pw} is smaller than the kernel {kernel:?}"
+        );
+        Self {
+            batch,
+            height,
+            width,
+            c_in,
+            c_out,
+            kernel,
+            stride,
+            padding,
+            out_height: (ph - kernel[0]) / stride[0] + 1,
+            out_width: (pw - kernel[1]) / stride[1] + 1,
+        }
+    }
+
+    /// Output pixels of the batch, `B Ho Wo` (columns of `P(X)` and `Y`).
+    pub fn out_pixels(&self) -> usize {
+        self.batch * self.out_height * self.out_width
+    }
+
+    /// Input pixels of the batch, `B H W`.
+    pub fn in_pixels(&self) -> usize {
+        self.batch * self.height * self.width
+    }
+
+    /// Rows of `P(X)`, `C_in kh kw`.
+    pub fn patch_len(&self) -> usize {
+        self.c_in * self.kernel[0] * self.kernel[1]
+    }
+
+    /// `P(X) = X`: a 1x1 kernel, stride 1, no padding.
+    pub fn is_pointwise(&self) -> bool {
+        self.kernel == [1, 1] && self.stride == [1, 1] && self.padding == [0; 4]
+    }
+
+    /// The input row of kernel row `ky` at output row `oy`, `None` in the
+    /// padding.
+    #[inline(always)]
+    fn input_row(&self, oy: usize, ky: usize) -> Option<usize> {
+        (oy * self.stride[0] + ky)
+            .checked_sub(self.padding[0])
+            .filter(|&iy| iy < self.height)
+    }
+
+    /// The outputs `ox` of one row whose kernel column `kx` lies inside the
+    /// image: `ox_first..ox_end`, reading input column `ox * sx + kx - pl`.
+    #[inline(always)]
+    fn inside_columns(&self, kx: usize) -> std::ops::Range<usize> {
+        let (sx, pl) = (self.stride[1], self.padding[1]);
+        // ox * sx + kx >= pl and ox * sx + kx - pl < W.
+        let first = pl.saturating_sub(kx).div_ceil(sx);
+        let end = if self.width + pl > kx {
+            (self.width + pl - kx).div_ceil(sx).min(self.out_width)
+        } else {
+            0
+        };
+        first.min(end)..end
+    }
+}
+
+/// `P(X)`: the patches of a channel-major input `[C_in, B H W]` as
+/// `[C_in kh kw, B Ho Wo]` (rows in `(c, ky, kx)` order, the order of
+/// Burn's `[C_out, C_in, kh, kw]` weights), zeros in the padding.
+pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
+    assert_eq!(x.len(), g.c_in * g.in_pixels(), "patches: input length");
+    let cols = g.out_pixels();
+    let mut p = vec![T::ZERO; g.patch_len() * cols];
+    if p.is_empty() {
+        return p;
+    }
+    let taps = g.kernel[0] * g.kernel[1];
+    let (plane, out_plane) = (g.height * g.width, g.out_height * g.out_width);
+    p.par_chunks_mut(cols)
+        .with_min_len(min_items(cols))
+        .enumerate()
+        .for_each(|(row, dst)| {
+            let (c, t) = (row / taps, row % taps);
+            let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
+            let inside = g.inside_columns(kx);
+            let ix0 = (inside.start * g.stride[1] + kx).wrapping_sub(g.padding[1]);
+            for b in 0..g.batch {
+                let src = &x[(c * g.batch + b) * plane..][..plane];
+                for oy in 0..g.out_height {
+                    let Some(iy) = g.input_row(oy, ky) else {
+                        continue;
+                    };
+                    let out = &mut dst[b * out_plane + oy * g.out_width..][..g.out_width];
+                    let row_in = &src[iy * g.width..(iy + 1) * g.width];
+                    if g.stride[1] == 1 {
+                        let n = inside.len();
+                        copy(&mut out[inside.clone()], &row_in[ix0..ix0 + n]);
+                    } else {
+                        for (k, ox) in inside.clone().enumerate() {
+                            out[ox] = row_in[ix0 + k * g.stride[1]];
+                        }
+                    }
+                }
+            }
+        });
+    p
+}
+
+/// The adjoint of [`patches`]: every patch entry added back into its input
+/// position, `[C_in, B H W]`.
+pub(crate) fn add_patches_into<T: Real>(dp: &[T], g: &ConvGeometry) -> Vec<T> {
+    let cols = g.out_pixels();
+    assert_eq!(
+        dp.len(),
+        g.patch_len() * cols,
+        "add_patches_into: patch length"
+    );
+    let plane = g.height * g.width;
+    let mut dx = vec![T::ZERO; g.c_in * g.in_pixels()];
+    if dx.is_empty() {
+        return dx;
+    }
+    let taps = g.kernel[0] * g.kernel[1];
+    let out_plane = g.out_height * g.out_width;
+    // One input channel per work item: its taps write only its planes.
+    dx.par_chunks_mut(g.in_pixels())
+        .with_min_len(min_items(g.in_pixels() * taps))
+        .enumerate()
+        .for_each(|(c, channel)| {
+            for t in 0..taps {
+                let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
+                let inside = g.inside_columns(kx);
+                let ix0 = (inside.start * g.stride[1] + kx).wrapping_sub(g.padding[1]);
+                let src = &dp[(c * taps + t) * cols..][..cols];
+                for b in 0..g.batch {
+                    let image = &mut channel[b * plane..][..plane];
+                    for oy in 0..g.out_height {
+                        let Some(iy) = g.input_row(oy, ky) else {
+                            continue;
+                        };
+                        let from = &src[b * out_plane + oy * g.out_width..][..g.out_width];
+                        let row_in = &mut image[iy * g.width..(iy + 1) * g.width];
+                        if g.stride[1] == 1 {
+                            let n = inside.len();
+                            add(&mut row_in[ix0..ix0 + n], &from[inside.clone()]);
+                        } else {
+                            for (k, ox) in inside.clone().enumerate() {
+                                row_in[ix0 + k * g.stride[1]] += from[ox];
+                            }
+                        }
+                    }
+                }
+            }
+        });
+    dx
+}
+
+/// Values per parallel work item of the elementwise and per-channel loops
+/// (smaller ones cost more in scheduling than they save).
+const ITEM_VALUES: usize = 1 << 14;
+
+/// The least number of `len`-value items per parallel task.
+fn min_items(len: usize) -> usize {
+    ITEM_VALUES.div_ceil(len.max(1))
+}
+
+/// `dst = src` (a loop: the runs are short, a `memcpy` call costs more).
+#[inline(always)]
+fn copy<T: Real>(dst: &mut [T], src: &[T]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d = s;
+    }
+}
+
+/// `dst += src`.
+#[inline(always)]
+fn add<T: Real>(dst: &mut [T], src: &[T]) {
+    for (d, &s) in dst.iter_mut().zip(src) {
+        *d += s;
+    }
+}
+
+/// `P(X)`, borrowed when it is `X`.
+#[cfg(test)]
+pub(crate) fn patches_of<'a, T: Real>(x: &'a [T], g: &ConvGeometry) -> Cow<'a, [T]> {
+    if g.is_pointwise() {
+        Cow::Borrowed(x)
+    } else {
+        Cow::Owned(patches(x, g))
+    }
+}
+
+/// `Y = W P(X)` from the patches `p` of [`patches_of`].
+///
+/// # Shapes
+/// - `p`: `[C_in kh kw, B Ho Wo]`; `w`: `[C_out, C_in kh kw]` (Burn's layout)
+/// - returns `[C_out, B Ho Wo]`
+pub(crate) fn conv_forward<T: Real>(p: &[T], g: &ConvGeometry, w: &[T]) -> Vec<T> {
+    let (cols, k, co) = (g.out_pixels(), g.patch_len(), g.c_out);
+    assert_eq!(w.len(), co * k, "conv_forward: weights");
+    let mut y = vec![T::ZERO; co * cols];
+    // As Y^T = P^T W^T: the pixels are the GEMM's long, vectorised side.
+    gemm(
+        &mut y,
+        false,
+        Layout::ColumnMajor,
+        MatRef::transposed(p, cols, k),
+        MatRef::transposed(w, k, co),
+    );
+    y
+}
+
+/// Gradients of [`conv_forward`]: `dW = dY P(X)^T` (`[C_out, C_in kh
+/// kw]`) and, when `input_gradient`, `dX` (`[C_in, B H W]`).
+///
+/// # Shapes
+/// - `p`, `w` as [`conv_forward`]; `dy`: `[C_out, B Ho Wo]`
+pub(crate) fn conv_backward<T: Real>(
+    p: &[T],
+    g: &ConvGeometry,
+    w: &[T],
+    dy: &[T],
+    input_gradient: bool,
+) -> (Vec<T>, Option<Vec<T>>) {
+    let (cols, k, co) = (g.out_pixels(), g.patch_len(), g.c_out);
+    assert_eq!(dy.len(), co * cols, "conv_backward: output gradient");
+    assert_eq!(w.len(), co * k, "conv_backward: weights");
+    let mut dw = vec![T::ZERO; co * k];
+    gemm(
+        &mut dw,
+        false,
+        Layout::RowMajor,
+        MatRef::rows(dy, co, cols),
+        MatRef::transposed(p, cols, k),
+    );
+    let dx = input_gradient.then(|| {
+        // dP = W^T dY, as dP^T = dY^T W.
+        let mut dp = vec![T::ZERO; k * cols];
+        gemm(
+            &mut dp,
+            false,
+            Layout::ColumnMajor,
+            MatRef::transposed(dy, cols, co),
+            MatRef::rows(w, co, k),
+        );
+        if g.is_pointwise() {
+            dp
+        } else {
+            add_patches_into(&dp, g)
+        }
+    });
+    (dw, dx)
+}
+
+/// Per-channel sums of `[C, N]`: `f(channel row, ...)` per channel, in
+/// parallel over channels, f64.
+fn per_channel<R: Send>(c: usize, n: usize, f: impl Fn(usize) -> R + Sync + Send) -> Vec<R> {
+    (0..c)
+        .into_par_iter()
+        .with_min_len(min_items(n))
+        .map(f)
+        .collect()
+}
+
+/// `Σ v` of a row, in blocks of f32 partial sums gathered in f64.
+#[inline]
+fn row_sum<T: Real>(row: &[T], f: impl Fn(usize) -> T) -> f64 {
+    const BLOCK: usize = 256;
+    let mut total = 0.0f64;
+    let mut start = 0;
+    while start < row.len() {
+        let end = (start + BLOCK).min(row.len());
+        let mut acc = [T::ZERO; 8];
+        let mut i = start;
+        while i + 8 <= end {
+            for (l, a) in acc.iter_mut().enumerate() {
+                *a += f(i + l);
+            }
+            i += 8;
+        }
+        let mut s = acc.iter().fold(0.0f64, |t, &a| t + a.to_f64());
+        for j in i..end {
+            s += f(j).to_f64();
+        }
+        total += s;
+        start = end;
+    }
+    total
+}
+
+/// Batch statistics of `[C, N]` per channel: the mean and the biased
+/// variance (two passes), as Burn's training batch norm.
+pub(crate) fn channel_mean_var<T: Real>(z: &[T], c: usize) -> (Vec<f64>, Vec<f64>) {
+    assert!(c > 0 && z.len() % c == 0, "channel_mean_var: [{c}, N]");
+    let n = z.len() / c;
+    let inv_n = 1.0 / n.max(1) as f64;
+    per_channel(c, n, |ch| {
+        let row = &z[ch * n..(ch + 1) * n];
+        let mean = row_sum(row, |i| row[i]) * inv_n;
+        let m = T::from_f64(mean);
+        let var = row_sum(row, |i| {
+            let d = row[i] - m;
+            d * d
+        }) * inv_n;
+        (mean, var)
+    })
+    .into_iter()
+    .unzip()
+}
+
+/// `1 / sqrt(var + eps)` per channel.
+pub(crate) fn inverse_std(var: &[f64], eps: f64) -> Vec<f64> {
+    var.iter().map(|v| 1.0 / (v + eps).sqrt()).collect()
+}
+
+/// `y = (z - mean) inv_std gamma + beta` per channel of `[C, N]`, then
+/// `max(y, 0)` when `relu`.
+pub(crate) fn normalize<T: Real>(
+    z: &[T],
+    mean: &[f64],
+    inv_std: &[f64],
+    gamma: &[T],
+    beta: &[T],
+    relu: bool,
+) -> Vec<T> {
+    let c = mean.len();
+    assert!(c > 0 && z.len() % c == 0, "normalize: [{c}, N]");
+    assert!(
+        inv_std.len() == c && gamma.len() == c && beta.len() == c,
+        "normalize: [C]"
+    );
+    let n = z.len() / c;
+    let mut y = vec![T::ZERO; z.len()];
+    y.par_chunks_mut(n.max(1))
+        .zip(z.par_chunks(n.max(1)))
+        .with_min_len(min_items(n))
+        .enumerate()
+        .for_each(|(ch, (out, src))| {
+            let scale = T::from_f64(gamma[ch].to_f64() * inv_std[ch]);
+            let (m, b) = (T::from_f64(mean[ch]), beta[ch]);
+            for (o, &s) in out.iter_mut().zip(src) {
+                let v = (s - m) * scale + b;
+                *o = if relu && !(v > T::ZERO) { T::ZERO } else { v };
+            }
+        });
+    y
+}
+
+/// Zeroes `d` where `out <= 0` (the gradient through a ReLU whose output
+/// was `out`).
+pub(crate) fn relu_backward_in_place<T: Real>(d: &mut [T], out: &[T]) {
+    assert_eq!(d.len(), out.len(), "relu_backward: lengths");
+    d.par_chunks_mut(ITEM_VALUES)
+        .zip(out.par_chunks(ITEM_VALUES))
+        .for_each(|(d, o)| {
+            for (g, &y) in d.iter_mut().zip(o) {
+                if !(y > T::ZERO) {
+                    *g = T::ZERO;
+                }
+            }
+        });
+}
+
+/// Gradients of [`normalize`] (without its ReLU: mask `dy` first) w.r.t.
+/// `z`, `gamma` and `beta`. With `batch_statistics` the mean and variance
+/// are those of `z` and their gradients are included; otherwise they are
+/// constants (running statistics).
+///
+/// # Shapes
+/// - `z`, `dy`: `[C, N]`; `mean`, `inv_std`, `gamma`: `[C]`
+/// - returns `(dz [C, N], dgamma [C], dbeta [C])`
+pub(crate) fn normalize_backward<T: Real>(
+    z: &[T],
+    mean: &[f64],
+    inv_std: &[f64],
+    gamma: &[T],
+    dy: &[T],
+    batch_statistics: bool,
+) -> (Vec<T>, Vec<T>, Vec<T>) {
+    let c = mean.len();
+    assert!(c > 0 && z.len() % c == 0, "normalize_backward: [{c}, N]");
+    assert_eq!(dy.len(), z.len(), "normalize_backward: dy");
+    let n = z.len() / c;
+    let inv_n = 1.0 / n.max(1) as f64;
+    let mut dz = vec![T::ZERO; z.len()];
+    let sums: Vec<(f64, f64)> = dz
+        .par_chunks_mut(n.max(1))
+        .with_min_len(min_items(n))
+        .enumerate()
+        .map(|(ch, out)| {
+            let (zr, dr) = (&z[ch * n..(ch + 1) * n], &dy[ch * n..(ch + 1) * n]);
+            let m = T::from_f64(mean[ch]);
+            let dbeta = row_sum(dr, |i| dr[i]);
+            let dgamma = row_sum(dr, |i| dr[i] * (zr[i] - m)) * inv_std[ch];
+            // dz = gamma inv_std (dy - [dbeta + xhat dgamma] / N) with
+            // batch statistics, gamma inv_std dy with constant ones.
+            let gs = gamma[ch].to_f64() * inv_std[ch];
+            let a = T::from_f64(gs);
+            let (b, k) = if batch_statistics {
+                (
+                    T::from_f64(-gs * dgamma * inv_n * inv_std[ch]),
+                    T::from_f64(-gs * dbeta * inv_n),
+                )
+            } else {
+                (T::ZERO, T::ZERO)
+            };
+            for ((o, &d), &zv) in out.iter_mut().zip(dr).zip(zr) {
+                *o = d * a + (zv - m) * b + k;
+            }
+            (dgamma, dbeta)
+        })
+        .collect();
+    let dgamma = sums.iter().map(|s| T::from_f64(s.0)).collect();
+    let dbeta = sums.iter().map(|s| T::from_f64(s.1)).collect();
+    (dz, dgamma, dbeta)
+}
+
+/// The geometry of a max pool on a channel-major batch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct PoolGeometry {
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
+    pub kernel: [usize; 2],
+    pub stride: [usize; 2],
+    /// Top, left (bottom and right are implied by the output size).
+    pub padding: [usize; 2],
+    pub out_height: usize,
+    pub out_width: usize,
+}
+
+impl PoolGeometry {
+    /// Floor-mode output size with symmetric padding, as Burn's.
+    pub fn new(
+        batch: usize,
+        [height, width]: [usize; 2],
+        channels: usize,
+        kernel: [usize; 2],
+        stride: [usize; 2],
+        padding: [usize; 2],
+    ) -> Self {
+        let (ph, pw) = (height + 2 * padding[0], width + 2 * padding[1]);
+        assert!(
+            ph >= kernel[0] && pw >= kernel[1] && stride[0] > 0 && stride[1] > 0,
+            "max pool: padded input {ph}x{pw}, kernel {kernel:?}, stride {stride:?}"
+        );
+        Self {
+            batch,
+            height,
+            width,
+            channels,
+            kernel,
+            stride,
+            padding,
+            out_height: (ph - kernel[0]) / stride[0] + 1,
+            out_width: (pw - kernel[1]) / stride[1] + 1,
+        }
+    }
+
+    fn plane(&self) -> usize {
+        self.height * self.width
+    }
+
+    fn out_plane(&self) -> usize {
+        self.out_height * self.out_width
+    }
+}
+
+/// Max pool of `[C, B, H, W]`: the output `[C, B, Ho, Wo]` and, per
+/// output, the index of its maximum within its plane (the first of ties).
+pub(crate) fn max_pool<T: Real>(x: &[T], g: &PoolGeometry) -> (Vec<T>, Vec<u32>) {
+    let planes = g.channels * g.batch;
+    assert_eq!(x.len(), planes * g.plane(), "max_pool: input length");
+    let mut y = vec![T::ZERO; planes * g.out_plane()];
+    let mut arg = vec![0u32; planes * g.out_plane()];
+    if y.is_empty() {
+        return (y, arg);
+    }
+    y.par_chunks_mut(g.out_plane())
+        .zip(arg.par_chunks_mut(g.out_plane()))
+        .zip(x.par_chunks(g.plane()))
+        .with_min_len(min_items(g.plane()))
+        .for_each(|((y, arg), image)| {
+            for oy in 0..g.out_height {
+                let rows: Vec<usize> = (0..g.kernel[0])
+                    .filter_map(|ky| {
+                        (oy * g.stride[0] + ky)
+                            .checked_sub(g.padding[0])
+                            .filter(|&v| v < g.height)
+                    })
+                    .collect();
+                for ox in 0..g.out_width {
+                    let mut best: Option<(T, usize)> = None;
+                    for &iy in &rows {
+                        for kx in 0..g.kernel[1] {
+                            let Some(ix) = (ox * g.stride[1] + kx)
+                                .checked_sub(g.padding[1])
+                                .filter(|&v| v < g.width)
+                            else {
+                                continue;
+                            };
+                            let i = iy * g.width + ix;
+                            if best.is_none_or(|(v, _)| image[i] > v) {
+                                best = Some((image[i], i));
+                            }
+                        }
+                    }
+                    let (v, i) = best.expect("every pooling window holds an input");
+                    y[oy * g.out_width + ox] = v;
+                    arg[oy * g.out_width + ox] = i as u32;
+                }
+            }
+        });
+    (y, arg)
+}
+
+/// The gradient of [`max_pool`] w.r.t. its input, `[C, B, H, W]`.
+pub(crate) fn max_pool_backward<T: Real>(dy: &[T], arg: &[u32], g: &PoolGeometry) -> Vec<T> {
+    let planes = g.channels * g.batch;
+    assert_eq!(dy.len(), planes * g.out_plane(), "max_pool_backward: dy");
+    assert_eq!(arg.len(), dy.len(), "max_pool_backward: indices");
+    let mut dx = vec![T::ZERO; planes * g.plane()];
+    if dx.is_empty() || dy.is_empty() {
+        return dx;
+    }
+    dx.par_chunks_mut(g.plane())
+        .zip(
+            dy.par_chunks(g.out_plane())
+                .zip(arg.par_chunks(g.out_plane())),
+        )
+        .with_min_len(min_items(g.plane()))
+        .for_each(|(dx, (dy, arg))| {
+            for (&d, &i) in dy.iter().zip(arg) {
+                dx[i as usize] += d;
+            }
+        });
+    dx
+}
+
+/// Global average pool of `[C, B, HW]`: `[B, C]`.
+pub(crate) fn average_pool<T: Real>(x: &[T], batch: usize, c: usize) -> Vec<T> {
+    assert!(
+        batch > 0 && c > 0 && x.len() % (batch * c) == 0,
+        "average_pool: [C, B, HW]"
+    );
+    let hw = x.len() / (batch * c);
+    let inv = 1.0 / hw as f64;
+    let mut f = vec![T::ZERO; batch * c];
+    for ch in 0..c {
+        for b in 0..batch {
+            let plane = &x[(ch * batch + b) * hw..][..hw];
+            f[b * c + ch] = T::from_f64(row_sum(plane, |i| plane[i]) * inv);
+        }
+    }
+    f
+}
+
+/// The gradient of [`average_pool`]: `[C, B, HW]` from `[B, C]`.
+pub(crate) fn average_pool_backward<T: Real>(
+    df: &[T],
+    batch: usize,
+    hw: usize,
+    c: usize,
+) -> Vec<T> {
+    assert_eq!(df.len(), batch * c, "average_pool_backward: [B, C]");
+    let inv = T::from_f64(1.0 / hw as f64);
+    let mut dx = vec![T::ZERO; c * batch * hw];
+    for ch in 0..c {
+        for b in 0..batch {
+            let v = df[b * c + ch] * inv;
+            dx[(ch * batch + b) * hw..][..hw].fill(v);
+        }
+    }
+    dx
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dhm_skin::synthetic::SplitMix64;
+
+    fn random(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
+        (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    /// `y[o, b, oy, ox] = sum w[o, c, ky, kx] x[c, b, iy, ix]`, directly.
+    fn conv_direct(x: &[f64], g: &ConvGeometry, w: &[f64]) -> Vec<f64> {
+        let mut y = vec![0.0; g.out_pixels() * g.c_out];
+        let (h, wd) = (g.height as isize, g.width as isize);
+        for o in 0..g.c_out {
+            for b in 0..g.batch {
+                for oy in 0..g.out_height {
+                    for ox in 0..g.out_width {
+                        let mut s = 0.0;
+                        for c in 0..g.c_in {
+                            for ky in 0..g.kernel[0] {
+                                for kx in 0..g.kernel[1] {
+                                    let iy =
+                                        (oy * g.stride[0] + ky) as isize - g.padding[0] as isize;
+                                    let ix =
+                                        (ox * g.stride[1] + kx) as isize - g.padding[1] as isize;
+                                    if iy < 0 || ix < 0 || iy >= h || ix >= wd {
+                                        continue;
+                                    }
+                                    let xi = ((c * g.batch + b) * g.height + iy as usize) * g.width
+                                        + ix as usize;
+                                    let wi =
+                                        ((o * g.c_in + c) * g.kernel[0] + ky) * g.kernel[1] + kx;
+                                    s += w[wi] * x[xi];
+                                }
+                            }
+                        }
+                        y[((o * g.batch + b) * g.out_height + oy) * g.out_width + ox] = s;
+                    }
+                }
+            }
+        }
+        y
+    }
+
+    fn close(what: &str, got: &[f64], want: &[f64], tol: f64) {
+        assert_eq!(got.len(), want.len(), "{what}: length");
+        for (i, (a, b)) in got.iter().zip(want).enumerate() {
+            assert!(
+                (a - b).abs() <= tol * (1.0 + b.abs()),
+                "{what}[{i}]: {a} vs {b}"
+            );
+        }
+    }
+
+    fn geometries() -> Vec<ConvGeometry> {
+        vec![
+            ConvGeometry::new(2, [9, 7], [3, 5], [7, 7], [2, 2], [3, 3, 3, 3]),
+            ConvGeometry::new(2, [6, 5], [4, 3], [3, 3], [1, 1], [1, 1, 1, 1]),
+            ConvGeometry::new(3, [7, 6], [4, 6], [3, 3], [2, 2], [1, 1, 1, 1]),
+            ConvGeometry::new(2, [5, 5], [6, 4], [1, 1], [1, 1], [0; 4]),
+            ConvGeometry::new(2, [7, 5], [3, 8], [1, 1], [2, 2], [0; 4]),
+            ConvGeometry::new(1, [4, 6], [2, 3], [3, 2], [1, 2], [2, 0, 1, 1]),
+            ConvGeometry::new(2, [5, 8], [2, 3], [3, 3], [1, 3], [1, 2, 1, 0]),
+        ]
+    }
+
+    /// Forward against the direct sum; both gradients against the adjoint
+    /// identity `<dy, conv(x)> = <dW, w> = <dX, x>` (bilinearity), checked
+    /// entrywise through central differences of the direct sum.
+    #[test]
+    fn convolution_equals_the_direct_sum_and_its_gradients() {
+        let mut rng = SplitMix64::new(3);
+        for g in geometries() {
+            let x = random(g.c_in * g.in_pixels(), &mut rng);
+            let w = random(g.c_out * g.patch_len(), &mut rng);
+            let dy = random(g.out_pixels() * g.c_out, &mut rng);
+            let p = patches_of(&x, &g);
+            close(
+                "forward",
+                &conv_forward(&p, &g, &w),
+                &conv_direct(&x, &g, &w),
+                1e-12,
+            );
+            let (dw, dx) = conv_backward(&p, &g, &w, &dy, true);
+            let dx = dx.unwrap();
+            let loss = |x: &[f64], w: &[f64]| -> f64 {
+                conv_direct(x, &g, w)
+                    .iter()
+                    .zip(&dy)
+                    .map(|(a, b)| a * b)
+                    .sum()
+            };
+            // The loss is linear in each argument: unit differences are exact.
+            let mut numeric_dw = vec![0.0; w.len()];
+            for i in 0..w.len() {
+                let mut e = vec![0.0; w.len()];
+                e[i] = 1.0;
+                numeric_dw[i] = loss(&x, &e);
+            }
+            close("weight gradient", &dw, &numeric_dw, 1e-12);
+            let mut numeric_dx = vec![0.0; x.len()];
+            for i in 0..x.len() {
+                let mut e = vec![0.0; x.len()];
+                e[i] = 1.0;
+                numeric_dx[i] = loss(&e, &w);
+            }
+            close("input gradient", &dx, &numeric_dx, 1e-12);
+        }
+    }
+
+    #[test]
+    fn gemm_strided_views_and_accumulation() {
+        let mut rng = SplitMix64::new(4);
+        for (m, k, n) in [(1, 1, 1), (5, 3, 7), (64, 33, 17), (70, 80, 90)] {
+            let a = random(m * k, &mut rng);
+            let bt = random(n * k, &mut rng);
+            let base = random(m * n, &mut rng);
+            for layout in [Layout::RowMajor, Layout::ColumnMajor] {
+                let mut dst = base.clone();
+                gemm(
+                    &mut dst,
+                    true,
+                    layout,
+                    MatRef::rows(&a, m, k),
+                    MatRef::transposed(&bt, k, n),
+                );
+                let want: Vec<f64> = (0..m * n)
+                    .map(|e| {
+                        let (i, j) = match layout {
+                            Layout::RowMajor => (e / n, e % n),
+                            Layout::ColumnMajor => (e % m, e / m),
+                        };
+                        base[e] + (0..k).map(|l| a[i * k + l] * bt[j * k + l]).sum::<f64>()
+                    })
+                    .collect();
+                close("gemm", &dst, &want, 1e-12);
+            }
+        }
+    }
+
+    /// Batch norm (both statistics modes, with and without ReLU) against
+    /// central differences of a loss through it.
+    #[test]
+    fn normalize_gradients_match_central_differences() {
+        let mut rng = SplitMix64::new(5);
+        let (n, c) = (13, 3);
+        let z = random(n * c, &mut rng);
+        let gamma = random(c, &mut rng);
+        let beta = random(c, &mut rng);
+        let r = random(n * c, &mut rng);
+        let running = (vec![0.1, -0.2, 0.3], inverse_std(&[0.5, 1.5, 0.7], 1e-5));
+        for batch in [true, false] {
+            let stats = |z: &[f64]| {
+                if batch {
+                    let (m, v) = channel_mean_var(z, c);
+                    (m, inverse_std(&v, 1e-5))
+                } else {
+                    running.clone()
+                }
+            };
+            let loss = |z: &[f64], gamma: &[f64], beta: &[f64]| -> f64 {
+                let (m, s) = stats(z);
+                normalize(z, &m, &s, gamma, beta, false)
+                    .iter()
+                    .zip(&r)
+                    .map(|(a, b)| a * b)
+                    .sum()
+            };
+            let (m, s) = stats(&z);
+            let (dz, dg, db) = normalize_backward(&z, &m, &s, &gamma, &r, batch);
+            let h = 1e-6;
+            let fd = |v: &[f64], f: &dyn Fn(&[f64]) -> f64| -> Vec<f64> {
+                (0..v.len())
+                    .map(|i| {
+                        let (mut p, mut q) = (v.to_vec(), v.to_vec());
+                        p[i] += h;
+                        q[i] -= h;
+                        (f(&p) - f(&q)) / (2.0 * h)
+                    })
+                    .collect()
+            };
+            close("dz", &dz, &fd(&z, &|v| loss(v, &gamma, &beta)), 1e-6);
+            close("dgamma", &dg, &fd(&gamma, &|v| loss(&z, v, &beta)), 1e-6);
+            close("dbeta", &db, &fd(&beta, &|v| loss(&z, &gamma, v)), 1e-6);
+        }
+        // The fused ReLU clamps, and its backward masks by the output.
+        let (m, v) = channel_mean_var(&z, c);
+        let y = normalize(&z, &m, &inverse_std(&v, 1e-5), &gamma, &beta, true);
+        assert!(y.iter().all(|&v| v >= 0.0) && y.iter().any(|&v| v == 0.0));
+        let mut d = vec![1.0; y.len()];
+        relu_backward_in_place(&mut d, &y);
+        assert!(d.iter().zip(&y).all(|(&d, &y)| (d == 1.0) == (y > 0.0)));
+    }
+
+    #[test]
+    fn pools_and_their_gradients() {
+        let mut rng = SplitMix64::new(6);
+        let g = PoolGeometry::new(2, [7, 6], 3, [3, 3], [2, 2], [1, 1]);
+        assert_eq!((g.out_height, g.out_width), (4, 3));
+        let x = random(3 * 2 * 7 * 6, &mut rng);
+        let (y, arg) = max_pool(&x, &g);
+        for plane in 0..6 {
+            for oy in 0..4usize {
+                for ox in 0..3usize {
+                    let mut best = f64::NEG_INFINITY;
+                    for iy in (2 * oy).saturating_sub(1)..(2 * oy + 2).min(7) {
+                        for ix in (2 * ox).saturating_sub(1)..(2 * ox + 2).min(6) {
+                            best = best.max(x[(plane * 7 + iy) * 6 + ix]);
+                        }
+                    }
+                    assert_eq!(y[(plane * 4 + oy) * 3 + ox], best);
+                }
+            }
+        }
+        let dy = random(y.len(), &mut rng);
+        let dx = max_pool_backward(&dy, &arg, &g);
+        // The pool is piecewise linear: small central differences are exact.
+        let h = 1e-7;
+        for i in 0..x.len() {
+            let (mut p, mut q) = (x.clone(), x.clone());
+            p[i] += h;
+            q[i] -= h;
+            let l =
+                |v: &[f64]| -> f64 { max_pool(v, &g).0.iter().zip(&dy).map(|(a, b)| a * b).sum() };
+            let numeric = (l(&p) - l(&q)) / (2.0 * h);
+            assert!(
+                (dx[i] - numeric).abs() < 1e-6,
+                "max pool dx[{i}]: {} vs {numeric}",
+                dx[i]
+            );
+        }
+        // Features [B, C] of [C, B, HW]: sample 1, channel 1 is plane 3.
+        let f = average_pool(&x, 2, 3);
+        assert!((f[4] - (0..42).map(|p| x[3 * 42 + p]).sum::<f64>() / 42.0).abs() < 1e-12);
+        let df = random(6, &mut rng);
+        let dx = average_pool_backward(&df, 2, 42, 3);
+        assert_eq!(dx.len(), x.len());
+        // Channel 2, sample 1 is plane 5; its gradient is df[1, 2] / 42.
+        assert!((dx[5 * 42 + 7] - df[5] / 42.0).abs() < 1e-15);
+    }
+}
