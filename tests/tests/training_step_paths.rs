@@ -1,6 +1,7 @@
 //! The training step's fast gradient path (`step_losses` + `StepBackward`:
 //! host LBS behind a graph cut, hand-written vertex-corrective backward,
-//! host-pass rigid penetration) against the plain one (tensor LBS and one
+//! host-pass rigid penetration, the encoder's backbone on the host kernels)
+//! against the plain one (tensor LBS and one
 //! autodiff backward through everything): the same loss and the same
 //! gradient for every parameter of encoder and decoder, on the bundled
 //! 12.5k-vertex hand with all four losses.
@@ -9,6 +10,7 @@ use burn::module::{ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossInputs, PoseTarget};
+use dhm_model::nn::Kernels;
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
@@ -163,8 +165,13 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     let plain_values = plain.values();
     let want = GradientsParams::from_grads(plain.total.backward(), &model);
 
-    // The fast path the trainer runs.
-    let theta = model.encoder.forward(images);
+    // The fast path the trainer runs, the encoder's backbone on the host
+    // kernels.
+    let (theta, backbone) = model.encoder.forward_with(images, Kernels::Host);
+    assert!(
+        backbone.is_host(),
+        "f32 images on the CPU take the host kernels"
+    );
     let inputs = StepInputs {
         rig: &rig,
         losses: &losses,
@@ -180,6 +187,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
         skinning: SkinningPath::Host,
     };
     let (terms, backward) = step_losses(&model, theta, &inputs, &mut StepTimes::default()).unwrap();
+    let backward = backward.with_backbone(backbone);
     let fast_values = terms.values();
     let split = backward.gradients(&terms.total, &model, TrainedPart::Whole);
     let mut got = split.encoder;
