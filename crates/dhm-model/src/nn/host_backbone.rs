@@ -262,7 +262,24 @@ fn block_forward<T: HostElement>(
         pairs.push((c, b));
     }
     let last = pairs.len() - 1;
-    let (mut y, mut s) = (x.clone(), size);
+    // The shortcut first, as `ResidualBlock::forward` (a lazily initialised
+    // module then draws its weights in the same order on either path).
+    let mut shortcut_size = None;
+    let (shortcut, downsample) = match &block.downsample {
+        Some((conv, bn)) => {
+            let input = StageInput {
+                batch,
+                size,
+                relu: false,
+                record,
+            };
+            let (out, out_size, rec) = stage_forward(conv, bn, x.clone(), input);
+            shortcut_size = Some(out_size);
+            (out, rec)
+        }
+        None => (x.clone(), None),
+    };
+    let (mut y, mut s) = (x, size);
     let mut stages = Vec::with_capacity(pairs.len());
     for (i, (conv, bn)) in pairs.into_iter().enumerate() {
         let input = StageInput {
@@ -275,20 +292,10 @@ fn block_forward<T: HostElement>(
         (y, s) = (out, out_size);
         stages.extend(rec);
     }
-    let (shortcut, downsample) = match &block.downsample {
-        Some((conv, bn)) => {
-            let input = StageInput {
-                batch,
-                size,
-                relu: false,
-                record,
-            };
-            let (out, out_size, rec) = stage_forward(conv, bn, x, input);
-            assert_eq!(out_size, s, "host backbone: shortcut size");
-            (out, rec)
-        }
-        None => (x, None),
-    };
+    assert!(
+        shortcut_size.is_none_or(|size| size == s),
+        "host backbone: shortcut size"
+    );
     assert_eq!(y.len(), shortcut.len(), "host backbone: residual sizes");
     let mut out = Arc::try_unwrap(y).unwrap_or_else(|shared| (*shared).clone());
     for (o, &v) in out.iter_mut().zip(shortcut.iter()) {
@@ -628,6 +635,32 @@ mod tests {
                 );
             }
         }
+    }
+
+    /// Burn initialises parameters lazily, on first use: the host path
+    /// touches the weights in the tensor path's order, so a fresh model
+    /// gets the same weights whichever path runs it first.
+    #[test]
+    fn lazy_initialisation_does_not_depend_on_the_kernels() {
+        let fresh = || {
+            let device = Device::flex().autodiff();
+            device.seed(21);
+            ResNetConfig::new(ResNetDepth::R18)
+                .with_base_width(2)
+                .init(&device)
+        };
+        let device = Device::flex().autodiff();
+        let images = Tensor::<4>::ones([1, 3, 24, 24], &device);
+        let a = fresh();
+        let tensor_first = values(a.forward(images.clone()));
+        let b = fresh();
+        let (host_first, _tape) = b.forward_host(&images).expect("f32 images");
+        let host_first = values(host_first);
+        for (p, q) in tensor_first.iter().zip(&host_first) {
+            assert!((p - q).abs() <= 1e-5 * (1.0 + p.abs()), "{p} vs {q}");
+        }
+        let w = |n: &ResNet| values(n.layer3[0].downsample.as_ref().unwrap().0.weight.val());
+        assert_eq!(w(&a), w(&b));
     }
 
     /// The gradient registered for the parameter at `path`.
