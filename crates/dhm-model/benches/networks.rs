@@ -45,8 +45,7 @@ fn images(b: usize, side: usize, device: &Device) -> Tensor<4> {
 }
 
 /// Inference rate: one 256 x 256 image, running batch-norm statistics.
-#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 5, sample_size = 1)]
-fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
+fn encoder_inference(bencher: divan::Bencher, net: &str, kernels: Kernels) {
     let depth = match net {
         "R18/w64" => ResNetDepth::R18,
         _ => ResNetDepth::R50,
@@ -55,9 +54,21 @@ fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
     let model = encoder(depth, 64, &device);
     let x = images(1, 256, &device);
     bencher.bench_local(|| {
-        let theta = model.forward(x.clone());
+        let (theta, _) = model.forward_with(x.clone(), kernels);
         divan::black_box(theta.into_data());
     });
+}
+
+/// [`encoder_inference`] on Burn's tensor convolutions.
+#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 5, sample_size = 1)]
+fn encoder_forward_b1_256px(bencher: divan::Bencher, net: &str) {
+    encoder_inference(bencher, net, Kernels::Tensor);
+}
+
+/// [`encoder_inference`] on the host kernels.
+#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 10, sample_size = 1)]
+fn encoder_forward_b1_256px_host(bencher: divan::Bencher, net: &str) {
+    encoder_inference(bencher, net, Kernels::Host);
 }
 
 /// The encoder workloads of a training step: `(depth, width, side, B)`.
@@ -99,22 +110,6 @@ fn encoder_forward_backward_tensor(bencher: divan::Bencher, name: &str) {
 #[divan::bench(args = ["R18/w16/128px/B8", "R18/w16/128px/B16", "R50/w64/256px/B4"], sample_count = 10, sample_size = 1)]
 fn encoder_forward_backward_host(bencher: divan::Bencher, name: &str) {
     encoder_train(bencher, name, Kernels::Host);
-}
-
-/// Encoder inference on the host kernels, one 256 x 256 image.
-#[divan::bench(args = ["R18/w64", "R50/w64"], sample_count = 10, sample_size = 1)]
-fn encoder_forward_b1_256px_host(bencher: divan::Bencher, net: &str) {
-    let depth = match net {
-        "R18/w64" => ResNetDepth::R18,
-        _ => ResNetDepth::R50,
-    };
-    let device = Device::flex();
-    let model = encoder(depth, 64, &device);
-    let x = images(1, 256, &device);
-    bencher.bench_local(|| {
-        let (theta, _) = model.forward_with(x.clone(), Kernels::Host);
-        divan::black_box(theta.into_data());
-    });
 }
 
 fn decoder_inputs(b: usize, device: &Device) -> (Tensor<2>, Tensor<3>) {

@@ -145,8 +145,15 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
             step_losses(&m, theta.clone(), &inputs, &mut StepTimes::default()).unwrap();
         // theta is a constant here: the gradients are the decoder's.
         let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
-        let grads = grads.decoder.expect("the decoder trains");
-        decoder = Some(optim.step(1e-4, m.decoder, grads));
+        let (decoder_grads, skeleton) =
+            (grads.decoder.expect("the decoder trains"), grads.skeleton);
+        // The full Adam step: the decoder, then the skeleton corrective's
+        // own parameter group.
+        let mut stepped = optim.step(1e-4, m.decoder, decoder_grads);
+        if let Some(skeleton) = skeleton {
+            stepped = optim.step(1e-5, stepped, skeleton);
+        }
+        decoder = Some(stepped);
     });
 }
 

@@ -25,6 +25,8 @@ use burn::nn::{BatchNorm, PaddingConfig2d};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Gradients, Tensor, TensorData};
 
+use dhm_skin::host_lbs::HostFloat;
+
 use super::host_conv::{
     ConvGeometry, PoolGeometry, Real, average_pool, average_pool_backward, channel_mean_var,
     conv_backward, conv_forward, inverse_std, max_pool, max_pool_backward, normalize,
@@ -122,7 +124,7 @@ fn param_id<const D: usize>(p: &burn::module::Param<Tensor<D>>) -> Option<ParamI
 fn running_values<T: HostElement>(state: &RunningState<Tensor<1>>) -> Vec<f64> {
     T::values_of(state.value())
         .into_iter()
-        .map(Real::to_f64)
+        .map(HostFloat::to_f64)
         .collect()
 }
 

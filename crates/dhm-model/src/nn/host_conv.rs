@@ -23,59 +23,31 @@
 
 #[cfg(test)]
 use std::borrow::Cow;
-use std::ops::{Add, AddAssign, Div, Mul, Sub};
+use std::ops::{Div, Sub};
+
+use dhm_skin::host_lbs::HostFloat;
 
 use rayon::prelude::*;
 
-/// A float type the kernels run in.
+/// A float type the kernels run in: a [`HostFloat`] with the rest of the
+/// arithmetic they need.
 pub trait Real:
-    Copy
-    + Default
-    + Send
-    + Sync
-    + PartialOrd
-    + Add<Output = Self>
-    + Sub<Output = Self>
-    + Mul<Output = Self>
-    + Div<Output = Self>
-    + AddAssign
-    + std::fmt::Debug
-    + 'static
+    HostFloat + PartialOrd + Sub<Output = Self> + Div<Output = Self> + std::fmt::Debug
 {
     /// Zero.
     const ZERO: Self;
     /// One.
     const ONE: Self;
-    /// From an f64 (rounding for f32).
-    fn from_f64(v: f64) -> Self;
-    /// To an f64 (exact).
-    fn to_f64(self) -> f64;
 }
 
 impl Real for f32 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v as f32
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        f64::from(self)
-    }
 }
 
 impl Real for f64 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
-    #[inline(always)]
-    fn from_f64(v: f64) -> Self {
-        v
-    }
-    #[inline(always)]
-    fn to_f64(self) -> f64 {
-        self
-    }
 }
 
 /// A strided row-major view of a `[rows, cols]` matrix in a slice:
