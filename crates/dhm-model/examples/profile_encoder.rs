@@ -1,6 +1,8 @@
 //! Times the encoder's training forward + backward on the host kernels, per
 //! call, for profiling (`perf record`): `cargo run --profile dev -p
-//! dhm-model --example profile_encoder -- [R18|R50] [width] [side] [B] [iterations]`.
+//! dhm-model --example profile_encoder -- [R18|R50] [width] [side] [B] [iterations]`;
+//! `DHM_KERNELS=tensor` times Burn's convolutions instead. The host and
+//! tensor paths are compared in `nn::host_backbone`'s tests.
 
 use std::time::Instant;
 
@@ -30,9 +32,6 @@ fn main() {
     .init(&device);
     let x = Tensor::<4>::random([b, 3, side, side], Distribution::Uniform(0.0, 1.0), &device);
     let up = Tensor::<2>::random([b, dhm_skin::NUM_DOF], Distribution::Default, &device);
-    if std::env::var("DHM_COMPARE").is_ok() {
-        compare(&model, x.clone());
-    }
     for i in 0..iterations {
         let t = Instant::now();
         let (theta, tape) = model.forward_with(x.clone(), kernels);
@@ -45,24 +44,4 @@ fn main() {
             params.len()
         );
     }
-}
-
-/// Largest relative difference of host and tensor features (a check, not a timing).
-#[allow(dead_code)]
-fn compare(model: &dhm_model::nn::PoseEncoder, x: Tensor<4>) {
-    let (b, _) = model.backbone().forward_with(x.clone(), Kernels::Host);
-    let b = b.into_data().try_into_vec::<f32>().unwrap();
-    let a = model
-        .backbone()
-        .forward(x)
-        .into_data()
-        .try_into_vec::<f32>()
-        .unwrap();
-    let scale = a.iter().fold(0f32, |m, v| m.max(v.abs()));
-    let err = a
-        .iter()
-        .zip(&b)
-        .map(|(p, q)| (p - q).abs())
-        .fold(0f32, f32::max);
-    println!("features: max |diff| {err:e}, scale {scale:e}");
 }
