@@ -206,3 +206,271 @@ fn train_resume_eval_and_infer() {
     assert_eq!(text.lines().filter(|l| l.starts_with("v ")).count(), nv);
     assert!(out.with_extension("json").is_file());
 }
+
+// ---------------------------------------------------------------------------
+// Faults: a trainer killed at random moments, a disk that fills up.
+
+/// Child mode of the fault tests: when `DHM_FAULT_RUN` is set, trains that
+/// run on the capture in `DHM_FAULT_DATA` (resuming whatever is there),
+/// under a file-size limit of `DHM_FAULT_FSIZE` bytes when given. Without
+/// the variables it does nothing: it only runs as a child of the tests below.
+#[test]
+fn fault_child_process() {
+    let (Some(run), Some(data)) = (
+        std::env::var_os("DHM_FAULT_RUN"),
+        std::env::var_os("DHM_FAULT_DATA"),
+    ) else {
+        return;
+    };
+    let (run, data) = (
+        std::path::PathBuf::from(run),
+        std::path::PathBuf::from(data),
+    );
+    #[cfg(target_os = "linux")]
+    if let Some(limit) = std::env::var("DHM_FAULT_FSIZE")
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok())
+    {
+        limit_file_size(limit);
+    }
+    let config = fault_config(&data);
+    let resume = dhm_train::train_cmd::has_progress(&run).unwrap();
+    if let Err(e) = train(&config, &run, &options(resume, None)) {
+        eprintln!("fault child: training failed: {e:#}");
+        std::process::exit(3);
+    }
+}
+
+/// A write past `bytes` in any one file fails with `EFBIG` instead of
+/// killing the process (`SIGXFSZ` ignored): a disk that is full.
+#[cfg(target_os = "linux")]
+#[allow(unsafe_code)]
+fn limit_file_size(bytes: u64) {
+    // SAFETY: plain libc calls with valid arguments, made before any thread
+    // of this (child) process writes a file.
+    unsafe {
+        libc::signal(libc::SIGXFSZ, libc::SIG_IGN);
+        let limit = libc::rlimit {
+            rlim_cur: bytes,
+            rlim_max: bytes,
+        };
+        assert_eq!(libc::setrlimit(libc::RLIMIT_FSIZE, &limit), 0);
+    }
+}
+
+/// The staged default schedule at the tiny size, a checkpoint every step of
+/// the encoder phase (every 3 of model building) so kills land in writes.
+fn fault_config(data: &std::path::Path) -> dhm_train::run_config::RunConfig {
+    let mut c = dhm_tests::tiny_staged_config(data, 3);
+    c.checkpoint_every = 2;
+    c
+}
+
+fn fault_child(run: &std::path::Path, data: &std::path::Path) -> std::process::Command {
+    let mut cmd = std::process::Command::new(std::env::current_exe().unwrap());
+    cmd.args([
+        "--exact",
+        "fault_child_process",
+        "--nocapture",
+        "--test-threads=1",
+    ])
+    .env("DHM_FAULT_RUN", run)
+    .env("DHM_FAULT_DATA", data)
+    .env("RAYON_NUM_THREADS", "2")
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::piped());
+    cmd
+}
+
+/// Every float parameter of a module, as bits.
+fn parameter_bits<M: burn::module::Module>(m: &M) -> Vec<u8> {
+    struct Collect(Vec<u8>);
+    impl burn::module::ModuleVisitor for Collect {
+        fn visit_float<const D: usize>(
+            &mut self,
+            p: &burn::module::Param<burn::tensor::Tensor<D>>,
+        ) {
+            let v = p.val().into_data().try_into_vec_as::<f32>().unwrap();
+            self.0
+                .extend(v.iter().flat_map(|x| x.to_bits().to_le_bytes()));
+        }
+    }
+    let mut c = Collect(Vec::new());
+    m.visit(&mut c);
+    c.0
+}
+
+/// What must be bit-identical between two runs: every loss of every step
+/// (both phases), every weight of the final model-building and encoder
+/// checkpoints, their training state, the fitted poses. (The `.bpk` files
+/// themselves also hold parameter ids drawn per process, and the Adam
+/// moments are compared through every later step's losses.)
+fn run_fingerprint(run: &std::path::Path) -> Vec<(String, Vec<u8>)> {
+    use dhm_train::checkpoint::{latest_checkpoint, load_model, load_module};
+    let config = fault_config(std::path::Path::new("unused"));
+    let device = burn::tensor::Device::default();
+    let weights = dhm_train::train_cmd::template_weights(
+        &HandModel::load(&bundled_low_res_hand_model_dir()).unwrap(),
+    );
+    let poses = run.join("fit").join("fitted_poses.json");
+    let fitted: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&poses).unwrap()).unwrap();
+    let frames = fitted["frames"].as_array().unwrap().len();
+    let mut out = vec![("fitted poses".to_string(), std::fs::read(poses).unwrap())];
+    for dir in [run.join("fit"), run.to_path_buf()] {
+        let rows = read_metrics(&dir).unwrap();
+        let losses: Vec<String> = rows
+            .iter()
+            .map(|r| format!("{} {:?} {:?} {}", r.step, r.loss, r.theta_loss, r.skipped))
+            .collect();
+        out.push((
+            format!("{} losses", dir.display()),
+            losses.join("\n").into_bytes(),
+        ));
+        let ckpt = latest_checkpoint(&dir).unwrap().expect("a checkpoint");
+        out.push((
+            ckpt.join("state.json").display().to_string(),
+            std::fs::read(ckpt.join("state.json")).unwrap(),
+        ));
+        let model = config.network.init(&weights, &device);
+        let bits = if dir == run {
+            parameter_bits(&load_model(&ckpt, model).unwrap())
+        } else {
+            let fit = dhm_train::staged::FitModel {
+                model,
+                poses: burn::module::Param::from_tensor(burn::tensor::Tensor::zeros(
+                    [frames, dhm_skin::NUM_DOF],
+                    &device,
+                )),
+            };
+            parameter_bits(&load_module(&ckpt, fit).unwrap())
+        };
+        out.push((format!("{} weights", ckpt.display()), bits));
+    }
+    out
+}
+
+#[test]
+fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
+    let dir = TempDir::new("dhm-kill");
+    let data = dir.0.join("data");
+    tiny_capture(&data);
+    // The uninterrupted run, in a child process like the others.
+    let straight = dir.0.join("straight");
+    let t0 = std::time::Instant::now();
+    let out = fault_child(&straight, &data).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let full_time = t0.elapsed();
+    let expected = run_fingerprint(&straight);
+
+    // The same run killed with SIGKILL 20 times, at moments drawn uniformly
+    // over a third of the uninterrupted run's time (start-up included), so
+    // the kills fall in start-up, steps and checkpoint writes alike.
+    let killed = dir.0.join("killed");
+    let mut rng = dhm_skin::synthetic::SplitMix64::new(20);
+    let (mut kills, mut finished_early, mut half_written) = (0, 0, 0);
+    while kills < 20 {
+        let delay = full_time.mul_f64(rng.uniform(0.0, 1.0 / 3.0));
+        let mut child = fault_child(&killed, &data).spawn().unwrap();
+        std::thread::sleep(delay);
+        if child.try_wait().unwrap().is_some() {
+            finished_early += 1;
+            break;
+        }
+        child.kill().unwrap();
+        child.wait().unwrap();
+        kills += 1;
+        let ckpts = [
+            killed.join("checkpoints"),
+            killed.join("fit").join("checkpoints"),
+        ];
+        half_written += ckpts
+            .iter()
+            .filter_map(|d| std::fs::read_dir(d).ok())
+            .flatten()
+            .filter(|e| {
+                e.as_ref()
+                    .is_ok_and(|e| e.file_name().to_string_lossy().starts_with(".tmp_step_"))
+            })
+            .count();
+    }
+    let out = fault_child(&killed, &data).output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!(
+        "kill test: {kills} kills over {:.1} s runs ({half_written} during checkpoint writes, \
+         {finished_early} runs finished before their kill)",
+        full_time.as_secs_f64()
+    );
+    let got = run_fingerprint(&killed);
+    assert_eq!(got.len(), expected.len());
+    let differ: Vec<String> = got
+        .iter()
+        .zip(&expected)
+        .filter(|((_, a), (_, b))| a != b)
+        .map(|((name, a), (_, b))| {
+            let at = a.iter().zip(b).position(|(x, y)| x != y);
+            format!(
+                "{name} ({} vs {} bytes, first difference at {at:?})",
+                a.len(),
+                b.len()
+            )
+        })
+        .collect();
+    assert!(differ.is_empty(), "differ after the kills: {differ:#?}");
+}
+
+#[cfg(target_os = "linux")]
+#[test]
+fn a_full_disk_during_a_checkpoint_stops_clearly_and_keeps_the_last_one() {
+    use dhm_train::checkpoint::{find_checkpoint, load_model};
+    let dir = TempDir::new("dhm-full-disk");
+    let data = dir.0.join("data");
+    tiny_capture(&data);
+    let run = dir.0.join("run");
+    // Model building, and the first encoder checkpoint.
+    let config = fault_config(&data);
+    train(&config, &run, &options(false, Some(12))).unwrap();
+    let before = find_checkpoint(&run).unwrap().found.expect("a checkpoint");
+    let model_bytes = std::fs::metadata(before.join("model.bpk")).unwrap().len();
+    // Resumed with every file limited to half a model file.
+    let out = fault_child(&run, &data)
+        .env("DHM_FAULT_FSIZE", (model_bytes / 2).to_string())
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(
+        stderr.contains("writing the checkpoint of step") && stderr.contains("model.bpk"),
+        "{stderr}"
+    );
+    assert!(stderr.contains("previous checkpoint is kept"), "{stderr}");
+    // The previous checkpoint is still the newest intact one, and loads.
+    let after = find_checkpoint(&run).unwrap();
+    assert_eq!(after.found.as_deref(), Some(before.as_path()));
+    assert!(after.skipped.is_empty(), "{:?}", after.skipped);
+    let model = config.network.init(
+        &dhm_train::train_cmd::template_weights(
+            &HandModel::load(&bundled_low_res_hand_model_dir()).unwrap(),
+        ),
+        &burn::tensor::Device::default(),
+    );
+    load_model(&before, model).unwrap();
+    // Nothing half-written is left behind.
+    let leftovers: Vec<_> = std::fs::read_dir(run.join("checkpoints"))
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .filter(|n| n.starts_with('.'))
+        .collect();
+    assert!(leftovers.is_empty(), "{leftovers:?}");
+    // With room again it resumes and finishes.
+    let s = train(&config, &run, &options(true, None)).unwrap();
+    assert_eq!(s.steps_done, s.total_steps);
+}

@@ -166,6 +166,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             args.seed,
             preset,
             None,
+            dhm_train::synth_cmd::TrainPosesArg::Preset,
         )?;
         eprintln!(
             "xtask train: {} frames x {} cameras ({} images)",

@@ -208,7 +208,12 @@ impl ExampleLoader {
         config: ExampleConfig,
         seed: u64,
     ) -> Result<Self, DataError> {
-        if config.views == 0 || config.input.width == 0 || config.render.width == 0 {
+        if config.views == 0
+            || config.input.width == 0
+            || config.input.height == 0
+            || config.render.width == 0
+            || config.render.height == 0
+        {
             return Err(DataError::invalid(
                 &layout.root,
                 "example config",
@@ -223,14 +228,27 @@ impl ExampleLoader {
             .iter()
             .map(|c| (c.name.clone(), c.clone()))
             .collect();
-        for s in &samples {
-            if !cameras.contains_key(&s.camera) {
-                return Err(DataError::invalid(
-                    &s.image,
-                    "camera",
-                    format!("camera `{}` is not in the KRT file", s.camera),
-                ));
-            }
+        // Every sample is checked before the first step, as `dhm data
+        // inspect` checks them.
+        let rejected = crate::validate::rejected_samples(&samples, &cameras, config.box_scale);
+        if let Some(first) = rejected.first() {
+            let others = rejected.len() - 1;
+            return Err(DataError::invalid(
+                &first.image,
+                "sample",
+                format!(
+                    "sequence `{}` frame {} camera `{}`: {}{} (`dhm data inspect` lists them all)",
+                    first.sequence,
+                    first.frame,
+                    first.camera,
+                    first.reason,
+                    if others > 0 {
+                        format!("; and {others} more samples cannot be used")
+                    } else {
+                        String::new()
+                    }
+                ),
+            ));
         }
         Ok(Self {
             layout,
@@ -364,6 +382,16 @@ impl ExampleLoader {
                     width: depth.width as u32,
                     height: depth.height as u32,
                 };
+                if crate::validate::is_transposed(stored, full) {
+                    return Err(DataError::invalid(
+                        &path,
+                        "shape",
+                        format!(
+                            "the depth map is {} x {} (width x height), the transpose of its {} x {} image",
+                            stored.width, stored.height, full.width, full.height
+                        ),
+                    ));
+                }
                 let affine = crop_affine(&scale_crop_box(&bbox, full, stored), out);
                 let warped = warp_depth(&depth, &affine, out, self.config.depth_interpolation);
                 let camera = camera_from_calibration(calib).with_crop(

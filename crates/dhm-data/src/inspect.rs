@@ -65,6 +65,9 @@ pub struct InspectConfig {
     pub seed: u64,
     /// The contact sheet.
     pub sheet: SheetConfig,
+    /// How many images (chosen with `seed`) are decoded in full to find
+    /// truncated or corrupt files; `None` (the default) decodes every one.
+    pub images_to_decode: Option<usize>,
 }
 
 impl Default for InspectConfig {
@@ -72,6 +75,7 @@ impl Default for InspectConfig {
         Self {
             krt: KrtReadConfig::default(),
             requirements: SampleRequirements::default(),
+            images_to_decode: None,
             depth_maps_to_read: 16,
             max_listed: 10,
             seed: 0,
@@ -140,6 +144,17 @@ pub struct DatasetSummary {
     pub scans: FileCount,
     /// Samples of each split part, with what was skipped and why.
     pub samples: SplitSamples,
+    /// Samples of either part that training rejects, and why (at most
+    /// `max_listed` listed; `rejected_count` counts them all).
+    #[serde(default)]
+    pub rejected_samples: Vec<crate::validate::RejectedSample>,
+    /// How many samples training rejects.
+    #[serde(default)]
+    pub rejected_count: usize,
+    /// Images decoded in full (`present`) and those truncated or corrupt
+    /// (`missing`, named in `missing_examples`).
+    #[serde(default)]
+    pub images_decoded: FileCount,
     /// Inconsistencies that are not errors, one line each.
     pub warnings: Vec<String>,
 }
@@ -237,6 +252,16 @@ pub struct DepthStats {
     pub range_mm: Option<DepthRange>,
     /// Sizes of the maps read, with how many maps have each size.
     pub map_sizes: Vec<SizeCount>,
+    /// Maps read whose shape is the transpose of the images' (the loader
+    /// refuses them).
+    #[serde(default)]
+    pub transposed_maps: usize,
+    /// Maps read with pixels outside `0..=10 m`.
+    #[serde(default)]
+    pub implausible_maps: usize,
+    /// Their implausible pixels by kind (left out of the range).
+    #[serde(default)]
+    pub implausible_pixels: crate::validate::ImplausibleDepth,
 }
 
 /// Minimum, maximum and mean of the non-zero depths, mm.
@@ -375,10 +400,14 @@ pub fn inspect(
         .into_iter()
         .partition(|c| !config.krt.colour_only || c.is_colour());
     if kept.is_empty() {
-        warnings.push(format!(
-            "{} has no colour camera (names starting with {})",
-            krt_path.display(),
-            crate::krt::COLOUR_CAMERA_PREFIX
+        return Err(DataError::invalid(
+            &krt_path,
+            "cameras",
+            format!(
+                "none of its {} cameras is a colour camera (names starting with {}): nothing can train",
+                dropped.len(),
+                crate::krt::COLOUR_CAMERA_PREFIX
+            ),
         ));
     }
     let kept_names: BTreeSet<&str> = kept.iter().map(|c| c.name.as_str()).collect();
@@ -402,7 +431,7 @@ pub fn inspect(
             "is not in it"
         };
         warnings.push(format!(
-            "camera {c} has images but {why} {}: its samples cannot be cropped",
+            "camera {c} has images but {why} {}: its folders are ignored (training ignores them too)",
             krt_path.display()
         ));
     }
@@ -590,7 +619,7 @@ pub fn inspect(
     shuffle(&mut depth_present_paths, &mut rng);
     depth_present_paths.truncate(config.depth_maps_to_read);
     depth_present_paths.sort();
-    let depth = depth_stats(&depth_present_paths)?;
+    let depth = depth_stats(&depth_present_paths, intrinsics_size)?;
     if depth.empty_maps > 0 {
         warnings.push(format!(
             "{} of {} depth maps read have no covered pixel",
@@ -598,13 +627,66 @@ pub fn inspect(
         ));
     }
 
-    // 6. Samples per split part.
-    let (mut samples, train) =
-        layout.build_samples(&index, split, SplitPart::Train, &config.requirements)?;
-    let (test_samples, test) =
-        layout.build_samples(&index, split, SplitPart::Test, &config.requirements)?;
-    samples.extend(test_samples);
+    if depth.transposed_maps > 0 {
+        warnings.push(format!(
+            "{} of {} depth maps read are the transpose of the images' shape: training refuses them",
+            depth.transposed_maps, depth.maps_read
+        ));
+    }
+    if depth.implausible_maps > 0 {
+        let p = depth.implausible_pixels;
+        warnings.push(format!(
+            "{} of {} depth maps read have depths outside 0..=10 m ({} negative, {} beyond 10 m, \
+             {} not finite pixels)",
+            depth.implausible_maps, depth.maps_read, p.negative, p.too_far, p.not_finite
+        ));
+    }
 
+    // 6. Every image (or a seeded subset) decoded in full.
+    let mut images: Vec<PathBuf> = index
+        .sequences
+        .iter()
+        .flat_map(|s| {
+            s.cameras
+                .iter()
+                .flat_map(|c| c.frames.iter().map(|f| f.1.clone()))
+        })
+        .collect();
+    if let Some(n) = config.images_to_decode {
+        shuffle(&mut images, &mut rng);
+        images.truncate(n);
+        images.sort();
+    }
+    let images_decoded = decode_images(layout, &images, config.max_listed);
+    if images_decoded.missing > 0 {
+        warnings.push(format!(
+            "{} of {} images decoded are truncated or corrupt (listed under images_decoded)",
+            images_decoded.missing,
+            images.len()
+        ));
+    }
+
+    // 7. Samples per split part, and those training rejects.
+    let requirements = SampleRequirements {
+        cameras: Some(kept.iter().map(|c| c.name.clone()).collect()),
+        ..config.requirements.clone()
+    };
+    let (mut samples, train) =
+        layout.build_samples(&index, split, SplitPart::Train, &requirements)?;
+    let (test_samples, test) =
+        layout.build_samples(&index, split, SplitPart::Test, &requirements)?;
+    samples.extend(test_samples);
+    let by_name: BTreeMap<String, CameraCalibration> =
+        kept.iter().map(|c| (c.name.clone(), c.clone())).collect();
+    let mut rejected_samples =
+        crate::validate::rejected_samples(&samples, &by_name, config.sheet.crop.box_scale);
+    let rejected_count = rejected_samples.len();
+    if rejected_count > 0 {
+        warnings.push(format!(
+            "{rejected_count} samples cannot train (listed under rejected samples): `dhm train` refuses the data until they are fixed or left out of the split"
+        ));
+    }
+    rejected_samples.truncate(config.max_listed);
     let summary = DatasetSummary {
         root: layout.root.clone(),
         subject,
@@ -626,6 +708,9 @@ pub fn inspect(
         depth,
         scans,
         samples: SplitSamples { train, test },
+        rejected_samples,
+        rejected_count,
+        images_decoded,
         warnings,
     };
     Ok(Inspection {
@@ -668,19 +753,30 @@ fn orphan_keypoint_files(
 
 /// Reads the depth maps and accumulates the statistics of their non-zero
 /// pixels (in f64).
-fn depth_stats(paths: &[PathBuf]) -> Result<DepthStats, DataError> {
+fn depth_stats(paths: &[PathBuf], image: ImageSize) -> Result<DepthStats, DataError> {
     let (mut lo, mut hi, mut sum, mut n) = (f64::INFINITY, f64::NEG_INFINITY, 0.0f64, 0usize);
     let mut empty = 0;
     let mut sizes = Vec::new();
+    let (mut transposed, mut implausible_maps) = (0, 0);
+    let mut implausible = crate::validate::ImplausibleDepth::default();
     for path in paths {
         let map = read_depth_map(path)?;
-        sizes.push(ImageSize {
+        let size = ImageSize {
             width: map.width as u32,
             height: map.height as u32,
-        });
+        };
+        sizes.push(size);
+        transposed += usize::from(crate::validate::is_transposed(size, image));
+        let bad = crate::validate::ImplausibleDepth::of(&map);
+        if bad.total() > 0 {
+            implausible_maps += 1;
+            implausible.negative += bad.negative;
+            implausible.too_far += bad.too_far;
+            implausible.not_finite += bad.not_finite;
+        }
         let before = n;
         for &d in &map.depth_mm {
-            if d > 0.0 {
+            if d > 0.0 && d <= crate::validate::MAX_DEPTH_MM {
                 let d = d as f64;
                 lo = lo.min(d);
                 hi = hi.max(d);
@@ -700,7 +796,33 @@ fn depth_stats(paths: &[PathBuf]) -> Result<DepthStats, DataError> {
             mean: sum / n as f64,
         }),
         map_sizes: count_sizes(sizes),
+        transposed_maps: transposed,
+        implausible_maps,
+        implausible_pixels: implausible,
     })
+}
+
+/// Decodes every image in full (in parallel); the corrupt or truncated ones
+/// are counted and the first `max_listed` named with the decoder's error.
+fn decode_images(layout: &DatasetLayout, images: &[PathBuf], max_listed: usize) -> FileCount {
+    use rayon::prelude::*;
+    let failures: Vec<(PathBuf, String)> = images
+        .par_iter()
+        .filter_map(|p| {
+            read_rgb_image(p)
+                .err()
+                .map(|e| (relative(layout, p), e.to_string()))
+        })
+        .collect();
+    FileCount {
+        present: images.len(),
+        missing: failures.len(),
+        missing_examples: failures
+            .iter()
+            .take(max_listed)
+            .map(|(p, _)| p.clone())
+            .collect(),
+    }
 }
 
 // ---------------------------------------------------------------------------
@@ -1250,7 +1372,15 @@ mod tests {
                 s.samples.train.kept_samples,
                 s.samples.train.skipped_missing_depth
             ),
-            (7, 5, 2)
+            (6, 5, 1)
+        );
+        // The uncalibrated camera's folder is passed over, as training does.
+        assert_eq!(
+            (
+                s.samples.train.skipped_other_camera_folders,
+                s.samples.train.skipped_other_camera_images
+            ),
+            (1, 1)
         );
         assert_eq!(
             (

@@ -231,6 +231,18 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
                 }
             }
         }
+        let r = &rotation;
+        let det = r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+            - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+            + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0]);
+        if det < 0.0 {
+            return Err(DataError::parse(
+                path,
+                i + 6,
+                "R",
+                format!("a reflection, not a rotation (det R = {det:.6})"),
+            ));
+        }
         let t = [rt[0][3], rt[1][3], rt[2][3]];
         // campos = -R^T t
         let position = [
@@ -256,6 +268,20 @@ pub fn parse_krt(path: &Path, text: &str, config: &KrtReadConfig) -> Result<Came
             cameras.push(camera);
         }
         i = end + 1;
+    }
+    if cameras.is_empty() {
+        return Err(DataError::parse(
+            path,
+            lines.len().max(1),
+            "cameras",
+            if dropped > 0 {
+                format!(
+                    "none of its {dropped} cameras is a colour camera (a name starting with `40`)"
+                )
+            } else {
+                "the file holds no camera".to_string()
+            },
+        ));
     }
     Ok(CameraSet {
         cameras,
@@ -317,6 +343,31 @@ mod tests {
         // second kept camera: R rotates, t = (0,0,1000); campos = -R^T t = (0,0,-1000)
         let c = &set.cameras[1];
         assert_eq!(c.position, [-0.0, -0.0, -1000.0]);
+    }
+
+    #[test]
+    fn reflections_empty_files_and_no_colour_camera_are_errors() {
+        // The first camera's R with its first row negated: det -1.
+        let reflected = SAMPLE.replacen("1 0 0 10", "-1 0 0 10", 1);
+        let e = parse_krt(p(), &reflected, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains(":6:") && e.contains("reflection"), "{e}");
+        let e = parse_krt(p(), "", &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no camera"), "{e}");
+        let depth_only = "410001\n1 0 0\n0 1 0\n0 0 1\n0 0 0 0 0\n1 0 0 0\n0 1 0 0\n0 0 1 0\n\n";
+        let e = parse_krt(p(), depth_only, &KrtReadConfig::default())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("colour camera"), "{e}");
+        // Read with every camera, it is fine.
+        let all = KrtReadConfig {
+            colour_only: false,
+            ..KrtReadConfig::default()
+        };
+        assert_eq!(parse_krt(p(), depth_only, &all).unwrap().cameras.len(), 1);
     }
 
     #[test]

@@ -14,7 +14,12 @@
 //! keypoint file is missing, which have too few valid joints, or (if
 //! required) no depth map for the input camera are skipped and counted in a
 //! [`DatasetReport`]; a keypoint file that exists but is malformed is an
-//! error, not a skip.
+//! error, not a skip. Camera folders that are not colour cameras of
+//! `KRT_512` are skipped and counted too (the reference never reads them).
+//!
+//! The split is a `splits.json` when there is one, else the authors' own
+//! sequence selection ([`SplitConfig::reference`]), so the released data
+//! trains as it is.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -84,6 +89,39 @@ impl DatasetLayout {
             .join("annotations/3D_scans_decimated")
             .join(Self::subject(subject))
             .join(format!("{frame:06}.ply"))
+    }
+
+    /// `splits.json` at the root.
+    pub fn default_split_path(&self) -> PathBuf {
+        self.root.join("splits.json")
+    }
+
+    /// The split of `subject`: the file given (which must exist), else
+    /// `ROOT/splits.json` when there is one, else the authors' selection of
+    /// the indexed sequences ([`SplitConfig::reference`]).
+    pub fn split(
+        &self,
+        subject: u32,
+        file: Option<&Path>,
+    ) -> Result<(SplitConfig, SplitSource), DataError> {
+        let default = self.default_split_path();
+        match file {
+            Some(path) => Ok((
+                SplitConfig::read(path)?,
+                SplitSource::File(path.to_path_buf()),
+            )),
+            None if default.exists() => {
+                Ok((SplitConfig::read(&default)?, SplitSource::File(default)))
+            }
+            None => {
+                let index = self.index_subject(subject)?;
+                let names: Vec<String> = index.sequences.iter().map(|s| s.name.clone()).collect();
+                Ok((
+                    SplitConfig::reference(subject, &names),
+                    SplitSource::Reference,
+                ))
+            }
+        }
     }
 
     /// Lists the sequences, cameras and frames of a subject's images.
@@ -162,6 +200,13 @@ impl DatasetLayout {
             }
             report.sequences_used += 1;
             for cam in &seq.cameras {
+                if let Some(allowed) = &requirements.cameras
+                    && !allowed.contains(&cam.camera)
+                {
+                    report.skipped_other_camera_folders += 1;
+                    report.skipped_other_camera_images += cam.frames.len();
+                    continue;
+                }
                 for (frame, image) in &cam.frames {
                     report.candidate_samples += 1;
                     let joints = match joints_by_frame.get(frame) {
@@ -268,6 +313,27 @@ pub enum SplitPart {
     Test,
 }
 
+/// Where a [`SplitConfig`] came from.
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum SplitSource {
+    /// A split file.
+    File(PathBuf),
+    /// The authors' selection ([`SplitConfig::reference`]): no split file.
+    Reference,
+}
+
+impl std::fmt::Display for SplitSource {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::File(p) => write!(f, "{}", p.display()),
+            Self::Reference => write!(
+                f,
+                "the authors' sequence selection (no splits.json: every right-hand, non-ROM sequence trains, none tests)"
+            ),
+        }
+    }
+}
+
 /// Split by sequence name. A sequence in neither list is used by neither
 /// part; one in both lists is an error.
 #[derive(Clone, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
@@ -289,6 +355,26 @@ impl SplitConfig {
             field: "splits".into(),
             message: format!("column {}: {e}", e.column()),
         })
+    }
+
+    /// The authors' sequence selection, for data without a split file:
+    /// subject 1's sequences whose names start with `00` (its right-hand
+    /// sequences), every other subject's whose names contain `RT`; `ROM`
+    /// sequences excluded. All of them train; there is no test part (the
+    /// reference has no evaluation).
+    pub fn reference(subject: u32, sequences: &[String]) -> Self {
+        let chosen = |name: &&String| {
+            let right_hand = if subject == 1 {
+                name.starts_with("00")
+            } else {
+                name.contains("RT")
+            };
+            right_hand && !name.contains("ROM")
+        };
+        Self {
+            train_sequences: sequences.iter().filter(chosen).cloned().collect(),
+            test_sequences: Vec::new(),
+        }
     }
 
     /// Which part a sequence belongs to.
@@ -322,6 +408,10 @@ pub struct SampleRequirements {
     pub min_valid_joints: usize,
     /// Depth maps needed. Default: the input camera's.
     pub depth: DepthRequirement,
+    /// The input cameras samples may come from (the colour cameras of
+    /// `KRT_512`); folders of other cameras are skipped and counted.
+    /// `None` (the default) keeps every camera folder.
+    pub cameras: Option<Vec<String>>,
 }
 
 impl Default for SampleRequirements {
@@ -330,6 +420,7 @@ impl Default for SampleRequirements {
             joint_validity: JointValidityRule::RowPresent,
             min_valid_joints: 2,
             depth: DepthRequirement::InputCamera,
+            cameras: None,
         }
     }
 }
@@ -372,6 +463,13 @@ pub struct DatasetReport {
     pub skipped_too_few_valid_joints: usize,
     /// Skipped: no depth map for the input camera.
     pub skipped_missing_depth: usize,
+    /// Camera folders of this part skipped: not a colour camera of
+    /// `KRT_512` (see [`SampleRequirements::cameras`]).
+    #[serde(default)]
+    pub skipped_other_camera_folders: usize,
+    /// The images in those folders (not counted as candidates).
+    #[serde(default)]
+    pub skipped_other_camera_images: usize,
 }
 
 /// Reads a JPEG or PNG image as 8-bit RGB.
@@ -513,8 +611,27 @@ mod tests {
             skipped_missing_keypoints: 1,
             skipped_too_few_valid_joints: 1,
             skipped_missing_depth: 1,
+            ..Default::default()
         };
         assert_eq!(report, expected);
+        // Only the colour cameras of the KRT file: `400002`'s folder is
+        // passed over and counted.
+        let colour = SampleRequirements {
+            cameras: Some(vec!["400001".into()]),
+            ..Default::default()
+        };
+        let (_, only) = l
+            .build_samples(&index, &split, SplitPart::Train, &colour)
+            .unwrap();
+        assert_eq!(
+            (
+                only.candidate_samples,
+                only.skipped_other_camera_folders,
+                only.skipped_other_camera_images,
+                only.kept_samples
+            ),
+            (3, 1, 1, 1)
+        );
         let json = serde_json::to_string(&report).unwrap();
         assert_eq!(
             serde_json::from_str::<DatasetReport>(&json).unwrap(),
@@ -569,5 +686,51 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("image0001.jpg"), "{e}");
+    }
+
+    #[test]
+    fn without_a_split_file_the_authors_selection_trains() {
+        let names: Vec<String> = [
+            "0000_neutral_relaxed",
+            "0001_ROM_wrist",
+            "0100_left_fist",
+            "0200_two_hands",
+            "0042_fist",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        let s1 = SplitConfig::reference(1, &names);
+        assert_eq!(s1.train_sequences, ["0000_neutral_relaxed", "0042_fist"]);
+        assert!(s1.test_sequences.is_empty());
+        let other: Vec<String> = ["RT_fist", "LT_fist", "DH_clap", "RT_ROM_fingers", "xRTy"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        assert_eq!(
+            SplitConfig::reference(2, &other).train_sequences,
+            ["RT_fist", "xRTy"]
+        );
+        // A dataset root without splits.json reads as that selection; with
+        // one, the file wins; a named file must exist.
+        let tmp = TempDir::new("reference-split");
+        let l = DatasetLayout::new(&tmp.0);
+        for seq in ["0000_a", "0001_ROM", "0100_b"] {
+            touch(&l.image_path(1, seq, "400001", 0));
+        }
+        let (split, source) = l.split(1, None).unwrap();
+        assert_eq!(source, SplitSource::Reference);
+        assert_eq!(split.train_sequences, ["0000_a"]);
+        std::fs::write(
+            l.default_split_path(),
+            r#"{"train_sequences": ["0100_b"], "test_sequences": ["0000_a"]}"#,
+        )
+        .unwrap();
+        let (split, source) = l.split(1, None).unwrap();
+        assert_eq!(source, SplitSource::File(l.default_split_path()));
+        assert_eq!(split.test_sequences, ["0000_a"]);
+        let missing = tmp.0.join("nope.json");
+        let e = l.split(1, Some(&missing)).unwrap_err().to_string();
+        assert!(e.contains("nope.json"), "{e}");
     }
 }

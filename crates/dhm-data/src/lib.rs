@@ -18,6 +18,9 @@
 //! - [`batch`]: training examples (input crop, joints, cropped depth views
 //!   and cameras) and batches built on worker threads with bounded prefetch;
 //! - [`inspect`](mod@inspect): the dataset summary and contact sheet (`dhm data inspect`);
+//! - [`validate`]: what training rejects (samples without a crop box or a
+//!   root alignment, implausible depth maps), shared by the loader and
+//!   `dhm data inspect`;
 //! - [`synth`]: the synthetic capture studio (`dhm synth`): a ground-truth
 //!   subject deformed from the template (bone lengths, thickness, palm
 //!   width, pose bulges, fingertip-palm contact), named poses and gestures,
@@ -40,6 +43,7 @@ pub mod layout;
 pub mod pickle;
 pub mod ply;
 pub mod synth;
+pub mod validate;
 
 pub use augment::{AugmentDraw, Augmentation};
 pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
@@ -51,7 +55,7 @@ pub use inspect::{
 pub use keypoints::{JointAnnotation, JointValidityRule};
 pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};
 pub use layout::{
-    DatasetLayout, DatasetReport, Sample, SampleRequirements, SplitConfig, SplitPart,
+    DatasetLayout, DatasetReport, Sample, SampleRequirements, SplitConfig, SplitPart, SplitSource,
 };
 pub use pickle::{DepthMap, NumpyArray, PickleProtocol};
 pub use ply::{PlyFormat, TriangleMesh};

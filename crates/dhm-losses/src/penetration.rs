@@ -373,6 +373,14 @@ impl PenetrationLoss {
                 values: vec![0.0; batch * self.spheres.len()],
             };
         }
+        if !all_finite(&joints) || !all_finite(&verts) {
+            // No nearest vertex exists: NaN radii make the loss NaN, which
+            // the trainer's guard skips and a caller can report.
+            return SphereRadii {
+                batch,
+                values: vec![f64::NAN; batch * self.spheres.len()],
+            };
+        }
         // Sample 0 through the tree. The other samples are the same rest
         // mesh and skeleton up to small moves (their pose correctives):
         // with `eps_b = max_v |v_b - v_0|` and `eta = |c_b - c_0|`, the
@@ -532,6 +540,9 @@ impl PenetrationLoss {
             return posed_joints.sum().mul_scalar(0.0);
         }
         let joints = to_points(&host_f64(&posed_joints));
+        if !all_finite(&joints) || radii.values.iter().any(|r| !r.is_finite()) {
+            return posed_joints.sum().mul_scalar(f64::NAN);
+        }
         let scale = 1.0 / (batch * n) as f64;
         let per_sample: Vec<(f64, Vec<DVec3>)> = (0..batch)
             .into_par_iter()
@@ -605,6 +616,12 @@ impl PenetrationLoss {
                 .select(1, index_like(to_i64(&palm_ids), posed_verts)),
         ));
         let p = palm_ids.len();
+        if !all_finite(&joints) || !all_finite(&palm) || radii.values.iter().any(|r| !r.is_finite())
+        {
+            // Nothing to search; the non-rigid term is then NaN through its
+            // inputs (see `non_rigid_from_contacts`).
+            return Vec::new();
+        }
         // Positions of each skin's vertices inside `palm` (per sample row).
         let skin_rows: Vec<Vec<usize>> = self
             .palm_skins
@@ -709,8 +726,13 @@ impl PenetrationLoss {
             .iter()
             .filter(|c| c.first_penetrating.is_some())
             .collect();
+        if radii.values.iter().any(|r| !r.is_finite()) {
+            // Non-finite inputs (see `sphere_radii`): a NaN term.
+            return posed_joints.sum().mul_scalar(f64::NAN);
+        }
         if active.is_empty() || groups == 0 {
-            // Zero, still connected to the graph (zero gradient).
+            // Zero, still connected to the graph (zero gradient); NaN when
+            // the posed inputs are.
             return posed_joints.sum().mul_scalar(0.0) + posed_verts.sum().mul_scalar(0.0);
         }
         let (s, k, j, v) = (
@@ -791,6 +813,10 @@ impl PenetrationLoss {
             total,
         }
     }
+}
+
+fn all_finite(points: &[DVec3]) -> bool {
+    points.iter().all(|p| p.is_finite())
 }
 
 fn to_points(flat: &[f64]) -> Vec<DVec3> {
@@ -1287,5 +1313,31 @@ mod tests {
             PenetrationLoss::new(&parents, &seg, &cfg).err(),
             Some(LossError::ConfigJointOutOfRange { joint: 40, .. })
         ));
+    }
+
+    #[test]
+    fn non_finite_inputs_give_a_nan_loss_not_a_panic() {
+        // The finger pushed into the palm, then one coordinate made NaN.
+        let (loss, rest_joints, verts) = finger_over_palm(4, NonRigidReduction::AbsMean);
+        let v = verts.len();
+        let posed = [[0.0, 0.0, 10.0], [10.0, 0.0, 5.5], [10.0, 0.0, -6.0]];
+        let inputs = [flat(&rest_joints), flat(&verts), flat(&posed), flat(&verts)];
+        let total = |x: &[Vec<f64>; 4]| {
+            let t = loss.forward(
+                &tensor(&x[0], [1, 3, 3]),
+                &tensor(&x[1], [1, v, 3]),
+                tensor(&x[2], [1, 3, 3]),
+                tensor(&x[3], [1, v, 3]),
+            );
+            scalar(t.total)
+        };
+        assert!(total(&inputs).is_finite());
+        for which in 0..4 {
+            for value in [f64::NAN, f64::INFINITY] {
+                let mut bad = inputs.clone();
+                bad[which][4] = value;
+                assert!(total(&bad).is_nan(), "input {which} = {value}");
+            }
+        }
     }
 }

@@ -6,6 +6,7 @@ use std::path::{Path, PathBuf};
 use burn::tensor::{DType, Device};
 use dhm_skin::{Rig, RigData};
 
+use crate::bundled::BundledHandModel;
 use crate::error::HandModelError;
 use crate::files::{HandModelFiles, ValidationTolerance, read_hand_model_dir_with};
 use crate::io::write_atomic;
@@ -20,14 +21,16 @@ pub struct HandModel {
     source: Option<PathBuf>,
 }
 
-/// Directory of the bundled high-resolution template (workspace checkouts).
+/// Directory of the bundled high-resolution template (the source
+/// checkout's, else the embedded copy: [`BundledHandModel::dir`]).
 pub fn bundled_hand_model_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/hand_model")
+    BundledHandModel::HandModel.dir()
 }
 
-/// Directory of the bundled low-resolution template (workspace checkouts).
+/// Directory of the bundled low-resolution template (see
+/// [`bundled_hand_model_dir`]).
 pub fn bundled_low_res_hand_model_dir() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../assets/hand_model_low")
+    BundledHandModel::HandModelLow.dir()
 }
 
 impl HandModel {

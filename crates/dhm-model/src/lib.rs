@@ -1,11 +1,13 @@
 //! dhm-model: the template hand model — the reference on-disk format
 //! ([`files`], validated once at load), the [`HandModel`] that turns it into a
-//! `dhm_skin::Rig`, and atomic output ([`io`]). [`nn`] holds the networks:
+//! `dhm_skin::Rig`, the bundled templates embedded in the binary
+//! ([`bundled`]), and atomic output ([`io`]). [`nn`] holds the networks:
 //! the ResNet pose encoder and the corrective decoder;
 //! [`DeepHandMesh`] chains them with `dhm_skin::pose_hand`.
 //!
 //! It is not the kinematics (that is `dhm-skin`) and does no rendering.
 
+pub mod bundled;
 pub mod deep_hand_mesh;
 pub mod error;
 pub mod files;
@@ -16,6 +18,7 @@ pub mod io;
 pub mod nn;
 pub mod personalised;
 
+pub use bundled::BundledHandModel;
 pub use deep_hand_mesh::{DeepHandMesh, DeepHandMeshConfig, HandPrediction};
 pub use error::HandModelError;
 pub use hand_model::{

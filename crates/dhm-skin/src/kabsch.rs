@@ -156,6 +156,55 @@ pub(crate) fn symmetric_eigen4(a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
     (vals, vecs)
 }
 
+/// Why weighted target points cannot fix a rotation, or `None` when they
+/// can: fewer than three points of positive weight, all of them at one
+/// point, or all on one line (within `1e-6` of their spread, mm). A rigid
+/// alignment onto such targets has no unique rotation, and
+/// [`kabsch_align`] would return an arbitrary one.
+///
+/// # Shapes
+/// - points: `[N]` (mm); weights: `[N]` (non-negative)
+pub fn alignment_degeneracy(points: &[[f64; 3]], weights: &[f64]) -> Option<String> {
+    assert_eq!(points.len(), weights.len(), "one weight per point");
+    let used: Vec<glam::DVec3> = points
+        .iter()
+        .zip(weights)
+        .filter(|(_, w)| **w > 0.0)
+        .map(|(p, _)| glam::DVec3::from_array(*p))
+        .collect();
+    if used.len() < 3 {
+        return Some(format!(
+            "{} of {} alignment points are valid, at least 3 are needed",
+            used.len(),
+            points.len()
+        ));
+    }
+    if used.iter().any(|p| !p.is_finite()) {
+        return Some("an alignment point is not finite".into());
+    }
+    let far = used
+        .iter()
+        .copied()
+        .max_by(|a, b| {
+            a.distance_squared(used[0])
+                .total_cmp(&b.distance_squared(used[0]))
+        })
+        .expect("three points");
+    let spread = far.distance(used[0]);
+    if spread <= 1e-6 {
+        return Some("the valid alignment points coincide".into());
+    }
+    let axis = (far - used[0]) / spread;
+    let off_line = used
+        .iter()
+        .map(|p| (*p - used[0]).reject_from_normalized(axis).length())
+        .fold(0.0f64, f64::max);
+    if off_line <= 1e-6 * spread.max(1.0) {
+        return Some("the valid alignment points lie on one line".into());
+    }
+    None
+}
+
 /// Rigid alignment (rotation + translation, no scale) of `source` onto
 /// `target`, minimising `sum_i w_i |R s_i + t - t_i|^2`, differentiable in
 /// both point sets. Equals the reference Kabsch (SVD with reflection fix).
@@ -385,5 +434,38 @@ mod tests {
                 );
             }
         }
+    }
+    #[test]
+    fn degenerate_alignment_targets_are_named() {
+        let p = |x: f64, y: f64, z: f64| [x, y, z];
+        let good = [p(0., 0., 0.), p(10., 0., 0.), p(0., 10., 0.), p(5., 5., 5.)];
+        assert_eq!(alignment_degeneracy(&good, &[1.0; 4]), None);
+        // Too few valid.
+        let e = alignment_degeneracy(&good, &[1.0, 0.0, 0.0, 1.0]).unwrap();
+        assert!(e.contains("2 of 4"), "{e}");
+        assert!(
+            alignment_degeneracy(&good, &[0.0; 4])
+                .unwrap()
+                .contains("0 of 4")
+        );
+        // Coincident.
+        let same = [p(3., 4., 5.); 4];
+        assert!(
+            alignment_degeneracy(&same, &[1.0; 4])
+                .unwrap()
+                .contains("coincide")
+        );
+        // Collinear (and a point off the line with weight 0 does not count).
+        let line = [p(0., 0., 0.), p(1., 1., 1.), p(2., 2., 2.), p(0., 9., 0.)];
+        let e = alignment_degeneracy(&line, &[1.0, 1.0, 1.0, 0.0]).unwrap();
+        assert!(e.contains("one line"), "{e}");
+        assert_eq!(alignment_degeneracy(&line, &[1.0; 4]), None);
+        // Not finite.
+        let bad = [p(0., 0., 0.), p(1., 0., 0.), p(f64::NAN, 0., 0.)];
+        assert!(
+            alignment_degeneracy(&bad, &[1.0; 3])
+                .unwrap()
+                .contains("finite")
+        );
     }
 }

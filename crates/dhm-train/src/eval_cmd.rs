@@ -185,9 +185,8 @@ impl LoadedRun {
     ) -> Result<Self> {
         let mut config = RunConfig::read(&run.join("config.json"))?;
         if let Some(d) = data {
-            if config.data.split_file.is_none() {
-                config.data.split_file = Some(d.join("splits.json"));
-            }
+            // The other root's own split (its splits.json, else the
+            // authors' selection) unless the run named a split file.
             config.data.root = d;
         }
         if let Some(s) = subject {
@@ -195,6 +194,9 @@ impl LoadedRun {
         }
         let device = backend.device()?;
         let setup = setup(&config, &device)?;
+        config
+            .check_hand_model(&config.hand_model_path(), setup.rig.num_vertices())
+            .map_err(|e| anyhow::anyhow!("{}: {e}", run.join("config.json").display()))?;
         let checkpoint = latest_checkpoint(run)?
             .with_context(|| format!("{}: no checkpoint (train first)", run.display()))?;
         let model = config
@@ -297,14 +299,15 @@ fn evaluate_run(
         options.split.part(),
         &SampleRequirements {
             depth: dhm_data::layout::DepthRequirement::NotRequired,
-            ..SampleRequirements::default()
+            ..s.sample_requirements()
         },
     )?;
     anyhow::ensure!(
         !samples.is_empty(),
-        "no {} samples in {}",
+        "no {} samples in {} (split: {})",
         options.split.name(),
-        c.data.root.display()
+        c.data.root.display(),
+        s.split_source
     );
     let mut notes = vec![format!(
         "{name}: {} {} samples ({} candidates, {} without keypoints, {} with too few joints); checkpoint {}",

@@ -55,21 +55,17 @@ pub fn run_export(
         run.display()
     );
     let config = RunConfig::read(&config_path)?;
-    let template = HandModel::load(&config.hand_model_dir).with_context(|| {
+    let hand_model_dir = config.hand_model_path();
+    let template = HandModel::load(&hand_model_dir).with_context(|| {
         format!(
             "{}: hand_model_dir {}",
             config_path.display(),
-            config.hand_model_dir.display()
+            hand_model_dir.display()
         )
     })?;
-    anyhow::ensure!(
-        config.network.decoder.num_vertices == template.num_vertices(),
-        "{}: network.decoder.num_vertices = {} but the hand model {} has {} vertices",
-        config_path.display(),
-        config.network.decoder.num_vertices,
-        config.hand_model_dir.display(),
-        template.num_vertices()
-    );
+    config
+        .check_hand_model(&hand_model_dir, template.num_vertices())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     let checkpoint = latest_checkpoint(run)?
         .with_context(|| format!("{}: no checkpoint (train first)", run.display()))?;
     let device = backend.device()?;

@@ -11,8 +11,7 @@ use anyhow::{Context, Result};
 use dhm_data::inspect::{
     DatasetSummary, InspectConfig, contact_sheet, inspect, pick_sheet_samples, write_png,
 };
-use dhm_data::synth::splits_path;
-use dhm_data::{DatasetLayout, DatasetReport, KrtReadConfig, SplitConfig, SplitPart};
+use dhm_data::{DatasetLayout, DatasetReport, KrtReadConfig, SplitPart, SplitSource};
 use serde::Serialize;
 
 /// Arguments of `dhm data inspect`.
@@ -32,7 +31,8 @@ pub struct DataInspectArgs {
     pub summary_out: Option<PathBuf>,
     /// Split file (a JSON `SplitConfig`: `train_sequences`,
     /// `test_sequences`). Default `DIR/splits.json`; when that does not
-    /// exist every sequence is reported as in neither part.
+    /// exist, the authors' sequence selection (every right-hand, non-ROM
+    /// sequence trains).
     #[arg(long)]
     pub split: Option<PathBuf>,
     /// Contact-sheet PNG (default `DIR/inspect_subject_N.png`).
@@ -44,6 +44,10 @@ pub struct DataInspectArgs {
     /// Seed of the sheet's samples and of the depth maps read.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Decode only this many images (a seeded choice) when looking for
+    /// truncated or corrupt ones; default: every image.
+    #[arg(long)]
+    pub decode_images: Option<usize>,
     /// Image width the `KRT_512` intrinsics refer to (pixels).
     #[arg(long, default_value_t = 334)]
     pub image_width: u32,
@@ -64,6 +68,7 @@ impl DataInspectArgs {
             contact_sheet: None,
             samples_in_sheet: 8,
             seed: 0,
+            decode_images: None,
             image_width: 334,
             image_height: 512,
         }
@@ -100,38 +105,12 @@ pub struct InspectOutcome {
     pub stdout: String,
 }
 
-/// Reads the split: the file given (must exist), or `DIR/splits.json` if
-/// present, else an empty split (and a warning line for the output).
-fn read_split(args: &DataInspectArgs) -> Result<(SplitConfig, Option<String>)> {
-    let (path, required) = match &args.split {
-        Some(p) => (p.clone(), true),
-        None => (splits_path(&args.root), false),
-    };
-    if !required && !path.exists() {
-        return Ok((
-            SplitConfig::default(),
-            Some(format!(
-                "no split file {}: every sequence is in neither part (give one with --split)",
-                path.display()
-            )),
-        ));
-    }
-    let text = std::fs::read_to_string(&path)
-        .with_context(|| format!("{}: cannot read", path.display()))?;
-    let split = serde_json::from_str(&text).with_context(|| {
-        format!(
-            "{}: not a split (train_sequences, test_sequences)",
-            path.display()
-        )
-    })?;
-    Ok((split, None))
-}
-
 /// Runs the inspection, writes the contact sheet (and the JSON summary if
 /// asked), and returns what would be printed.
 pub fn data_inspect(args: &DataInspectArgs) -> Result<InspectOutcome> {
     let layout = DatasetLayout::new(&args.root);
-    let (split, split_warning) = read_split(args)?;
+    let (split, source) = layout.split(args.subject, args.split.as_deref())?;
+    let split_warning = (source == SplitSource::Reference).then(|| format!("split: {source}"));
     let config = InspectConfig {
         krt: KrtReadConfig {
             image_width: args.image_width,
@@ -139,6 +118,7 @@ pub fn data_inspect(args: &DataInspectArgs) -> Result<InspectOutcome> {
             ..KrtReadConfig::default()
         },
         seed: args.seed,
+        images_to_decode: args.decode_images,
         ..InspectConfig::default()
     };
     let found = inspect(&layout, args.subject, &split, &config).with_context(|| {
@@ -348,6 +328,14 @@ pub fn summary_table(s: &DatasetSummary) -> String {
             ),
         ],
         vec!["depth range".into(), depth],
+        vec!["images decoded".into(), {
+            let d = &s.images_decoded;
+            let mut t = format!("{} decoded, {} truncated or corrupt", d.present, d.missing);
+            for p in &d.missing_examples {
+                let _ = write!(t, "\n{:18}{}", "", p.display());
+            }
+            t
+        }],
         vec![
             "scans".into(),
             present_missing(s.scans.present, s.scans.missing, &s.scans.missing_examples),
@@ -425,6 +413,21 @@ pub fn summary_table(s: &DatasetSummary) -> String {
     out.push('\n');
     out.push_str(&table(&rows, 1));
 
+    if s.rejected_count > 0 {
+        let _ = writeln!(
+            out,
+            "\nsamples training rejects ({}, first {} listed):",
+            s.rejected_count,
+            s.rejected_samples.len()
+        );
+        for r in &s.rejected_samples {
+            let _ = writeln!(
+                out,
+                "  - {} frame {} camera {}: {}",
+                r.sequence, r.frame, r.camera, r.reason
+            );
+        }
+    }
     out.push('\n');
     if s.warnings.is_empty() {
         out.push_str("warnings: none\n");

@@ -8,7 +8,8 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, PoseTarget};
 use dhm_model::{HandModel, write_obj_mm};
 use dhm_skin::{
-    NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, SkinningPath, euler_from_theta, pose_hand,
+    ALIGNMENT_JOINTS, NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, SkinningPath,
+    euler_from_theta, pose_hand,
 };
 use serde::{Deserialize, Serialize};
 
@@ -62,8 +63,23 @@ fn check_rows<const N: usize>(
     {
         bail!("{}: field `{field}` row {i} is not finite", file.display());
     }
+    if let Some((i, _)) = rows
+        .iter()
+        .enumerate()
+        .find(|(_, r)| r.iter().any(|v| v.abs() > MAX_COORDINATE_MM))
+    {
+        bail!(
+            "{}: field `{field}` row {i} is beyond {MAX_COORDINATE_MM:e} mm",
+            file.display()
+        );
+    }
     Ok(())
 }
+
+/// The largest magnitude a position or offset of a request may have (mm):
+/// 1 km, far beyond any capture, and far enough below `f64::MAX` that
+/// posing cannot overflow.
+pub const MAX_COORDINATE_MM: f64 = 1e6;
 
 impl PoseRequest {
     /// Parses and checks a request file against a model with `num_vertices`.
@@ -110,6 +126,18 @@ impl PoseRequest {
             if v.len() != NUM_JOINTS || v.iter().any(|x| !(x.is_finite() && *x >= 0.0)) {
                 bail!(
                     "{}: field `joint_valid` must hold {NUM_JOINTS} non-negative numbers",
+                    path.display()
+                );
+            }
+        }
+        if let Some(t) = &req.target_joints {
+            let valid = req.joint_valid.clone().unwrap_or(vec![1.0; NUM_JOINTS]);
+            let points: Vec<[f64; 3]> = ALIGNMENT_JOINTS.iter().map(|&j| t[j]).collect();
+            let weights: Vec<f64> = ALIGNMENT_JOINTS.iter().map(|&j| valid[j]).collect();
+            if let Some(why) = dhm_skin::kabsch::alignment_degeneracy(&points, &weights) {
+                bail!(
+                    "{}: fields `target_joints` / `joint_valid`: the root cannot be aligned \
+                     onto the alignment joints {ALIGNMENT_JOINTS:?}: {why}",
                     path.display()
                 );
             }
@@ -289,10 +317,22 @@ pub fn run_pose(
     let mut req = PoseRequest::read(input, model.num_vertices())?;
     add_pose_corrective(hand_model, &model, &mut req, input)?;
     let posed = pose_request(&model, &req, device, dtype);
+    let joints = to_rows(posed.joints.clone());
+    let vertices = to_rows(posed.vertices.clone());
+    if let Some(what) = [("joints", &joints), ("vertices", &vertices)]
+        .into_iter()
+        .find(|(_, rows)| rows.iter().flatten().any(|v| !v.is_finite()))
+        .map(|(what, _)| what)
+    {
+        bail!(
+            "{}: the posed {what} are not finite in {dtype:?} (values too large for it?)",
+            input.display()
+        );
+    }
     let losses = pose_losses(&model, &req, &posed, device, dtype)?;
     let response = PoseResponse {
-        joints: to_rows(posed.joints),
-        vertices: to_rows(posed.vertices),
+        joints,
+        vertices,
         losses,
     };
     if let Some(obj) = obj {

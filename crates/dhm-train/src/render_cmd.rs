@@ -43,6 +43,11 @@ pub fn run_render(
         .vertices
         .try_into_vec_as::<f32>()
         .context("read back vertices")?;
+    anyhow::ensure!(
+        verts.iter().all(|v| v.is_finite()),
+        "{}: the posed vertices are not finite (values too large?)",
+        input.display()
+    );
     let verts: Vec<[f32; 3]> = verts.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect();
     let config = KrtReadConfig {
         image_width: size.0,
@@ -87,5 +92,12 @@ pub fn run_render(
             depth_range,
         });
     }
+    // `read_krt` refuses a file without a colour camera; this keeps the
+    // promise that a successful render wrote something.
+    anyhow::ensure!(
+        !views.is_empty(),
+        "{}: no depth map written",
+        cameras.display()
+    );
     Ok(views)
 }

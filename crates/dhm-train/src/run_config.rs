@@ -136,7 +136,7 @@ impl StagedSchedule {
         let positive = |name: &str, v: f64| {
             anyhow::ensure!(
                 v.is_finite() && v > 0.0,
-                "schedule.staged.{name} must be finite and > 0, got {v}"
+                "field `schedule.staged.{name}` must be finite and > 0, got {v}"
             );
             Ok(())
         };
@@ -145,14 +145,17 @@ impl StagedSchedule {
         positive("fit_pose_lr", self.fit_pose_lr)?;
         anyhow::ensure!(
             self.theta_weight.is_finite() && self.theta_weight >= 0.0,
-            "schedule.staged.theta_weight must be finite and >= 0, got {}",
+            "field `schedule.staged.theta_weight` must be finite and >= 0, got {}",
             self.theta_weight
         );
         anyhow::ensure!(
             self.fit_batch_frames > 0,
-            "schedule.staged.fit_batch_frames must be > 0"
+            "field `schedule.staged.fit_batch_frames` must be > 0"
         );
-        anyhow::ensure!(self.fit_views > 0, "schedule.staged.fit_views must be > 0");
+        anyhow::ensure!(
+            self.fit_views > 0,
+            "field `schedule.staged.fit_views` must be > 0"
+        );
         Ok(())
     }
 }
@@ -174,19 +177,12 @@ pub struct DataConfig {
     pub root: PathBuf,
     /// Subject number.
     pub subject: u32,
-    /// Split file (JSON [`dhm_data::SplitConfig`]); default `ROOT/splits.json`.
+    /// Split file (JSON [`dhm_data::SplitConfig`]); default
+    /// `ROOT/splits.json`, or the authors' sequence selection where there
+    /// is none ([`dhm_data::DatasetLayout::split`]).
     pub split_file: Option<PathBuf>,
     /// How `annotations/KRT_512` is read.
     pub krt: KrtReadConfig,
-}
-
-impl DataConfig {
-    /// The split file path.
-    pub fn split_path(&self) -> PathBuf {
-        self.split_file
-            .clone()
-            .unwrap_or_else(|| self.root.join("splits.json"))
-    }
 }
 
 /// Overrides of a preset's values (`dhm train` flags); `None` keeps the
@@ -709,35 +705,122 @@ impl RunConfig {
     pub fn read(path: &Path) -> anyhow::Result<Self> {
         let text = std::fs::read_to_string(path)
             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
-        serde_json::from_str(&text)
-            .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))
+        let config: Self = serde_json::from_str(&text)
+            .map_err(|e| anyhow::anyhow!("{}:{}:{}: {e}", path.display(), e.line(), e.column()))?;
+        config
+            .validate()
+            .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+        Ok(config)
     }
 
-    /// Checks the values a run relies on.
+    /// Checks every value a run relies on; the error names the field.
     pub fn validate(&self) -> anyhow::Result<()> {
-        anyhow::ensure!(self.optim.batch_size > 0, "optim.batch_size must be > 0");
+        fn positive(field: &str, v: f64) -> anyhow::Result<()> {
+            anyhow::ensure!(
+                v.is_finite() && v > 0.0,
+                "field `{field}` must be finite and > 0, got {v}"
+            );
+            Ok(())
+        }
+        fn within(field: &str, v: usize, lo: usize, hi: usize) -> anyhow::Result<()> {
+            anyhow::ensure!(
+                (lo..=hi).contains(&v),
+                "field `{field}` must be in {lo}..={hi}, got {v}"
+            );
+            Ok(())
+        }
+        let o = &self.optim;
+        within("optim.batch_size", o.batch_size, 1, 1 << 16)?;
+        positive("optim.learning_rate", o.learning_rate)?;
+        anyhow::ensure!(o.epochs > 0, "field `optim.epochs` must be > 0");
+        positive("optim.lr_gamma", o.lr_gamma)?;
+        positive("optim.decoder_lr_factor", o.decoder_lr_factor)?;
+        positive("optim.skeleton_lr_factor", o.skeleton_lr_factor)?;
         anyhow::ensure!(
-            self.optim.learning_rate.is_finite() && self.optim.learning_rate > 0.0,
-            "optim.learning_rate must be finite and > 0"
+            self.checkpoint_every > 0,
+            "field `checkpoint_every` must be > 0"
         );
-        anyhow::ensure!(self.optim.epochs > 0, "optim.epochs must be > 0");
+        let e = &self.examples;
+        // The ResNet halves its input five times: below 32 pixels a stage
+        // would have no pixel left.
+        within("examples.input.width", e.input.width as usize, 32, 4096)?;
+        within("examples.input.height", e.input.height as usize, 32, 4096)?;
+        within("examples.render.width", e.render.width as usize, 1, 4096)?;
+        within("examples.render.height", e.render.height as usize, 1, 4096)?;
+        within("examples.views", e.views, 1, 1024)?;
+        positive("examples.box_scale", e.box_scale)?;
+        e.augmentation
+            .validate()
+            .map_err(|m| anyhow::anyhow!("field `examples.augmentation`: {m}"))?;
+        let k = &self.data.krt;
+        within("data.krt.image_width", k.image_width as usize, 1, 1 << 16)?;
+        within("data.krt.image_height", k.image_height as usize, 1, 1 << 16)?;
+        positive("data.krt.intrinsics_scale", k.intrinsics_scale)?;
+        let d = &self.network.decoder;
+        within("network.decoder.num_vertices", d.num_vertices, 1, 1 << 24)?;
+        within("network.decoder.identity_dim", d.identity_dim, 1, 1 << 16)?;
         anyhow::ensure!(
-            self.optim.decoder_lr_factor.is_finite() && self.optim.decoder_lr_factor > 0.0,
-            "optim.decoder_lr_factor must be finite and > 0, got {}",
-            self.optim.decoder_lr_factor
+            d.num_joints == dhm_skin::NUM_JOINTS,
+            "field `network.decoder.num_joints` must be {}, got {}",
+            dhm_skin::NUM_JOINTS,
+            d.num_joints
         );
         anyhow::ensure!(
-            self.optim.skeleton_lr_factor.is_finite() && self.optim.skeleton_lr_factor > 0.0,
-            "optim.skeleton_lr_factor must be finite and > 0, got {}",
-            self.optim.skeleton_lr_factor
+            d.init_std.is_finite() && d.init_std >= 0.0,
+            "field `network.decoder.init_std` must be finite and >= 0, got {}",
+            d.init_std
         );
-        anyhow::ensure!(self.checkpoint_every > 0, "checkpoint_every must be > 0");
+        within(
+            "network.encoder.backbone.base_width",
+            self.network.encoder.backbone.base_width,
+            1,
+            4096,
+        )?;
+        within("prefetch.workers", self.prefetch.workers, 1, 1024)?;
         if let Schedule::Staged(staged) = &self.schedule {
             staged.validate()?;
         }
         self.losses
             .validate()
-            .map_err(|e| anyhow::anyhow!("losses: {e}"))?;
+            .map_err(|e| anyhow::anyhow!("field `losses`: {e}"))?;
+        Ok(())
+    }
+
+    /// The hand-model folder to load: `hand_model_dir`, or, when that
+    /// names a bundled template that is not there (a run made from another
+    /// checkout or machine, or by a binary whose source is gone), the
+    /// bundled template embedded in this binary.
+    pub fn hand_model_path(&self) -> PathBuf {
+        if self.hand_model_dir.exists() {
+            return self.hand_model_dir.clone();
+        }
+        dhm_model::BundledHandModel::of_path(&self.hand_model_dir)
+            .map_or_else(|| self.hand_model_dir.clone(), |b| b.dir())
+    }
+
+    /// Its paths made absolute (against the working directory), so that
+    /// the saved `config.json` works from any working directory.
+    pub fn with_absolute_paths(mut self) -> std::io::Result<Self> {
+        self.data.root = std::path::absolute(&self.data.root)?;
+        self.hand_model_dir = std::path::absolute(&self.hand_model_dir)?;
+        if let Some(p) = &self.data.split_file {
+            self.data.split_file = Some(std::path::absolute(p)?);
+        }
+        if let Some(p) = &self.pretrained_backbone {
+            self.pretrained_backbone = Some(std::path::absolute(p)?);
+        }
+        Ok(self)
+    }
+
+    /// Checks the run against the hand model it names (`dir`, with
+    /// `num_vertices` vertices).
+    pub fn check_hand_model(&self, dir: &Path, num_vertices: usize) -> anyhow::Result<()> {
+        anyhow::ensure!(
+            self.network.decoder.num_vertices == num_vertices,
+            "field `network.decoder.num_vertices` is {}, but the hand model {} has {num_vertices} vertices",
+            self.network.decoder.num_vertices,
+            dir.display()
+        );
         Ok(())
     }
 }

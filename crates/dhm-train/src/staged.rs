@@ -239,11 +239,17 @@ pub(crate) fn build_subject_model(
     let poses = Param::from_tensor(Tensor::<2>::zeros([nf, NUM_DOF], (device, DType::F32)));
     let mut fit = FitModel { model, poses };
     let poses_path = fit_run.join(FITTED_POSES);
-    if poses_path.is_file() {
-        let dir = latest_checkpoint(&fit_run)?.with_context(|| {
-            format!("{}: no checkpoint beside {FITTED_POSES}", fit_run.display())
-        })?;
-        fit = load_module(&dir, fit)?;
+    let total_steps = model_building_steps(staged);
+    let newest = latest_checkpoint(&fit_run)?;
+    // The fitted poses are those of the final checkpoint; when that one is
+    // not intact, model building resumes from the newest that is and writes
+    // them again (bit-identical: the phases resume exactly).
+    let finished = match &newest {
+        Some(dir) if poses_path.is_file() => read_state(dir)?.step == total_steps,
+        _ => false,
+    };
+    if let (true, Some(dir)) = (finished, &newest) {
+        fit = load_module(dir, fit)?;
         let fitted = FittedPoses::read(&poses_path)?;
         anyhow::ensure!(
             fitted.frames.len() == nf,
@@ -255,7 +261,6 @@ pub(crate) fn build_subject_model(
         return Ok(Built::Done(fit.model, fitted));
     }
     let mut optimizer = optimizer_for(backend);
-    let total_steps = model_building_steps(staged);
     let end = stop_after.map_or(total_steps, |s| s.min(total_steps));
     let mut state = TrainState {
         step: 0,
@@ -263,7 +268,7 @@ pub(crate) fn build_subject_model(
         skipped_steps: 0,
     };
     let mut rows = Vec::new();
-    if let Some(dir) = latest_checkpoint(&fit_run)? {
+    if let Some(dir) = newest {
         fit = load_module(&dir, fit)?;
         optimizer = load_optimizer(&dir, optimizer)?;
         state = read_state(&dir)?;
@@ -428,9 +433,9 @@ pub(crate) fn build_subject_model(
             || state.step == end
             || state.step == staged.ik_steps
         {
+            write_metrics(&fit_run, &rows)?;
             last_checkpoint = save_checkpoint(&fit_run, &fit, &optimizer, &state)?;
             prune_checkpoints(&fit_run, config.keep_checkpoints.max(1))?;
-            write_metrics(&fit_run, &rows)?;
         }
     }
     bar.finish();

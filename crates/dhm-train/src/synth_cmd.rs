@@ -4,7 +4,9 @@
 use std::path::Path;
 
 use anyhow::{Context, Result};
-use dhm_data::synth::{PoseLibrary, SynthConfig, SynthPreset, SynthSummary, synthesize};
+use dhm_data::synth::{
+    PoseLibrary, SequenceSpec, SynthConfig, SynthPreset, SynthSummary, synthesize,
+};
 
 /// Preset names of the command line.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
@@ -25,6 +27,21 @@ impl From<SynthPresetArg> for SynthPreset {
     }
 }
 
+/// Which training poses a capture holds.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum TrainPosesArg {
+    /// The preset's sequences (`default`: 11 poses chained in 3 sequences).
+    #[default]
+    Preset,
+    /// Every training pose of the supplement (40), chained four to a
+    /// sequence in the library's order; 6 frames a sequence unless
+    /// `--train-frames` says otherwise (60 frames, as the default preset).
+    All,
+}
+
+/// Frames of each sequence of [`TrainPosesArg::All`].
+pub const ALL_POSES_FRAMES: usize = 6;
+
 /// Runs the studio with the bundled pose asset; `train_frames` replaces
 /// the preset's frame count of every training sequence (more frames: more
 /// pose-jittered in-between poses of the same keyframes).
@@ -35,10 +52,28 @@ pub fn run_synth(
     seed: u64,
     preset: SynthPresetArg,
     train_frames: Option<usize>,
+    train_poses: TrainPosesArg,
 ) -> Result<SynthSummary> {
     let library = PoseLibrary::bundled().context("bundled pose asset")?;
-    let config = synth_config(hand_model, subject, seed, preset, train_frames, &library)?;
+    let mut config = synth_config(hand_model, subject, seed, preset, train_frames, &library)?;
+    if train_poses == TrainPosesArg::All {
+        config.train_sequences =
+            all_pose_sequences(&library, train_frames.unwrap_or(ALL_POSES_FRAMES));
+    }
     synthesize(&config, &library, out).with_context(|| format!("synthesise into {}", out.display()))
+}
+
+/// Every training pose of `library`, chained four to a sequence.
+pub fn all_pose_sequences(library: &PoseLibrary, frames: usize) -> Vec<SequenceSpec> {
+    library
+        .training_poses
+        .chunks(4)
+        .enumerate()
+        .map(|(i, poses)| {
+            let keys: Vec<&str> = poses.iter().map(String::as_str).collect();
+            SequenceSpec::new(&format!("train_poses_{i:02}"), &keys, frames)
+        })
+        .collect()
 }
 
 /// The studio configuration of [`run_synth`].
@@ -88,5 +123,16 @@ mod tests {
         assert_eq!(more.test_sequences, preset.test_sequences);
         assert_eq!(more.train_sequences.len(), preset.train_sequences.len());
         assert!(synth_config(&hand, 1, 0, SynthPresetArg::Default, Some(0), &lib).is_err());
+    }
+
+    #[test]
+    fn all_poses_chain_every_training_pose_once() {
+        let lib = PoseLibrary::bundled().unwrap();
+        let seqs = all_pose_sequences(&lib, ALL_POSES_FRAMES);
+        assert_eq!(seqs.len(), 10);
+        let keys: Vec<&String> = seqs.iter().flat_map(|s| &s.keyframes).collect();
+        assert_eq!(keys.len(), lib.training_poses.len());
+        assert!(lib.training_poses.iter().all(|p| keys.contains(&p)));
+        assert_eq!(seqs.iter().map(|s| s.frames).sum::<usize>(), 60);
     }
 }

@@ -33,8 +33,8 @@ use serde::{Deserialize, Serialize};
 
 use crate::BackendKind;
 use crate::checkpoint::{
-    TrainState, latest_checkpoint, load_model, load_optimizer, prune_checkpoints, read_state,
-    save_checkpoint,
+    TrainState, has_checkpoints, latest_checkpoint, load_model, load_optimizer, prune_checkpoints,
+    read_state, save_checkpoint,
 };
 use crate::plot::{PlotConfig, Series, plot_loss_curves};
 use crate::run_config::{LearningRates, RunConfig, Schedule};
@@ -166,13 +166,26 @@ pub(crate) struct Setup {
     pub faces: Faces,
     pub losses: DeepHandMeshLoss,
     pub split: SplitConfig,
+    pub split_source: dhm_data::SplitSource,
     pub layout: DatasetLayout,
     pub cameras: Vec<dhm_data::CameraCalibration>,
 }
 
+impl Setup {
+    /// What a sample needs: [`SampleRequirements::default`], with the
+    /// input cameras limited to the colour cameras of `KRT_512`.
+    pub fn sample_requirements(&self) -> SampleRequirements {
+        SampleRequirements {
+            cameras: Some(self.cameras.iter().map(|c| c.name.clone()).collect()),
+            ..SampleRequirements::default()
+        }
+    }
+}
+
 pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
-    let hand_model = HandModel::load(&config.hand_model_dir)
-        .with_context(|| format!("hand model {}", config.hand_model_dir.display()))?;
+    let hand_model_dir = config.hand_model_path();
+    let hand_model = HandModel::load(&hand_model_dir)
+        .with_context(|| format!("hand model {}", hand_model_dir.display()))?;
     let rig = hand_model.rig(device, DType::F32);
     let faces = Faces::new(hand_model.faces().to_vec(), rig.num_vertices())?;
     let losses = DeepHandMeshLoss::new(
@@ -181,8 +194,9 @@ pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
         hand_model.faces(),
         &config.losses,
     )?;
-    let split = SplitConfig::read(&config.data.split_path())?;
     let layout = DatasetLayout::new(&config.data.root);
+    let (split, split_source) =
+        layout.split(config.data.subject, config.data.split_file.as_deref())?;
     let cameras = read_krt(&layout.krt_path(), &config.data.krt)?.cameras;
     Ok(Setup {
         hand_model,
@@ -190,6 +204,7 @@ pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
         faces,
         losses,
         split,
+        split_source,
         layout,
         cameras,
     })
@@ -646,7 +661,7 @@ pub fn plot_metrics(run: &Path, rows: &[MetricsRow], title: &str) -> Result<Path
 /// Whether `run` holds a started run: a checkpoint, or a staged run's
 /// model-building directory.
 pub fn has_progress(run: &Path) -> Result<bool> {
-    Ok(latest_checkpoint(run)?.is_some() || run.join(FIT_DIR).join("checkpoints").is_dir())
+    Ok(has_checkpoints(run)? || run.join(FIT_DIR).join("checkpoints").is_dir())
 }
 
 /// Runs (or resumes) training into `run`. A staged full model
@@ -663,10 +678,18 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             "{} already holds a run; pass --resume to continue it or choose another --out",
             run.display()
         );
-        config.clone()
+        config
+            .clone()
+            .with_absolute_paths()
+            .context("making the config's paths absolute")?
     };
     config.validate()?;
     std::fs::create_dir_all(run).with_context(|| format!("{}", run.display()))?;
+    for d in [run.to_path_buf(), run.join(FIT_DIR)] {
+        for p in crate::checkpoint::remove_stale_temporaries(&d)? {
+            eprintln!("removed {} (left by an interrupted run)", p.display());
+        }
+    }
     if !options.resume {
         write_atomic(
             &config_path,
@@ -676,32 +699,38 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     }
     let device = options.backend.device()?.autodiff();
     let s = setup(&config, &device)?;
-    anyhow::ensure!(
-        config.network.decoder.num_vertices == s.rig.num_vertices(),
-        "config.json: network.decoder.num_vertices = {} but the hand model has {} vertices",
-        config.network.decoder.num_vertices,
-        s.rig.num_vertices()
-    );
+    config
+        .check_hand_model(&config.hand_model_path(), s.rig.num_vertices())
+        .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     // Data.
     let index = s.layout.index_subject(config.data.subject)?;
-    let (samples, report) = s.layout.build_samples(
-        &index,
-        &s.split,
-        SplitPart::Train,
-        &SampleRequirements::default(),
-    )?;
+    let (samples, report) =
+        s.layout
+            .build_samples(&index, &s.split, SplitPart::Train, &s.sample_requirements())?;
     anyhow::ensure!(
         !samples.is_empty(),
-        "no training samples in {}",
-        config.data.root.display()
+        "no training samples in {} (split: {})",
+        config.data.root.display(),
+        s.split_source
     );
+    if s.split_source == dhm_data::SplitSource::Reference {
+        eprintln!("split: {}", s.split_source);
+    }
     eprintln!(
-        "data: {} training samples ({} candidates; skipped: {} no keypoints, {} too few joints, {} no depth)",
+        "data: {} training samples ({} candidates; skipped: {} no keypoints, {} too few joints, {} no depth{})",
         report.kept_samples,
         report.candidate_samples,
         report.skipped_missing_keypoints,
         report.skipped_too_few_valid_joints,
-        report.skipped_missing_depth
+        report.skipped_missing_depth,
+        if report.skipped_other_camera_folders > 0 {
+            format!(
+                "; {} camera folders that are not colour cameras of KRT_512 ignored",
+                report.skipped_other_camera_folders
+            )
+        } else {
+            String::new()
+        }
     );
     let n_samples = samples.len();
     // A staged run builds the subject's model first (or finds it built).
@@ -947,9 +976,11 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
             values.laplacian.unwrap_or(0.0)
         ));
         if state.step.is_multiple_of(config.checkpoint_every) || state.step == end {
+            // Metrics first: a kill between the two leaves rows past the
+            // checkpoint, which a resume drops, never a gap before it.
+            write_metrics(run, &rows)?;
             last_checkpoint = save_checkpoint(run, &model, &optimizer, &state)?;
             prune_checkpoints(run, config.keep_checkpoints)?;
-            write_metrics(run, &rows)?;
         } else if state.step.is_multiple_of(10) {
             write_metrics(run, &rows)?;
         }

@@ -129,8 +129,16 @@ fn running_values<T: HostElement>(state: &RunningState<Tensor<1>>) -> Vec<f64> {
 }
 
 /// `running = (1 - momentum) running + momentum batch`, as Burn's batch norm.
+///
+/// Burn keeps a running state's pending update per thread and folds in
+/// only the calling thread's before reading; these kernels run on rayon's
+/// threads, a different one from step to step, so every pending update is
+/// folded in first (`valid` does so for all threads). There is thus never
+/// more than one pending value, and the statistics are exact and the same
+/// on every run and resume.
 fn update_running<T: HostElement>(state: &RunningState<Tensor<1>>, batch: &[f64], momentum: f64) {
-    let current = state.value_sync();
+    let _ = burn::module::Module::valid(state);
+    let current = state.value();
     let device = current.device();
     let old = T::values_of(current);
     let new: Vec<T> = old
@@ -783,5 +791,32 @@ mod tests {
             }
         }
         net.clone().map(&mut Nudge(Vec::new(), path, index, delta))
+    }
+
+    #[test]
+    fn running_statistics_are_exact_when_each_update_runs_on_another_thread() {
+        let device = burn::tensor::Device::default();
+        let state = RunningState::new(Tensor::<1>::from_data(
+            TensorData::new(vec![1.0f64, 2.0], [2]),
+            (&device, DType::F64),
+        ));
+        let mut expected = [1.0f64, 2.0];
+        for batch in [[3.0, 5.0], [7.0, -1.0], [0.5, 0.25]] {
+            // Each update from a fresh thread, as rayon's workers differ per
+            // step, with nothing reading the state in between.
+            std::thread::scope(|scope| {
+                scope.spawn(|| update_running::<f64>(&state, &batch, 0.1));
+            });
+            for i in 0..2 {
+                expected[i] = 0.9 * expected[i] + 0.1 * batch[i];
+            }
+        }
+        let got = f64::values_of(state.valid().value());
+        for i in 0..2 {
+            assert!(
+                (got[i] - expected[i]).abs() < 1e-12,
+                "{got:?} vs {expected:?}"
+            );
+        }
     }
 }

@@ -98,6 +98,10 @@ enum Command {
         /// `default`, whose three sequences give 60 frames].
         #[arg(long)]
         train_frames: Option<usize>,
+        /// Which training poses: the preset's, or all 40 of the supplement
+        /// (chained four to a sequence, 6 frames each by default).
+        #[arg(long, value_enum, default_value = "preset")]
+        train_poses: dhm_train::synth_cmd::TrainPosesArg,
     },
     /// Train DeepHandMesh (or the LBS-only baseline) on a capture in the
     /// reference layout: encoder, decoder, Kabsch-aligned FK + LBS, depth
@@ -359,6 +363,7 @@ fn main() -> Result<()> {
             seed,
             preset,
             train_frames,
+            train_poses,
         } => {
             let hand_model = hand_model_dir(hand_model);
             let s = dhm_train::synth_cmd::run_synth(
@@ -368,6 +373,7 @@ fn main() -> Result<()> {
                 seed,
                 preset,
                 train_frames,
+                train_poses,
             )?;
             println!(
                 "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
