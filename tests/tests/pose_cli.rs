@@ -84,10 +84,41 @@ fn pose_matches_the_f64_reference_to_a_micrometre() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+const ZEROS: &str = "[0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0]";
+
+/// `[22][3]` rows all equal to `v`.
+fn rows(v: f64) -> String {
+    serde_json::json!(vec![[v; 3]; 22]).to_string()
+}
+
+/// `[22][3]` joints spread in 3-D.
+fn spread() -> String {
+    serde_json::json!(
+        (0..22)
+            .map(|j| [
+                (j % 5) as f64 * 10.0,
+                (j / 5) as f64 * 12.0,
+                (j % 3) as f64 * 7.0
+            ])
+            .collect::<Vec<_>>()
+    )
+    .to_string()
+}
+
+/// `joint_valid` with only `joints` valid.
+fn valid(joints: &[usize]) -> String {
+    serde_json::json!(
+        (0..22)
+            .map(|j| if joints.contains(&j) { 1.0 } else { 0.0 })
+            .collect::<Vec<_>>()
+    )
+    .to_string()
+}
+
 #[test]
 fn bad_input_files_give_errors_naming_file_and_field() {
     let dir = scratch("bad");
-    let cases = [
+    let cases: Vec<(String, &str)> = [
         ("{\"theta\": [1, 2", "in.json:1:"),
         ("{\"theta\": [0.0, 1.0]}", "field `theta` has 2 values"),
         ("{\"euler\": [[0,0,0]]}", "field `euler` has 1 rows"),
@@ -101,8 +132,47 @@ fn bad_input_files_give_errors_naming_file_and_field() {
             "field `vertex_offset` has 1 rows",
         ),
         ("{\"thetta\": []}", "unknown field `thetta`"),
-    ];
-    for (text, expected) in cases {
+        // A finite skeleton corrective that overflows when posed.
+        (
+            &format!(
+                "{{\"theta\": {ZEROS}, \"skeleton_corrective\": {}}}",
+                rows(1e308)
+            ),
+            "field `skeleton_corrective` row 0 is beyond",
+        ),
+        // Targets with every joint invalid, two valid, or all on a line.
+        (
+            &format!(
+                "{{\"theta\": {ZEROS}, \"target_joints\": {}, \"joint_valid\": {}}}",
+                spread(),
+                valid(&[])
+            ),
+            "0 of 5 alignment points are valid",
+        ),
+        (
+            &format!(
+                "{{\"theta\": {ZEROS}, \"target_joints\": {}, \"joint_valid\": {}}}",
+                spread(),
+                valid(&[8, 21])
+            ),
+            "2 of 5 alignment points",
+        ),
+        (
+            &format!(
+                "{{\"theta\": {ZEROS}, \"target_joints\": {}}}",
+                serde_json::json!((0..22).map(|j| [j as f64, 2.0 * j as f64, 3.0 * j as f64]).collect::<Vec<_>>())
+            ),
+            "lie on one line",
+        ),
+        (
+            &format!("{{\"theta\": {ZEROS}, \"target_joints\": {}}}", rows(0.0)),
+            "coincide",
+        ),
+    ]
+    .into_iter()
+    .map(|(t, e): (&str, &str)| (t.to_string(), e))
+    .collect();
+    for (text, expected) in &cases {
         std::fs::write(dir.join("in.json"), text).unwrap();
         let err = run_pose(
             &bundled_hand_model_dir(),

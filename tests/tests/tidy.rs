@@ -133,6 +133,59 @@ fn every_crate_opens_with_a_doc_paragraph_and_has_no_stubs() {
     }
 }
 
+/// The math crates do no file I/O outside their tests, and every file
+/// write of the workspace goes through `dhm_model::io::write_atomic`.
+#[test]
+fn math_crates_do_no_file_io_and_writes_are_atomic() {
+    let library_lines = |f: &Path| -> Vec<(usize, String)> {
+        let src = std::fs::read_to_string(f).unwrap();
+        let name = f.file_name().unwrap().to_string_lossy().into_owned();
+        if name == "tests.rs"
+            || name == "test_util.rs"
+            || f.components().any(|c| c.as_os_str() == "tests")
+        {
+            return Vec::new();
+        }
+        src.lines()
+            .take_while(|l| !l.trim_start().starts_with("#[cfg(test)]"))
+            .enumerate()
+            .map(|(i, l)| (i + 1, l.to_string()))
+            .collect()
+    };
+    for krate in ["dhm-skin", "dhm-raster", "dhm-losses"] {
+        let mut files = Vec::new();
+        rust_files(&root().join("crates").join(krate).join("src"), &mut files);
+        for f in &files {
+            for (n, l) in library_lines(f) {
+                assert!(
+                    !l.contains("std::fs") && !l.contains("File::"),
+                    "{}:{n}: {krate} does no file I/O (ARCHITECTURE.md): {l}",
+                    f.display()
+                );
+            }
+        }
+    }
+    let mut files = Vec::new();
+    for krate in ["dhm-model", "dhm-data", "dhm-train"] {
+        rust_files(&root().join("crates").join(krate).join("src"), &mut files);
+    }
+    rust_files(&root().join("xtask/src"), &mut files);
+    for f in &files {
+        if f.ends_with("dhm-model/src/io.rs") {
+            continue;
+        }
+        for (n, l) in library_lines(f) {
+            for call in ["fs::write(", "File::create(", "OpenOptions::new("] {
+                assert!(
+                    !l.contains(call),
+                    "{}:{n}: writes a file without dhm_model::io::write_atomic: {l}",
+                    f.display()
+                );
+            }
+        }
+    }
+}
+
 /// dhm-losses keeps its own copy of the reference hierarchy (it must not
 /// depend on dhm-skin); the copies must agree.
 #[test]

@@ -205,6 +205,49 @@ fn train_resume_eval_and_infer() {
         .len();
     assert_eq!(text.lines().filter(|l| l.starts_with("v ")).count(), nv);
     assert!(out.with_extension("json").is_file());
+
+    // A config.json edited by hand: each bad value is refused on load by
+    // eval and infer, naming the file and the field.
+    let config_path = run.join("config.json");
+    let good: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&config_path).unwrap()).unwrap();
+    let edits: [(&str, fn(&mut serde_json::Value)); 4] = [
+        ("network.decoder.num_vertices", |c| {
+            c["network"]["decoder"]["num_vertices"] = 12553.into()
+        }),
+        ("examples.input.width", |c| {
+            c["examples"]["input"] = serde_json::json!({"width": 0, "height": 0})
+        }),
+        ("examples.views", |c| c["examples"]["views"] = 0.into()),
+        ("optim.learning_rate", |c| {
+            c["optim"]["learning_rate"] = (-1.0).into()
+        }),
+    ];
+    for (field, edit) in edits {
+        let mut bad = good.clone();
+        edit(&mut bad);
+        std::fs::write(&config_path, serde_json::to_vec_pretty(&bad).unwrap()).unwrap();
+        let errors = [
+            format!(
+                "{:#}",
+                run_infer(&run, &image, &out, BackendKind::Cpu).unwrap_err()
+            ),
+            format!(
+                "{:#}",
+                run_eval(&run, &eval_options(EvalSplit::Test, None, vec![])).unwrap_err()
+            ),
+        ];
+        for e in errors {
+            assert!(
+                e.contains("config.json") && e.contains(field),
+                "{field}: {e}"
+            );
+        }
+    }
+    std::fs::write(&config_path, serde_json::to_vec_pretty(&good).unwrap()).unwrap();
+    // Paths are absolute: eval works from another working directory.
+    let data_root = good["data"]["root"].as_str().unwrap();
+    assert!(std::path::Path::new(data_root).is_absolute(), "{data_root}");
 }
 
 // ---------------------------------------------------------------------------
@@ -369,17 +412,40 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
 
     // The same run killed with SIGKILL 20 times, at moments drawn uniformly
     // over a third of the uninterrupted run's time (start-up included), so
-    // the kills fall in start-up, steps and checkpoint writes alike.
-    let killed = dir.0.join("killed");
+    // the kills fall in start-up, steps and checkpoint writes alike; each
+    // killed run is resumed until it finishes. A run that finishes before
+    // its next kill is compared, and the kills go on in a fresh run.
     let mut rng = dhm_skin::synthetic::SplitMix64::new(20);
-    let (mut kills, mut finished_early, mut half_written) = (0, 0, 0);
+    let (mut kills, mut runs, mut half_written) = (0, 0, 0);
+    let compare = |run: &std::path::Path| {
+        let got = run_fingerprint(run);
+        assert_eq!(got.len(), expected.len());
+        let differ: Vec<String> = got
+            .iter()
+            .zip(&expected)
+            .filter(|((_, a), (_, b))| a != b)
+            .map(|((name, a), (_, b))| {
+                let at = a.iter().zip(b).position(|(x, y)| x != y);
+                format!(
+                    "{name} ({} vs {} bytes, first difference at {at:?})",
+                    a.len(),
+                    b.len()
+                )
+            })
+            .collect();
+        assert!(differ.is_empty(), "differ after the kills: {differ:#?}");
+    };
+    let mut killed = dir.0.join("killed_0");
     while kills < 20 {
         let delay = full_time.mul_f64(rng.uniform(0.0, 1.0 / 3.0));
         let mut child = fault_child(&killed, &data).spawn().unwrap();
         std::thread::sleep(delay);
-        if child.try_wait().unwrap().is_some() {
-            finished_early += 1;
-            break;
+        if let Some(status) = child.try_wait().unwrap() {
+            assert!(status.success());
+            compare(&killed);
+            runs += 1;
+            killed = dir.0.join(format!("killed_{runs}"));
+            continue;
         }
         child.kill().unwrap();
         child.wait().unwrap();
@@ -404,27 +470,13 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    compare(&killed);
     eprintln!(
-        "kill test: {kills} kills over {:.1} s runs ({half_written} during checkpoint writes, \
-         {finished_early} runs finished before their kill)",
+        "kill test: {kills} kills over {} resumed runs of {:.1} s uninterrupted \
+         ({half_written} kills during checkpoint writes)",
+        runs + 1,
         full_time.as_secs_f64()
     );
-    let got = run_fingerprint(&killed);
-    assert_eq!(got.len(), expected.len());
-    let differ: Vec<String> = got
-        .iter()
-        .zip(&expected)
-        .filter(|((_, a), (_, b))| a != b)
-        .map(|((name, a), (_, b))| {
-            let at = a.iter().zip(b).position(|(x, y)| x != y);
-            format!(
-                "{name} ({} vs {} bytes, first difference at {at:?})",
-                a.len(),
-                b.len()
-            )
-        })
-        .collect();
-    assert!(differ.is_empty(), "differ after the kills: {differ:#?}");
 }
 
 #[cfg(target_os = "linux")]
@@ -446,6 +498,10 @@ fn a_full_disk_during_a_checkpoint_stops_clearly_and_keeps_the_last_one() {
         .output()
         .unwrap();
     let stderr = String::from_utf8_lossy(&out.stderr);
+    eprintln!(
+        "full-disk child: {}",
+        stderr.lines().last().unwrap_or_default()
+    );
     assert_eq!(out.status.code(), Some(3), "{stderr}");
     assert!(
         stderr.contains("writing the checkpoint of step") && stderr.contains("model.bpk"),

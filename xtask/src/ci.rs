@@ -102,7 +102,7 @@ pub fn run(args: &CiArgs) -> Result<()> {
         match reported_run(
             &smoke,
             &[("CUBECL_AUTOTUNE_LEVEL", "minimal")],
-            Duration::from_secs(600),
+            Duration::from_secs(300),
         ) {
             Ok(true) => eprintln!("xtask ci: wgpu smoke test passed on the software Vulkan driver"),
             Ok(false) => eprintln!(

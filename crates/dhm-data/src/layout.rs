@@ -473,11 +473,26 @@ pub struct DatasetReport {
 }
 
 /// Reads a JPEG or PNG image as 8-bit RGB.
+///
+/// A JPEG must end with its end-of-image marker: the decoder would fill the
+/// missing rows of a truncated file with grey and call it a success.
 pub fn read_rgb_image(path: &Path) -> Result<image::RgbImage, DataError> {
-    let img = image::open(path).map_err(|e| match e {
-        image::ImageError::IoError(io) => DataError::io(path, io),
-        other => DataError::invalid(path, "image", other.to_string()),
-    })?;
+    let bytes = std::fs::read(path).map_err(|e| DataError::io(path, e))?;
+    let format = image::ImageFormat::from_path(path)
+        .or_else(|_| image::guess_format(&bytes))
+        .map_err(|e| DataError::invalid(path, "image", e.to_string()))?;
+    if format == image::ImageFormat::Jpeg {
+        let end = bytes.iter().rposition(|&b| b != 0).map_or(0, |i| i + 1);
+        if !bytes[..end].ends_with(&[0xFF, 0xD9]) {
+            return Err(DataError::invalid(
+                path,
+                "image",
+                "truncated JPEG: no end-of-image marker",
+            ));
+        }
+    }
+    let img = image::load_from_memory_with_format(&bytes, format)
+        .map_err(|e| DataError::invalid(path, "image", e.to_string()))?;
     Ok(img.to_rgb8())
 }
 

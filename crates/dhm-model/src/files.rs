@@ -1527,7 +1527,7 @@ fn parse_skinning_weights(
             path,
             None,
             format!(
-                "no weight row for {} of the {vertex_count} vertices (first: vertex {first})",
+                "no weight row for {} of the {vertex_count} vertices of hand.obj (first: vertex {first})",
                 missing.len()
             ),
         ));

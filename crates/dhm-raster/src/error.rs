@@ -1,7 +1,5 @@
 //! Errors of this crate (bad input data; shape mismatches are panics).
 
-use std::path::PathBuf;
-
 /// What can go wrong with caller-supplied data or files.
 #[derive(Debug, thiserror::Error)]
 pub enum RasterError {
@@ -33,20 +31,9 @@ pub enum RasterError {
         /// Actual number of values.
         got: usize,
     },
-    /// Writing an image failed.
-    #[error("writing {path}: {source}")]
-    Write {
-        /// Destination path.
-        path: PathBuf,
-        /// Underlying error.
-        #[source]
-        source: std::io::Error,
-    },
     /// Encoding an image failed.
-    #[error("encoding {path}: {source}")]
+    #[error("encoding a PNG: {source}")]
     Encode {
-        /// Destination path.
-        path: PathBuf,
         /// Underlying error.
         #[source]
         source: image::ImageError,

@@ -41,6 +41,4 @@ pub use raster::{
     CullMode, DepthMap, Fragments, IndexChunking, NO_FACE, RasterConfig, rasterize,
     rasterize_batch, render_depth_maps,
 };
-pub use shade::{
-    Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, save_depth_png, save_rgb_png, shade,
-};
+pub use shade::{Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, depth_png, rgb_png, shade};

@@ -3,9 +3,6 @@
 //! Lambert with a head light (a point light at the camera centre),
 //! two-sided, plus an ambient term. Not differentiable; for previews only.
 
-use std::io::Write;
-use std::path::Path;
-
 use image::{ImageEncoder, RgbImage};
 use serde::{Deserialize, Serialize};
 
@@ -207,40 +204,26 @@ pub fn depth_to_gray(depth: &DepthMap) -> Vec<u8> {
         .collect()
 }
 
-/// Encodes PNG bytes into `path` atomically (temporary file + rename).
-fn write_png_atomic(
-    path: &Path,
+/// PNG bytes of raw pixels.
+fn encode_png(
     pixels: &[u8],
     w: u32,
     h: u32,
     color: image::ExtendedColorType,
-) -> Result<(), RasterError> {
+) -> Result<Vec<u8>, RasterError> {
     let mut bytes = Vec::new();
     image::codecs::png::PngEncoder::new(&mut bytes)
         .write_image(pixels, w, h, color)
-        .map_err(|source| RasterError::Encode {
-            path: path.to_path_buf(),
-            source,
-        })?;
-    let io_err = |source| RasterError::Write {
-        path: path.to_path_buf(),
-        source,
-    };
-    let mut tmp_name = path.file_name().unwrap_or_default().to_os_string();
-    tmp_name.push(".tmp");
-    let tmp = path.with_file_name(tmp_name);
-    let mut file = std::fs::File::create(&tmp).map_err(io_err)?;
-    file.write_all(&bytes).map_err(io_err)?;
-    file.sync_all().map_err(io_err)?;
-    drop(file);
-    std::fs::rename(&tmp, path).map_err(io_err)
+        .map_err(|source| RasterError::Encode { source })?;
+    Ok(bytes)
 }
 
-/// Saves a depth map as an 8-bit grey PNG (see [`depth_to_gray`]).
+/// A depth map as the bytes of an 8-bit grey PNG (see [`depth_to_gray`]);
+/// the caller writes them (this crate does no file I/O).
 ///
 /// # Shapes
 /// - depth: `[H][W]`.
-pub fn save_depth_png(path: &Path, depth: &DepthMap) -> Result<(), RasterError> {
+pub fn depth_png(depth: &DepthMap) -> Result<Vec<u8>, RasterError> {
     let n = (depth.width * depth.height) as usize;
     if depth.depth.len() != n {
         return Err(RasterError::BufferSize {
@@ -250,8 +233,7 @@ pub fn save_depth_png(path: &Path, depth: &DepthMap) -> Result<(), RasterError> 
         });
     }
     let gray = depth_to_gray(depth);
-    write_png_atomic(
-        path,
+    encode_png(
         &gray,
         depth.width,
         depth.height,
@@ -259,10 +241,9 @@ pub fn save_depth_png(path: &Path, depth: &DepthMap) -> Result<(), RasterError> 
     )
 }
 
-/// Saves an RGB8 image as PNG atomically.
-pub fn save_rgb_png(path: &Path, img: &RgbImage) -> Result<(), RasterError> {
-    write_png_atomic(
-        path,
+/// An RGB8 image as PNG bytes; the caller writes them.
+pub fn rgb_png(img: &RgbImage) -> Result<Vec<u8>, RasterError> {
+    encode_png(
         img.as_raw(),
         img.width(),
         img.height(),

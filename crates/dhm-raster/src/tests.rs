@@ -830,31 +830,33 @@ fn shading_and_png_output() {
         Err(RasterError::BufferSize { .. })
     ));
 
-    let dir = std::env::temp_dir().join(format!("dhm-raster-test-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let rgb_path = dir.join("shaded.png");
-    save_rgb_png(&rgb_path, &img).unwrap();
-    let back = image::open(&rgb_path).unwrap().to_rgb8();
+    let back = image::load_from_memory(&rgb_png(&img).unwrap())
+        .unwrap()
+        .to_rgb8();
     assert_eq!(back, img);
     let dm = DepthMap {
         width: 40,
         height: 40,
         depth: frag.depth.clone(),
     };
-    let depth_path = dir.join("depth.png");
-    save_depth_png(&depth_path, &dm).unwrap();
-    let gray = image::open(&depth_path).unwrap().to_luma8();
+    let gray = image::load_from_memory(&depth_png(&dm).unwrap())
+        .unwrap()
+        .to_luma8();
     assert_eq!(gray.get_pixel(0, 0).0[0], 0, "background black");
     assert_eq!(
         gray.as_raw().iter().copied().max(),
         Some(255),
         "nearest is white"
     );
-    assert!(
-        !dir.join("depth.png.tmp").exists(),
-        "temporary renamed away"
-    );
-    std::fs::remove_dir_all(&dir).unwrap();
+    let short = DepthMap {
+        width: 40,
+        height: 40,
+        depth: vec![0.0; 3],
+    };
+    assert!(matches!(
+        depth_png(&short),
+        Err(RasterError::BufferSize { .. })
+    ));
 }
 
 #[test]

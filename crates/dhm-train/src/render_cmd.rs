@@ -8,7 +8,7 @@ use burn::tensor::{DType, Device};
 use dhm_data::krt::{KrtReadConfig, read_krt};
 use dhm_data::pickle::{DepthMap as PickledDepth, PickleProtocol, write_depth_map};
 use dhm_model::HandModel;
-use dhm_raster::{Camera, Faces, RasterConfig, render_depth_maps, save_depth_png};
+use dhm_raster::{Camera, Faces, RasterConfig, depth_png, render_depth_maps};
 
 use crate::pose_cmd::{PoseRequest, pose_request};
 
@@ -78,7 +78,9 @@ pub fn run_render(
             depth_mm: map.depth.clone(),
         };
         write_depth_map(&pkl, &pickled, PickleProtocol::V2)?;
-        save_depth_png(&out.join(format!("depth{}.png", calib.name)), map)?;
+        let png = out.join(format!("depth{}.png", calib.name));
+        dhm_model::io::write_atomic(&png, &depth_png(map)?)
+            .with_context(|| format!("{}: cannot write", png.display()))?;
         let covered: Vec<f32> = map.depth.iter().copied().filter(|&d| d > 0.0).collect();
         let depth_range = (!covered.is_empty()).then(|| {
             (

@@ -839,6 +839,40 @@ mod tests {
     }
 
     #[test]
+    fn paths_resolve_from_anywhere_and_bundled_templates_travel() {
+        let c = RunConfig::preset(
+            TrainPreset::Default,
+            ModelVariant::Full,
+            data(),
+            PathBuf::from("hand"),
+            10,
+        )
+        .with_absolute_paths()
+        .unwrap();
+        assert!(c.data.root.is_absolute() && c.hand_model_dir.is_absolute());
+        // A run made in another checkout (or by a binary whose source is
+        // gone) names a bundled folder that is not here: this binary's copy.
+        for (name, b) in [
+            ("hand_model", dhm_model::BundledHandModel::HandModel),
+            ("hand_model_low", dhm_model::BundledHandModel::HandModelLow),
+        ] {
+            let moved = RunConfig {
+                hand_model_dir: PathBuf::from("/gone/checkout/crates/dhm-model/../../assets")
+                    .join(name),
+                ..c.clone()
+            };
+            assert_eq!(moved.hand_model_path(), b.dir());
+            assert!(moved.hand_model_path().join("hand.obj").is_file());
+        }
+        // A user's own folder is never replaced.
+        let own = RunConfig {
+            hand_model_dir: PathBuf::from("/gone/my_scan_model"),
+            ..c.clone()
+        };
+        assert_eq!(own.hand_model_path(), PathBuf::from("/gone/my_scan_model"));
+    }
+
+    #[test]
     fn overrides_replace_only_what_they_set() {
         let preset = || {
             RunConfig::preset(
