@@ -245,6 +245,22 @@ fn train_resume_eval_and_infer() {
         }
     }
     std::fs::write(&config_path, serde_json::to_vec_pretty(&good).unwrap()).unwrap();
+    // A flipped byte in the newest checkpoint: inference falls back to the
+    // one before it.
+    let search = dhm_train::checkpoint::find_checkpoint(&run).unwrap();
+    let newest = search.found.unwrap();
+    let model_file = newest.join("model.bpk");
+    let mut bytes = std::fs::read(&model_file).unwrap();
+    let at = bytes.len() / 2;
+    bytes[at] ^= 0x01;
+    std::fs::write(&model_file, &bytes).unwrap();
+    let search = dhm_train::checkpoint::find_checkpoint(&run).unwrap();
+    assert_ne!(search.found.as_deref(), Some(newest.as_path()));
+    assert!(search.found.is_some(), "an older checkpoint is kept");
+    assert!(search.skipped[0].reason.contains("corrupt"), "{:?}", search.skipped);
+    run_infer(&run, &image, &out, BackendKind::Cpu).unwrap();
+    bytes[at] ^= 0x01;
+    std::fs::write(&model_file, &bytes).unwrap();
     // Paths are absolute: eval works from another working directory.
     let data_root = good["data"]["root"].as_str().unwrap();
     assert!(std::path::Path::new(data_root).is_absolute(), "{data_root}");

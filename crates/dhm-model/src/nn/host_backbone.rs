@@ -661,16 +661,30 @@ mod tests {
         };
         let device = Device::flex().autodiff();
         let images = Tensor::<4>::ones([1, 3, 24, 24], &device);
-        let a = fresh();
-        let tensor_first = values(a.forward(images.clone()));
-        let b = fresh();
-        let (host_first, _tape) = b.forward_host(&images).expect("f32 images");
-        let host_first = values(host_first);
-        for (p, q) in tensor_first.iter().zip(&host_first) {
-            assert!((p - q).abs() <= 1e-5 * (1.0 + p.abs()), "{p} vs {q}");
-        }
         let w = |n: &ResNet| values(n.layer3[0].downsample.as_ref().unwrap().0.weight.val());
-        assert_eq!(w(&a), w(&b));
+        // The seeded generator is global to the backend and other tests of
+        // this process draw from it concurrently: an attempt in which a
+        // second tensor-path model (`c`) differs from the first was
+        // disturbed and is repeated. A host path that touched the weights
+        // in another order would fail every attempt.
+        for _ in 0..8 {
+            let a = fresh();
+            let tensor_first = values(a.forward(images.clone()));
+            let b = fresh();
+            let (host_first, _tape) = b.forward_host(&images).expect("f32 images");
+            let host_first = values(host_first);
+            let c = fresh();
+            let _ = c.forward(images.clone());
+            if w(&a) != w(&c) {
+                continue;
+            }
+            assert_eq!(w(&a), w(&b));
+            for (p, q) in tensor_first.iter().zip(&host_first) {
+                assert!((p - q).abs() <= 1e-5 * (1.0 + p.abs()), "{p} vs {q}");
+            }
+            return;
+        }
+        panic!("every attempt was disturbed by concurrent draws from the generator");
     }
 
     /// The gradient registered for the parameter at `path`.
