@@ -8,7 +8,7 @@ use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth, render_depth_batch};
 use dhm_train::mesh_view::look_at_camera;
-use dhm_train::train_cmd::depth_pixel_sum;
+use dhm_train::step::depth_pixel_sum;
 
 const B: usize = 2;
 const C: usize = 3;

@@ -10,8 +10,9 @@ use dhm_train::checkpoint::{latest_checkpoint, load_model, load_module};
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, run_eval};
 use dhm_train::export_cmd::run_export;
 use dhm_train::report::FULL_MODEL;
+use dhm_train::run_setup::template_weights;
 use dhm_train::staged::{FIT_DIR, FITTED_POSES, FitModel, FittedPoses};
-use dhm_train::train_cmd::{TrainOptions, read_metrics, template_weights, train};
+use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
 
 fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
     dhm_tests::cpu_train_options(resume, stop_after)

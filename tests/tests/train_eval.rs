@@ -257,7 +257,11 @@ fn train_resume_eval_and_infer() {
     let search = dhm_train::checkpoint::find_checkpoint(&run).unwrap();
     assert_ne!(search.found.as_deref(), Some(newest.as_path()));
     assert!(search.found.is_some(), "an older checkpoint is kept");
-    assert!(search.skipped[0].reason.contains("corrupt"), "{:?}", search.skipped);
+    assert!(
+        search.skipped[0].reason.contains("corrupt"),
+        "{:?}",
+        search.skipped
+    );
     run_infer(&run, &image, &out, BackendKind::Cpu).unwrap();
     bytes[at] ^= 0x01;
     std::fs::write(&model_file, &bytes).unwrap();
@@ -368,7 +372,7 @@ fn run_fingerprint(run: &std::path::Path) -> Vec<(String, Vec<u8>)> {
     use dhm_train::checkpoint::{latest_checkpoint, load_model, load_module};
     let config = fault_config(std::path::Path::new("unused"));
     let device = burn::tensor::Device::default();
-    let weights = dhm_train::train_cmd::template_weights(
+    let weights = dhm_train::run_setup::template_weights(
         &HandModel::load(&bundled_low_res_hand_model_dir()).unwrap(),
     );
     let poses = run.join("fit").join("fitted_poses.json");
@@ -529,7 +533,7 @@ fn a_full_disk_during_a_checkpoint_stops_clearly_and_keeps_the_last_one() {
     assert_eq!(after.found.as_deref(), Some(before.as_path()));
     assert!(after.skipped.is_empty(), "{:?}", after.skipped);
     let model = config.network.init(
-        &dhm_train::train_cmd::template_weights(
+        &dhm_train::run_setup::template_weights(
             &HandModel::load(&bundled_low_res_hand_model_dir()).unwrap(),
         ),
         &burn::tensor::Device::default(),

@@ -18,7 +18,7 @@ use dhm_skin::synthetic::SplitMix64;
 use dhm_skin::{RootMode, SkinningPath};
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{
+use dhm_train::step::{
     DepthInputs, StepInputs, StepTimes, TrainedPart, depth_pixel_sum, step_losses,
 };
 
@@ -90,7 +90,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
     let losses =
         DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &config.losses).unwrap();
-    let weights = dhm_train::train_cmd::template_weights(&hm);
+    let weights = dhm_train::run_setup::template_weights(&hm);
     device.seed(3);
     // Larger decoder weights than the N(0, 0.01) init, so that the
     // correctives move the mesh by millimetres and the ReLUs split.

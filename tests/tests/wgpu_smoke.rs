@@ -166,7 +166,7 @@ fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec
     use dhm_raster::raster::RasterConfig;
     use dhm_raster::{Faces, render_depth_batch};
     use dhm_train::mesh_view::look_at_camera;
-    use dhm_train::train_cmd::depth_pixel_sum;
+    use dhm_train::step::depth_pixel_sum;
     let (b, c, w, h) = (2usize, 3usize, 64u32, 56u32);
     let rig = model.rig(device, DType::F32);
     let nv = model.num_vertices();
@@ -373,7 +373,7 @@ fn decoder_step_probe(
     use burn::optim::GradientsParams;
     use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
     use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-    use dhm_train::train_cmd::{StepInputs, StepTimes, TrainedPart, step_losses};
+    use dhm_train::step::{StepInputs, StepTimes, TrainedPart, step_losses};
     let b = 2;
     let nv = model.num_vertices();
     let data = DataConfig {
@@ -390,7 +390,7 @@ fn decoder_step_probe(
         nv,
     );
     config.network.decoder.init_std = 0.05;
-    let weights = dhm_train::train_cmd::template_weights(model);
+    let weights = dhm_train::run_setup::template_weights(model);
     // The same initial weights on both devices: initialised on flex, moved.
     // Burn initialises parameters lazily, on the device they are on at first
     // use, so `fork` alone would sample them again on wgpu's RNG:

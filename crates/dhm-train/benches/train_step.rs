@@ -27,9 +27,7 @@ use dhm_skin::{HostRoot, Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{
-    DepthInputs, StepInputs, StepTimes, TrainedPart, apply_step, step_losses,
-};
+use dhm_train::step::{DepthInputs, StepInputs, StepTimes, TrainedPart, apply_step, step_losses};
 
 fn main() {
     if std::env::var_os("DHM_DEFAULT_MALLOC").is_none() {
@@ -77,7 +75,7 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
     };
     let losses =
         DeepHandMeshLoss::new(hm.parents(), hm.segmentation(), hm.faces(), &loss_config).unwrap();
-    let weights = dhm_train::train_cmd::template_weights(&hm);
+    let weights = dhm_train::run_setup::template_weights(&hm);
     device.seed(1);
     let model = config.network.init(&weights, device);
     // Targets: the rest joints moved by 100 mm.

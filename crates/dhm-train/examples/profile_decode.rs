@@ -14,7 +14,7 @@ use dhm_skin::synthetic::SplitMix64;
 use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
-use dhm_train::train_cmd::{StepInputs, StepTimes, TrainedPart, step_losses};
+use dhm_train::step::{StepInputs, StepTimes, TrainedPart, step_losses};
 
 fn ms(t: Instant) -> f64 {
     t.elapsed().as_secs_f64() * 1e3
@@ -42,7 +42,7 @@ fn main() {
         bundled_hand_model_dir(),
         nv,
     );
-    let weights = dhm_train::train_cmd::template_weights(&hm);
+    let weights = dhm_train::run_setup::template_weights(&hm);
     for b in [1usize, 32] {
         let device = Device::flex();
         device.seed(1);

@@ -28,7 +28,7 @@ use crate::report::{
     BASELINE_MODEL, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL, ModelAccumulator, REPORT_JSON,
 };
 use crate::run_config::{ModelVariant, RunConfig};
-use crate::train_cmd::{Setup, setup, template_weights};
+use crate::run_setup::{Setup, setup, template_weights};
 
 /// Per-sample rows of points (`[B][N]`, mm).
 pub type MeshRows = Vec<Vec<[f64; 3]>>;

@@ -14,7 +14,7 @@ use serde::Serialize;
 use crate::BackendKind;
 use crate::checkpoint::{latest_checkpoint, load_model};
 use crate::run_config::RunConfig;
-use crate::train_cmd::template_weights;
+use crate::run_setup::template_weights;
 
 /// What `dhm export` wrote.
 #[derive(Clone, Debug, Serialize)]

@@ -16,7 +16,9 @@ pub mod pose_cmd;
 pub mod render_cmd;
 pub mod report;
 pub mod run_config;
+pub mod run_setup;
 pub mod staged;
+pub mod step;
 pub mod synth_cmd;
 pub mod train_cmd;
 

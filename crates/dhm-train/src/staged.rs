@@ -36,10 +36,9 @@ use crate::checkpoint::{
     save_checkpoint,
 };
 use crate::run_config::{EncoderStageLosses, RunConfig, StagedSchedule};
-use crate::train_cmd::{
-    MetricsRow, NanGuard, Setup, StepInputs, StepTimes, batch_tensors, ms, plot_metrics,
-    read_metrics, step_losses, template_weights, write_metrics,
-};
+use crate::run_setup::{Setup, template_weights};
+use crate::step::{StepInputs, StepTimes, batch_tensors, ms, step_losses};
+use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
 
 /// `RUN/fit`: the model-building phases of a staged run.
 pub const FIT_DIR: &str = "fit";

@@ -1,0 +1,76 @@
+//! What a run sets up once from its config, shared by `dhm train`,
+//! `dhm eval` and `dhm infer`: the hand model and its rig, the losses, the
+//! split, the dataset layout and the colour cameras.
+
+use anyhow::{Context, Result};
+use burn::tensor::{DType, Device};
+use dhm_data::SplitConfig;
+use dhm_data::krt::read_krt;
+use dhm_data::layout::{DatasetLayout, SampleRequirements};
+use dhm_losses::DeepHandMeshLoss;
+use dhm_model::HandModel;
+use dhm_raster::Faces;
+use dhm_skin::Rig;
+
+use crate::run_config::RunConfig;
+
+/// Everything set up once per run.
+pub(crate) struct Setup {
+    pub hand_model: HandModel,
+    pub rig: Rig,
+    pub faces: Faces,
+    pub losses: DeepHandMeshLoss,
+    pub split: SplitConfig,
+    pub split_source: dhm_data::SplitSource,
+    pub layout: DatasetLayout,
+    pub cameras: Vec<dhm_data::CameraCalibration>,
+}
+
+impl Setup {
+    /// What a sample needs: [`SampleRequirements::default`], with the
+    /// input cameras limited to the colour cameras of `KRT_512`.
+    pub fn sample_requirements(&self) -> SampleRequirements {
+        SampleRequirements {
+            cameras: Some(self.cameras.iter().map(|c| c.name.clone()).collect()),
+            ..SampleRequirements::default()
+        }
+    }
+}
+
+pub(crate) fn setup(config: &RunConfig, device: &Device) -> Result<Setup> {
+    let hand_model_dir = config.hand_model_path();
+    let hand_model = HandModel::load(&hand_model_dir)
+        .with_context(|| format!("hand model {}", hand_model_dir.display()))?;
+    let rig = hand_model.rig(device, DType::F32);
+    let faces = Faces::new(hand_model.faces().to_vec(), rig.num_vertices())?;
+    let losses = DeepHandMeshLoss::new(
+        hand_model.parents(),
+        hand_model.segmentation(),
+        hand_model.faces(),
+        &config.losses,
+    )?;
+    let layout = DatasetLayout::new(&config.data.root);
+    let (split, split_source) =
+        layout.split(config.data.subject, config.data.split_file.as_deref())?;
+    let cameras = read_krt(&layout.krt_path(), &config.data.krt)?.cameras;
+    Ok(Setup {
+        hand_model,
+        rig,
+        faces,
+        losses,
+        split,
+        split_source,
+        layout,
+        cameras,
+    })
+}
+
+/// The rig's skinning weights as `[V * J]` f32 (decoder input).
+pub fn template_weights(hand_model: &HandModel) -> Vec<f32> {
+    hand_model
+        .rig_data()
+        .skinning_weights
+        .iter()
+        .map(|&w| w as f32)
+        .collect()
+}
