@@ -179,7 +179,7 @@ fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
 /// for text, deleted / duplicated lines and tokens replaced by numbers out
 /// of range, non-numbers and nothing.
 fn mutations(bytes: &[u8], text: bool, seed: u64) -> Vec<(String, Vec<u8>)> {
-    let mut rng = dhm_skin::synthetic::SplitMix64::new(seed);
+    let mut rng = dhm_skin::rng::SplitMix64::new(seed);
     let mut out = Vec::new();
     for k in 0..12 {
         let n = bytes.len() * k / 12;

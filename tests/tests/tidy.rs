@@ -134,7 +134,7 @@ fn every_crate_opens_with_a_doc_paragraph_and_has_no_stubs() {
 }
 
 /// The math crates do no file I/O outside their tests, and every file
-/// write of the workspace goes through `dhm_model::io::write_atomic`.
+/// write of the workspace goes through `dhm_model::atomic::write_atomic`.
 #[test]
 fn math_crates_do_no_file_io_and_writes_are_atomic() {
     let library_lines = |f: &Path| -> Vec<(usize, String)> {
@@ -171,14 +171,14 @@ fn math_crates_do_no_file_io_and_writes_are_atomic() {
     }
     rust_files(&root().join("xtask/src"), &mut files);
     for f in &files {
-        if f.ends_with("dhm-model/src/io.rs") {
+        if f.ends_with("dhm-model/src/atomic.rs") {
             continue;
         }
         for (n, l) in library_lines(f) {
             for call in ["fs::write(", "File::create(", "OpenOptions::new("] {
                 assert!(
                     !l.contains(call),
-                    "{}:{n}: writes a file without dhm_model::io::write_atomic: {l}",
+                    "{}:{n}: writes a file without dhm_model::atomic::write_atomic: {l}",
                     f.display()
                 );
             }

@@ -435,7 +435,7 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
     // the kills fall in start-up, steps and checkpoint writes alike; each
     // killed run is resumed until it finishes. A run that finishes before
     // its next kill is compared, and the kills go on in a fresh run.
-    let mut rng = dhm_skin::synthetic::SplitMix64::new(20);
+    let mut rng = dhm_skin::rng::SplitMix64::new(20);
     let (mut kills, mut runs, mut half_written) = (0, 0, 0);
     let compare = |run: &std::path::Path| {
         let got = run_fingerprint(run);

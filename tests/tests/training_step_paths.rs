@@ -14,7 +14,7 @@ use dhm_model::nn::Kernels;
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
-use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::rng::SplitMix64;
 use dhm_skin::{RootMode, SkinningPath};
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};

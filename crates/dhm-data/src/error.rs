@@ -105,7 +105,7 @@ pub(crate) fn read_text(path: &Path) -> Result<String, DataError> {
 /// Writes a whole file.
 pub(crate) fn write_bytes(path: &Path, bytes: &[u8]) -> Result<(), DataError> {
     // Temp file + rename: a crash never leaves a half-written file.
-    dhm_model::io::write_atomic(path, bytes).map_err(|e| DataError::io(path, e))
+    dhm_model::atomic::write_atomic(path, bytes).map_err(|e| DataError::io(path, e))
 }
 
 /// Parses one finite float of a text file.

@@ -25,8 +25,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use dhm_model::files::JOINT_NAMES;
+use dhm_skin::rng::SplitMix64;
 use dhm_skin::skeleton::REFERENCE_PARENTS;
-use dhm_skin::synthetic::SplitMix64;
 
 use crate::crop::{
     Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize, apply_affine, crop_affine,
@@ -1114,7 +1114,7 @@ fn draw_line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], colour: [u8; 3
     }
 }
 
-/// PNG bytes of an RGB image (for [`dhm_model::io::write_atomic`]).
+/// PNG bytes of an RGB image (for [`dhm_model::atomic::write_atomic`]).
 pub fn encode_png(img: &image::RgbImage, path: &Path) -> Result<Vec<u8>, DataError> {
     use image::ImageEncoder as _;
     let mut bytes = Vec::new();
@@ -1132,7 +1132,7 @@ pub fn encode_png(img: &image::RgbImage, path: &Path) -> Result<Vec<u8>, DataErr
 /// Writes an RGB image as PNG atomically (temporary file + rename).
 pub fn write_png(path: &Path, img: &image::RgbImage) -> Result<(), DataError> {
     let bytes = encode_png(img, path)?;
-    dhm_model::io::write_atomic(path, &bytes).map_err(|e| DataError::io(path, e))
+    dhm_model::atomic::write_atomic(path, &bytes).map_err(|e| DataError::io(path, e))
 }
 
 #[cfg(test)]

@@ -104,12 +104,12 @@ fn config_error(field: impl Into<String>, message: impl Into<String>) -> SynthEr
 
 /// SplitMix64: a small, fast, fully deterministic generator.
 #[derive(Clone, Debug)]
-pub struct SynthRng(dhm_skin::synthetic::SplitMix64);
+pub struct SynthRng(dhm_skin::rng::SplitMix64);
 
 impl SynthRng {
     /// A generator for `(seed, stream)`.
     pub fn new(seed: u64, stream: u64) -> Self {
-        let mut r = SynthRng(dhm_skin::synthetic::SplitMix64::new(
+        let mut r = SynthRng(dhm_skin::rng::SplitMix64::new(
             seed ^ stream.wrapping_mul(0xD1B5_4A32_D192_ED03),
         ));
         r.next_u64();
@@ -1022,7 +1022,7 @@ fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SynthError> {
         path: path.to_path_buf(),
         message: e.to_string(),
     })?;
-    dhm_model::io::write_atomic(path, text.as_bytes())
+    dhm_model::atomic::write_atomic(path, text.as_bytes())
         .map_err(|e| SynthError::Data(DataError::io(path, e)))
 }
 
@@ -1267,7 +1267,7 @@ pub fn synthesize(
                         path: path.clone(),
                         message: e.to_string(),
                     })?;
-                dhm_model::io::write_atomic(&path, &jpeg)
+                dhm_model::atomic::write_atomic(&path, &jpeg)
                     .map_err(|e| SynthError::Data(DataError::io(&path, e)))?;
                 Ok(())
             },

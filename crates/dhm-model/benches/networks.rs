@@ -196,7 +196,7 @@ mod wide_linear {
     use super::V;
     use burn::tensor::{Device, Tensor, TensorData};
     use dhm_model::nn::wide_linear::{recycle, weight_gradient};
-    use dhm_skin::synthetic::SplitMix64;
+    use dhm_skin::rng::SplitMix64;
 
     const K: usize = 256;
     const M: usize = 3 * V;

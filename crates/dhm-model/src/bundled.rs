@@ -127,7 +127,7 @@ impl BundledHandModel {
         });
         if !complete {
             for (name, bytes) in self.files() {
-                crate::io::write_atomic(&dir.join(name), bytes)?;
+                crate::atomic::write_atomic(&dir.join(name), bytes)?;
             }
         }
         Ok(dir)

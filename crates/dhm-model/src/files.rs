@@ -1705,10 +1705,10 @@ fn format_pose(model: &HandModelFiles, pose: &[Mat4], what: &str) -> String {
     s
 }
 
-/// Write `contents` to `dir/name` atomically (see [`crate::io::write_atomic`]).
+/// Write `contents` to `dir/name` atomically (see [`crate::atomic::write_atomic`]).
 fn write_atomic(dir: &Path, name: &str, contents: &str) -> Result<(), HandModelError> {
     let target = dir.join(name);
-    crate::io::write_atomic(&target, contents.as_bytes())
+    crate::atomic::write_atomic(&target, contents.as_bytes())
         .map_err(|e| HandModelError::io(&target, e))
 }
 

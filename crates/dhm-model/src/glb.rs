@@ -6,8 +6,8 @@
 
 use std::path::Path;
 
+use crate::atomic::write_atomic;
 use crate::error::HandModelError;
-use crate::io::write_atomic;
 
 /// Area-weighted vertex normals of a triangle mesh (unit length; zero for
 /// a vertex in no triangle of positive area).

@@ -6,10 +6,10 @@ use std::path::{Path, PathBuf};
 use burn::tensor::{DType, Device};
 use dhm_skin::{Rig, RigData};
 
+use crate::atomic::write_atomic;
 use crate::bundled::BundledHandModel;
 use crate::error::HandModelError;
 use crate::files::{HandModelFiles, ValidationTolerance, read_hand_model_dir_with};
-use crate::io::write_atomic;
 use crate::personalised::{read_bind_offset, tolerance_for_offset};
 
 /// A template hand: mesh, 22-joint skeleton, skinning weights.

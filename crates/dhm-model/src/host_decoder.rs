@@ -411,7 +411,8 @@ mod tests {
     use crate::DeepHandMesh;
     use crate::nn::{CorrectiveSwitches, HandDecoderConfig, SkeletonCorrectiveForm};
     use burn::tensor::{DType, Device, Tensor, TensorData};
-    use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
+    use dhm_skin::rng::SplitMix64;
+    use dhm_skin::synthetic::random_reference_rig;
     use dhm_skin::{Rig, RootMode, SkinningPath, euler_from_theta};
 
     /// The tensor decoder and `pose_hand` (`DeepHandMesh::decode_with_path`).

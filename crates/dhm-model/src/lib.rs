@@ -1,12 +1,13 @@
 //! dhm-model: the template hand model — the reference on-disk format
 //! ([`files`], validated once at load), the [`HandModel`] that turns it into a
 //! `dhm_skin::Rig`, the bundled templates embedded in the binary
-//! ([`bundled`]), and atomic output ([`io`]). [`nn`] holds the networks:
+//! ([`bundled`]), and atomic output ([`atomic`]). [`nn`] holds the networks:
 //! the ResNet pose encoder and the corrective decoder;
 //! [`DeepHandMesh`] chains them with `dhm_skin::pose_hand`.
 //!
 //! It is not the kinematics (that is `dhm-skin`) and does no rendering.
 
+pub mod atomic;
 pub mod bundled;
 pub mod deep_hand_mesh;
 pub mod error;
@@ -14,7 +15,6 @@ pub mod files;
 pub mod glb;
 pub mod hand_model;
 pub mod host_decoder;
-pub mod io;
 pub mod nn;
 pub mod personalised;
 

@@ -19,9 +19,9 @@ use std::path::Path;
 use dhm_skin::RigData;
 use dhm_skin::reference::{Mat4, mul4};
 
+use crate::atomic::write_atomic;
 use crate::error::HandModelError;
 use crate::files::{HandModelFiles, ValidationTolerance, write_hand_model_dir_with};
-use crate::io::write_atomic;
 use crate::nn::HandDecoder;
 
 /// `bind_offset.txt`: one line `inverse_bind_offset_mm X`, the largest

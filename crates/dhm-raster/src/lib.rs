@@ -19,11 +19,11 @@
 //! of hand models, losses or datasets.
 
 pub mod camera;
+mod depth_op;
 mod error;
 pub mod grad;
 mod mesh;
 mod objective;
-mod op;
 pub mod primitives;
 pub mod raster;
 pub mod shade;
@@ -32,11 +32,11 @@ pub mod shade;
 mod tests;
 
 pub use camera::{Camera, ImageAffine, Intrinsics, PIXEL_CENTER, PixelCenter, crop_affine};
+pub use depth_op::{render_depth, render_depth_batch};
 pub use error::RasterError;
 pub use grad::{depth_vertex_jacobian, depth_vjp};
 pub use mesh::Faces;
 pub use objective::{PixelObjective, PixelObjectiveSum, render_depth_pixel_objective};
-pub use op::{render_depth, render_depth_batch};
 pub use raster::{
     CullMode, DepthMap, Fragments, IndexChunking, NO_FACE, RasterConfig, rasterize,
     rasterize_batch, render_depth_maps,

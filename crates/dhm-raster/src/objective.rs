@@ -19,9 +19,9 @@ use burn::tensor::{Tensor, TensorData};
 use rayon::prelude::*;
 
 use crate::camera::Camera;
+use crate::depth_op::{HostBatch, check_cameras, face_unit_normals, host_f32};
 use crate::grad::jacobian_scales_screen;
 use crate::mesh::Faces;
-use crate::op::{HostBatch, check_cameras, face_unit_normals, host_f32};
 use crate::raster::{NO_FACE, RasterConfig, SCRATCH, zbuffer_view};
 
 /// A per-pixel objective `φ_p(D_p)` of rendered depth, evaluated on the host.

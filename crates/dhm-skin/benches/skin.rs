@@ -7,7 +7,8 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertices_host_vjp};
 use dhm_skin::reference::{Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
-use dhm_skin::synthetic::{SplitMix64, random_reference_rig};
+use dhm_skin::rng::SplitMix64;
+use dhm_skin::synthetic::random_reference_rig;
 use dhm_skin::{
     PoseInput, PosedHand, Rig, RigData, RootMode, SkinningPath, StagedBackward, pose_hand,
 };

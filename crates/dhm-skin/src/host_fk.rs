@@ -137,7 +137,8 @@ mod tests {
     use super::*;
     use crate::host_lbs::{SparseSkinningWeights, skin_vertices_host};
     use crate::reference::{RootF64, pose_hand_f64, translation};
-    use crate::synthetic::{SplitMix64, random_reference_rig};
+    use crate::rng::SplitMix64;
+    use crate::synthetic::random_reference_rig;
 
     #[test]
     fn matches_the_reference_pipeline_in_both_root_modes() {

@@ -323,7 +323,7 @@ pub fn skin_vertices_host_vjp<T: HostFloat>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::synthetic::SplitMix64;
+    use crate::rng::SplitMix64;
 
     /// A small random problem: weights with 1-3 non-zeros per vertex
     /// (vertex count past one block so items split samples).

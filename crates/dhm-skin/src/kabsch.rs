@@ -301,7 +301,7 @@ pub fn kabsch_align(
 mod tests {
     use super::*;
     use crate::reference::{kabsch_svd_f64, mat3_vec, rotation_from_euler_f64};
-    use crate::synthetic::SplitMix64;
+    use crate::rng::SplitMix64;
     use burn::tensor::{DType, Device, TensorData};
 
     fn points(v: &[[f64; 3]], device: &Device) -> Tensor<3> {

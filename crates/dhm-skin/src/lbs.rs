@@ -5,9 +5,9 @@ use std::sync::Arc;
 use burn::tensor::{DType, Tensor, TensorData};
 
 use crate::host_lbs::{HostFloat, SparseSkinningWeights, skin_vertices_host};
+use crate::kinematics::RigidTransforms;
 use crate::rig::Rig;
 use crate::tensor_util::assert_shape;
-use crate::transforms::RigidTransforms;
 
 /// Skins vertices with the posed joint transforms and the rig's inverse bind
 /// matrices: `T_j = G_j global_pose_inv_j`, `m_v = sum_j w_vj T_j [x_v; 1]`.

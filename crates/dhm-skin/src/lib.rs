@@ -14,19 +14,21 @@ pub mod euler;
 pub mod host_fk;
 pub mod host_lbs;
 pub mod kabsch;
+pub mod kinematics;
 pub mod lbs;
 pub mod pose;
 pub mod reference;
 pub mod rig;
+pub mod rng;
 pub mod skeleton;
 pub mod staged;
 pub mod synthetic;
 mod tensor_util;
-pub mod transforms;
 
 pub use euler::{euler_from_theta, rotation_from_euler};
 pub use host_fk::{HostRoot, HostSkeleton};
 pub use kabsch::kabsch_align;
+pub use kinematics::{RigidTransforms, RootTransform, forward_kinematics};
 pub use lbs::{
     HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
@@ -37,4 +39,3 @@ pub use skeleton::{
     ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint,
 };
 pub use staged::StagedBackward;
-pub use transforms::{RigidTransforms, RootTransform, forward_kinematics};

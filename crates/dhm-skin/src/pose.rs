@@ -3,6 +3,7 @@
 use burn::tensor::Tensor;
 
 use crate::kabsch::kabsch_align;
+use crate::kinematics::{RigidTransforms, RootTransform, forward_kinematics};
 use crate::lbs::{
     HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
@@ -10,7 +11,6 @@ use crate::lbs::{
 use crate::rig::Rig;
 use crate::skeleton::ALIGNMENT_JOINTS;
 use crate::tensor_util::{assert_shape, indices_like};
-use crate::transforms::{RigidTransforms, RootTransform, forward_kinematics};
 
 /// Where the posed hand is placed.
 #[derive(Debug, Clone)]
@@ -209,7 +209,8 @@ mod tests {
     use crate::euler::euler_from_theta;
     use crate::reference::{IDENTITY4, RootF64, pose_hand_f64, rigid4, rotation_from_euler_f64};
     use crate::rig::RigData;
-    use crate::synthetic::{SplitMix64, random_reference_rig};
+    use crate::rng::SplitMix64;
+    use crate::synthetic::random_reference_rig;
     use burn::tensor::{DType, Device, TensorData};
 
     fn device() -> Device {

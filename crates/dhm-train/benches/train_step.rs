@@ -22,7 +22,7 @@ use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{DeepHandMesh, HandModel, HostDecoder, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
-use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::rng::SplitMix64;
 use dhm_skin::{HostRoot, Rig, RootMode, SkinningPath};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;

@@ -10,7 +10,7 @@ use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{HandModel, bundled_hand_model_dir};
-use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::rng::SplitMix64;
 use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};

@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use burn::module::Module;
 use burn::optim::ModuleOptimizer;
 use dhm_model::DeepHandMesh;
-use dhm_model::io::write_atomic;
+use dhm_model::atomic::write_atomic;
 use serde::{Deserialize, Serialize};
 
 /// What is saved beside the weights.

@@ -9,7 +9,7 @@ use dhm_data::ImageSize;
 use dhm_data::crop::warp_rgb_f32;
 use dhm_data::layout::read_rgb_image;
 use dhm_model::HostDecoder;
-use dhm_model::io::write_atomic;
+use dhm_model::atomic::write_atomic;
 use dhm_skin::{HostRoot, SkinningPath};
 use serde::Serialize;
 

@@ -157,7 +157,7 @@ pub fn data_inspect(args: &DataInspectArgs) -> Result<InspectOutcome> {
         Ok(serde_json::to_string_pretty(&out)? + "\n")
     };
     if let Some(path) = &args.summary_out {
-        dhm_model::io::write_atomic(path, json()?.as_bytes())
+        dhm_model::atomic::write_atomic(path, json()?.as_bytes())
             .with_context(|| format!("{}: cannot write", path.display()))?;
     }
     let stdout = if args.json {

@@ -3,7 +3,7 @@
 //! with a labelled colour bar) through `dhm-raster`'s rasterizer and shader,
 //! cameras framing a mesh, and OBJ / PLY writers with vertex colours.
 //!
-//! Every file is written atomically ([`dhm_model::io::write_atomic`]).
+//! Every file is written atomically ([`dhm_model::atomic::write_atomic`]).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -151,7 +151,7 @@ fn input_err(path: &Path) -> impl Fn(MeshInputError) -> MeshViewError + '_ {
 }
 
 fn write_file(path: &Path, bytes: &[u8]) -> Result<(), MeshViewError> {
-    dhm_model::io::write_atomic(path, bytes).map_err(|source| MeshViewError::Write {
+    dhm_model::atomic::write_atomic(path, bytes).map_err(|source| MeshViewError::Write {
         path: path.to_path_buf(),
         source,
     })

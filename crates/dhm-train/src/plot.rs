@@ -734,7 +734,7 @@ pub fn plot_loss_curves(
         path: path.to_path_buf(),
         source,
     })?;
-    dhm_model::io::write_atomic(path, &bytes).map_err(|source| PlotError::Write {
+    dhm_model::atomic::write_atomic(path, &bytes).map_err(|source| PlotError::Write {
         path: path.to_path_buf(),
         source,
     })

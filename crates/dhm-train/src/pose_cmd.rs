@@ -339,7 +339,7 @@ pub fn run_pose(
         write_obj_mm(obj, &response.vertices, model.faces())?;
     }
     let json = serde_json::to_vec_pretty(&response)?;
-    dhm_model::io::write_atomic(output, &json)
+    dhm_model::atomic::write_atomic(output, &json)
         .with_context(|| format!("{}: cannot write", output.display()))?;
     Ok(())
 }

@@ -79,7 +79,7 @@ pub fn run_render(
         };
         write_depth_map(&pkl, &pickled, PickleProtocol::V2)?;
         let png = out.join(format!("depth{}.png", calib.name));
-        dhm_model::io::write_atomic(&png, &depth_png(map)?)
+        dhm_model::atomic::write_atomic(&png, &depth_png(map)?)
             .with_context(|| format!("{}: cannot write", png.display()))?;
         let covered: Vec<f32> = map.depth.iter().copied().filter(|&d| d > 0.0).collect();
         let depth_range = (!covered.is_empty()).then(|| {

@@ -330,7 +330,7 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
         let mut json = serde_json::to_string_pretty(self).expect("report serialises");
         json.push('\n');
         let write = |path: PathBuf, bytes: &[u8]| {
-            dhm_model::io::write_atomic(&path, bytes)
+            dhm_model::atomic::write_atomic(&path, bytes)
                 .map_err(|source| ReportError::Write { path, source })
         };
         write(json_path, json.as_bytes())?;

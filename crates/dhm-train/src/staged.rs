@@ -23,7 +23,7 @@ use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 use dhm_data::batch::{BatchPlan, ExampleConfig, ExampleLoader, PrefetchLoader};
 use dhm_data::layout::Sample;
 use dhm_losses::{DeepHandMeshLoss, LossConfig, LossValues, Term};
-use dhm_model::io::write_atomic;
+use dhm_model::atomic::write_atomic;
 use dhm_model::{DeepHandMesh, HandDecoder};
 use dhm_raster::raster::RasterConfig;
 use dhm_skin::NUM_DOF;

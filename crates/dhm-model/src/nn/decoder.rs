@@ -27,7 +27,7 @@ use burn::tensor::{
     DType, Device, Gradients, IndexingUpdateOp, Int, Tensor, TensorData, assert_shape,
 };
 use dhm_skin::NUM_DOF;
-use dhm_skin::synthetic::SplitMix64;
+use dhm_skin::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
 use super::{Kernels, SkeletonCorrectiveForm, wide_linear};

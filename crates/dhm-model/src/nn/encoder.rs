@@ -208,7 +208,7 @@ mod tests {
         let mut encoder = config.init(&device);
         let w = encoder.output.weight.val().mul_scalar(1e4);
         encoder.output.weight = Param::from_tensor(w);
-        let mut rng = dhm_skin::synthetic::SplitMix64::new(7);
+        let mut rng = dhm_skin::rng::SplitMix64::new(7);
         let data: Vec<f32> = (0..4 * 3 * 32 * 32)
             .map(|_| rng.uniform(0.0, 1.0) as f32)
             .collect();
@@ -263,7 +263,7 @@ mod tests {
             EncoderHead::Reference,
         );
         let encoder = config.init(&device).map(&mut ToF64);
-        let mut rng = dhm_skin::synthetic::SplitMix64::new(5);
+        let mut rng = dhm_skin::rng::SplitMix64::new(5);
         let images: Vec<f64> = (0..2 * 3 * 48 * 48)
             .map(|_| rng.uniform(0.0, 1.0))
             .collect();

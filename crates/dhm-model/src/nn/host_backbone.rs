@@ -523,7 +523,7 @@ mod tests {
 
     /// Random batch-norm scales and shifts (init has 1 and 0, which hide
     /// mistakes), and non-trivial running statistics.
-    struct Perturb(dhm_skin::synthetic::SplitMix64);
+    struct Perturb(dhm_skin::rng::SplitMix64);
 
     impl ModuleMapper for Perturb {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
@@ -548,7 +548,7 @@ mod tests {
         ResNetConfig::new(depth)
             .with_base_width(width)
             .init(device)
-            .map(&mut Perturb(dhm_skin::synthetic::SplitMix64::new(seed)))
+            .map(&mut Perturb(dhm_skin::rng::SplitMix64::new(seed)))
     }
 
     fn max_abs(v: &[f64]) -> f64 {
@@ -728,7 +728,7 @@ mod tests {
         for depth in [ResNetDepth::R18, ResNetDepth::R50] {
             let device = Device::flex().autodiff();
             let n = net(depth, 2, &device, 13).map(&mut ToF64);
-            let mut rng = dhm_skin::synthetic::SplitMix64::new(17);
+            let mut rng = dhm_skin::rng::SplitMix64::new(17);
             let (b, side) = (2, 20);
             let image: Vec<f64> = (0..b * 3 * side * side)
                 .map(|_| rng.uniform(0.0, 1.0))

@@ -796,7 +796,7 @@ pub(crate) fn average_pool_backward<T: Real>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dhm_skin::synthetic::SplitMix64;
+    use dhm_skin::rng::SplitMix64;
 
     fn random(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
         (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()

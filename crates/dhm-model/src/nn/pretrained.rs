@@ -256,7 +256,7 @@ mod tests {
     use crate::nn::resnet::{ResNetConfig, ResNetDepth};
     use burn::module::{Module, ModuleVisitor, Param};
     use burn::tensor::{Device, Tensor};
-    use dhm_skin::synthetic::SplitMix64;
+    use dhm_skin::rng::SplitMix64;
     use std::collections::BTreeMap;
     use std::io::Write;
 

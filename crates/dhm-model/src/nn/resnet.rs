@@ -429,7 +429,7 @@ mod tests {
     fn batch_norm_statistics_follow_the_device() {
         let config = ResNetConfig::new(ResNetDepth::R18).with_base_width(4);
         let sample = |seed: u64| {
-            let mut rng = dhm_skin::synthetic::SplitMix64::new(seed);
+            let mut rng = dhm_skin::rng::SplitMix64::new(seed);
             (0..3 * 24 * 24)
                 .map(|_| rng.uniform(0.0, 1.0) as f32)
                 .collect::<Vec<_>>()

@@ -157,7 +157,7 @@ impl pulp::WithSimd for WeightGradientItem<'_> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dhm_skin::synthetic::SplitMix64;
+    use dhm_skin::rng::SplitMix64;
 
     fn random(n: usize, rng: &mut SplitMix64, zero_share: f64) -> Vec<f32> {
         (0..n)
