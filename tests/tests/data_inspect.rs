@@ -44,6 +44,15 @@ fn synthesize_small(root: &std::path::Path) {
     synthesize(&c, &lib, root).unwrap();
 }
 
+/// The command's arguments for [`synthesize_small`]'s 167 x 256 images.
+fn small_args(root: &std::path::Path, samples_in_sheet: usize) -> DataInspectArgs {
+    let mut args = DataInspectArgs::new(root, SUBJECT);
+    args.image_width = 167;
+    args.image_height = 256;
+    args.samples_in_sheet = samples_in_sheet;
+    args
+}
+
 #[test]
 fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
     let dir = TempDir::new("e2e");
@@ -54,11 +63,8 @@ fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
     std::fs::remove_file(layout.keypoints_path(SUBJECT, 3)).unwrap();
     std::fs::remove_file(layout.depth_path(SUBJECT, 0, "400003")).unwrap();
 
-    let mut args = DataInspectArgs::new(&root, SUBJECT);
+    let mut args = small_args(&root, 5);
     args.json = true;
-    args.image_width = 167;
-    args.image_height = 256;
-    args.samples_in_sheet = 5;
     args.summary_out = Some(dir.0.join("summary.json"));
     let outcome = data_inspect(&args).unwrap();
 
@@ -514,10 +520,7 @@ fn inspect_names_what_training_rejects_and_broken_files() {
     m.depth_mm[0] = 20_000.0;
     write_depth_map(&d, &m, PickleProtocol::V2).unwrap();
 
-    let mut args = DataInspectArgs::new(&root, SUBJECT);
-    args.image_width = 167;
-    args.image_height = 256;
-    args.samples_in_sheet = 0;
+    let args = small_args(&root, 0);
     let outcome = data_inspect(&args).unwrap();
     let s = &outcome.summary;
     // Frame 2 in all 4 cameras: no crop box.
@@ -591,10 +594,7 @@ fn the_authors_layout_without_a_split_file_inspects_and_trains() {
         let p = e.unwrap().path();
         std::fs::copy(&p, other.join(p.file_name().unwrap())).unwrap();
     }
-    let mut args = DataInspectArgs::new(&root, SUBJECT);
-    args.image_width = 167;
-    args.image_height = 256;
-    args.samples_in_sheet = 0;
+    let args = small_args(&root, 0);
     let s = data_inspect(&args).unwrap().summary;
     let parts: Vec<(&str, Option<SplitPart>)> = s
         .sequences
