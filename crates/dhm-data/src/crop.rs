@@ -186,17 +186,13 @@ pub fn scale_crop_box(b: &CropBox, from: ImageSize, to: ImageSize) -> CropBox {
 /// goes to the crop centre `(out.width / 2, out.height / 2)` and the box is
 /// scaled by `s_x = out.width / box_w`, `s_y = out.height / box_h`:
 /// `[[s_x, 0, out.width / 2 - s_x c_x], [0, s_y, out.height / 2 - s_y c_y]]`,
-/// the same matrix (same operations) as `dhm-raster`'s `crop_affine`. The box
-/// corner `(x_min, y_min)` goes to `(0, 0)`, the centre of output pixel
-/// `(0, 0)` (integer centres).
+/// `dhm-raster`'s `crop_affine` of the box (one implementation, so the image
+/// crop and the cropped camera agree exactly). The box corner
+/// `(x_min, y_min)` goes to `(0, 0)`, the centre of output pixel `(0, 0)`
+/// (integer centres).
 pub fn crop_affine(b: &CropBox, out: ImageSize) -> Affine2 {
     let [cx, cy] = b.center();
-    let sx = out.width as f64 / b.width();
-    let sy = out.height as f64 / b.height();
-    [
-        [sx, 0.0, 0.5 * out.width as f64 - sx * cx],
-        [0.0, sy, 0.5 * out.height as f64 - sy * cy],
-    ]
+    dhm_raster::crop_affine(cx, cy, b.width(), b.height(), out.width, out.height)
 }
 
 /// Inverse of an invertible affine (`None` if singular).

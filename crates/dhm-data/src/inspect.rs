@@ -1116,17 +1116,7 @@ fn draw_line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], colour: [u8; 3
 
 /// PNG bytes of an RGB image (for [`dhm_model::atomic::write_atomic`]).
 pub fn encode_png(img: &image::RgbImage, path: &Path) -> Result<Vec<u8>, DataError> {
-    use image::ImageEncoder as _;
-    let mut bytes = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut bytes)
-        .write_image(
-            img.as_raw(),
-            img.width(),
-            img.height(),
-            image::ExtendedColorType::Rgb8,
-        )
-        .map_err(|e| DataError::invalid(path, "png", e.to_string()))?;
-    Ok(bytes)
+    dhm_raster::rgb_png(img).map_err(|e| DataError::invalid(path, "png", e.to_string()))
 }
 
 /// Writes an RGB image as PNG atomically (temporary file + rename).

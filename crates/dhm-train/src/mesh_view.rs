@@ -15,7 +15,7 @@ use dhm_raster::{
 use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
-use crate::plot::{GLYPH_HEIGHT, draw_text, encode_png, text_size};
+use crate::plot::{GLYPH_HEIGHT, draw_text, text_size};
 
 /// Stops of [`error_colormap`]: blue, green, yellow, red at `0, 1/3, 2/3, 1`.
 const COLORMAP_STOPS: [[f64; 3]; 4] = [
@@ -130,7 +130,7 @@ pub enum MeshViewError {
         path: PathBuf,
         /// Encoder error.
         #[source]
-        source: image::ImageError,
+        source: dhm_raster::RasterError,
     },
     /// Writing failed.
     #[error("{path}: writing: {source}")]
@@ -649,7 +649,7 @@ pub fn render_comparison_png(
         config,
     )
     .map_err(input_err(path))?;
-    let bytes = encode_png(&img).map_err(|source| MeshViewError::Encode {
+    let bytes = dhm_raster::rgb_png(&img).map_err(|source| MeshViewError::Encode {
         path: path.to_path_buf(),
         source,
     })?;

@@ -5,7 +5,7 @@
 
 use std::path::{Path, PathBuf};
 
-use image::{ImageEncoder, Rgb, RgbImage};
+use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
 /// One named curve: `(x, y)` points in drawing order (x e.g. the iteration).
@@ -107,7 +107,7 @@ pub enum PlotError {
         path: PathBuf,
         /// Encoder error.
         #[source]
-        source: image::ImageError,
+        source: dhm_raster::RasterError,
     },
     /// Writing the file failed.
     #[error("{path}: writing: {source}")]
@@ -288,18 +288,6 @@ pub fn draw_text(img: &mut RgbImage, x: i64, y: i64, text: &str, scale: u32, col
             }
         }
     }
-}
-
-/// Encodes an RGB image as PNG bytes.
-pub(crate) fn encode_png(img: &RgbImage) -> Result<Vec<u8>, image::ImageError> {
-    let mut bytes = Vec::new();
-    image::codecs::png::PngEncoder::new(&mut bytes).write_image(
-        img.as_raw(),
-        img.width(),
-        img.height(),
-        image::ExtendedColorType::Rgb8,
-    )?;
-    Ok(bytes)
 }
 
 // ---------------------------------------------------------------------------
@@ -730,7 +718,7 @@ pub fn plot_loss_curves(
         path: path.to_path_buf(),
         source,
     })?;
-    let bytes = encode_png(&img).map_err(|source| PlotError::Encode {
+    let bytes = dhm_raster::rgb_png(&img).map_err(|source| PlotError::Encode {
         path: path.to_path_buf(),
         source,
     })?;
