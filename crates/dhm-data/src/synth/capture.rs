@@ -1,0 +1,365 @@
+//! Frames, their exact ground truth, and [`synthesize`]: the whole
+//! capture written in the reference layout.
+
+#[allow(unused_imports)]
+use super::*;
+
+/// The exact ground truth of one frame.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameTruth {
+    /// Global frame number.
+    pub frame: u32,
+    /// Sequence name.
+    pub sequence: String,
+    /// Whether the sequence is a test sequence.
+    pub test: bool,
+    /// Keyframe interpolation: `(from, to, t)`: `euler = (1-t) from + t to`.
+    pub keyframes: (String, String, f64),
+    /// Euler angles `[22][3]` (radians) given to [`pose_hand_f64`] with
+    /// [`RootF64::Rest`] and the subject's skeleton corrective.
+    pub euler: Vec<[f64; 3]>,
+    /// `world_from_model` rotation `R` (row-major):
+    /// `x_world = R (x_model - model_centre) + translation`.
+    pub world_rotation: [[f64; 3]; 3],
+    /// World translation (mm).
+    pub world_translation: [f64; 3],
+    /// Noise-free world joints `[22][3]` (mm).
+    pub joints_world: Vec<[f64; 3]>,
+    /// Palm vertices moved by the contact deformation (fingertips pressing
+    /// into the palm).
+    #[serde(default)]
+    pub contact_vertices: usize,
+}
+
+/// `synth_ground_truth_N.json`.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct GroundTruth {
+    /// Subject number.
+    pub subject: u32,
+    /// Seed.
+    pub seed: u64,
+    /// The model-space point mapped near the world origin (template vertex
+    /// mean, mm).
+    pub model_centre: [f64; 3],
+    /// Standard deviation of the keypoint file noise (mm).
+    pub annotation_noise_mm: f64,
+    /// Every frame.
+    pub frames: Vec<FrameTruth>,
+}
+
+/// What a run wrote.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SynthSummary {
+    /// Number of frames.
+    pub frames: usize,
+    /// Camera names.
+    pub cameras: Vec<String>,
+    /// Number of images (= depth maps).
+    pub images: usize,
+    /// Split written to `splits.json`.
+    pub split: SplitConfig,
+}
+
+/// Path of `synth_subject_N.json`.
+pub fn subject_path(out: &Path, subject: u32) -> PathBuf {
+    out.join(format!("synth_subject_{subject}.json"))
+}
+
+/// Path of `synth_ground_truth_N.json`.
+pub fn ground_truth_path(out: &Path, subject: u32) -> PathBuf {
+    out.join(format!("synth_ground_truth_{subject}.json"))
+}
+
+/// Path of `splits.json`.
+pub fn splits_path(out: &Path) -> PathBuf {
+    out.join("splits.json")
+}
+
+pub(super) fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), SynthError> {
+    let text = serde_json::to_string_pretty(value).map_err(|e| SynthError::Json {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    dhm_model::atomic::write_atomic(path, text.as_bytes())
+        .map_err(|e| SynthError::Data(DataError::io(path, e)))
+}
+
+/// Rotation matrix of `angle` about unit `axis` (Rodrigues).
+pub(super) fn axis_angle(axis: [f64; 3], angle: f64) -> [[f64; 3]; 3] {
+    let [x, y, z] = axis;
+    let (s, c) = angle.sin_cos();
+    let t = 1.0 - c;
+    [
+        [t * x * x + c, t * x * y - s * z, t * x * z + s * y],
+        [t * x * y + s * z, t * y * y + c, t * y * z - s * x],
+        [t * x * z - s * y, t * y * z + s * x, t * z * z + c],
+    ]
+}
+
+pub(super) fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [dot(m[0], v), dot(m[1], v), dot(m[2], v)]
+}
+
+pub(super) struct PlannedFrame {
+    pub(super) frame: u32,
+    pub(super) sequence: String,
+    pub(super) test: bool,
+    pub(super) from: String,
+    pub(super) to: String,
+    pub(super) t: f64,
+}
+
+pub(super) fn plan_frames(config: &SynthConfig) -> Vec<PlannedFrame> {
+    let mut out = Vec::new();
+    let seqs = config
+        .train_sequences
+        .iter()
+        .map(|s| (s, false))
+        .chain(config.test_sequences.iter().map(|s| (s, true)));
+    for (s, test) in seqs {
+        let k = s.keyframes.len();
+        for f in 0..s.frames {
+            let pos = if s.frames == 1 || k == 1 {
+                0.0
+            } else {
+                f as f64 * (k - 1) as f64 / (s.frames - 1) as f64
+            };
+            let i = (pos.floor() as usize).min(k - 1);
+            let j = (i + 1).min(k - 1);
+            out.push(PlannedFrame {
+                frame: out.len() as u32,
+                sequence: s.name.clone(),
+                test,
+                from: s.keyframes[i].clone(),
+                to: s.keyframes[j].clone(),
+                t: if i == j { 0.0 } else { pos - i as f64 },
+            });
+        }
+    }
+    out
+}
+
+pub(super) fn gradient_background(w: u32, h: u32, colours: [[u8; 3]; 2]) -> image::RgbImage {
+    image::RgbImage::from_fn(w, h, |_, y| {
+        let t = y as f64 / (h.max(2) - 1) as f64;
+        image::Rgb(std::array::from_fn(|k| {
+            ((1.0 - t) * colours[0][k] as f64 + t * colours[1][k] as f64).round() as u8
+        }))
+    })
+}
+
+/// Runs the studio: writes the whole dataset under `out` (see the module
+/// docs) and returns what it wrote. The pose names come from `library`.
+pub fn synthesize(
+    config: &SynthConfig,
+    library: &PoseLibrary,
+    out: &Path,
+) -> Result<SynthSummary, SynthError> {
+    config.validate(library)?;
+    let model = HandModel::load(&config.hand_model_dir)?;
+    let rig = model.rig_data();
+    let faces_idx = model.faces().to_vec();
+    let nv = rig.template_vertices.len();
+    let faces = Faces::new(faces_idx.clone(), nv)?;
+    let layout = DatasetLayout::new(out);
+    let subject = config.subject;
+
+    let mut subject_rng = SynthRng::new(config.seed, u64::MAX);
+    let shape = SubjectShape::sample(rig, &config.variation, &mut subject_rng);
+    let rest = SubjectRest::new(rig, &faces_idx, &shape);
+    let zero_pose = vec![[0.0; 3]; JOINT_COUNT];
+    let rest_posed = pose_hand_f64(
+        rig,
+        &zero_pose,
+        &shape.skeleton_corrective,
+        Some(&rest.offsets(rig, &shape, &zero_pose)),
+        &RootF64::Rest,
+    );
+    let contact = ContactModel::new(
+        &rest_posed.vertices,
+        &rest_posed.joints,
+        model.segmentation(),
+    );
+    write_json(&subject_path(out, subject), &shape)?;
+
+    let calibrations = camera_rig(&config.cameras)?;
+    write_krt(&layout.krt_path(), &calibrations)?;
+    let cameras: Vec<Camera> = calibrations.iter().map(camera_from_calibration).collect();
+    let background = gradient_background(
+        config.cameras.width,
+        config.cameras.height,
+        shape.background_rgb,
+    );
+    let shade_config = ShadeConfig {
+        albedo: Albedo::Flat(shape.skin_rgb),
+        ambient: 0.25,
+        normals: ShadingNormals::Smooth,
+    };
+    let raster_config = RasterConfig::default();
+
+    let mut centre = [0.0; 3];
+    for x in &rig.template_vertices {
+        for k in 0..3 {
+            centre[k] += x[k] / nv as f64;
+        }
+    }
+
+    let split = SplitConfig {
+        train_sequences: config
+            .train_sequences
+            .iter()
+            .map(|s| s.name.clone())
+            .collect(),
+        test_sequences: config
+            .test_sequences
+            .iter()
+            .map(|s| s.name.clone())
+            .collect(),
+    };
+    write_json(&splits_path(out), &split)?;
+
+    let plan = plan_frames(config);
+    let bar = match config.progress {
+        ProgressDisplay::Bar => ProgressBar::new(plan.len() as u64),
+        ProgressDisplay::Hidden => ProgressBar::hidden(),
+    };
+    if let Ok(style) =
+        ProgressStyle::with_template("{bar:40} {pos}/{len} frames  {per_sec}  ETA {eta}  {msg}")
+    {
+        bar.set_style(style);
+    }
+
+    let mut truths = Vec::with_capacity(plan.len());
+    for pf in &plan {
+        bar.set_message(pf.sequence.clone());
+        let mut rng = SynthRng::new(config.seed, pf.frame as u64);
+        let e0 = library.pose(&pf.from)?.euler();
+        let e1 = library.pose(&pf.to)?.euler();
+        let mut euler: Vec<[f64; 3]> = (0..JOINT_COUNT)
+            .map(|j| std::array::from_fn(|k| (1.0 - pf.t) * e0[j][k] + pf.t * e1[j][k]))
+            .collect();
+        if !pf.test && config.train_pose_jitter_deg > 0.0 {
+            // Its own stream, so the wrist motion and noise draws stay put.
+            let mut jitter = SynthRng::new(config.seed, 0x6a17_0000 + pf.frame as u64);
+            for (j, a) in dhm_skin::skeleton::dof_entries() {
+                euler[j][a] += jitter.symmetric(config.train_pose_jitter_deg).to_radians();
+            }
+        }
+        let offsets = rest.offsets(rig, &shape, &euler);
+        let mut posed = pose_hand_f64(
+            rig,
+            &euler,
+            &shape.skeleton_corrective,
+            Some(&offsets),
+            &RootF64::Rest,
+        );
+        let contact_vertices = contact.apply(&mut posed.vertices, &posed.joints);
+        let axis = normalized([rng.normal(), rng.normal(), rng.normal()]);
+        let angle = rng
+            .symmetric(config.wrist_motion.max_rotation_deg)
+            .to_radians();
+        let world_rotation = axis_angle(axis, angle);
+        let world_translation: [f64; 3] =
+            std::array::from_fn(|_| rng.symmetric(config.wrist_motion.max_translation_mm));
+        let to_world = |p: [f64; 3]| {
+            let r = mat_vec(&world_rotation, sub(p, centre));
+            [
+                r[0] + world_translation[0],
+                r[1] + world_translation[1],
+                r[2] + world_translation[2],
+            ]
+        };
+        let verts_world: Vec<[f64; 3]> = posed.vertices.iter().map(|&p| to_world(p)).collect();
+        let joints_world: Vec<[f64; 3]> = posed.joints.iter().map(|&p| to_world(p)).collect();
+
+        // Keypoints (noisy if configured), thumb0 never annotated.
+        let mut annotation = JointAnnotation {
+            joints: [[0.0; 3]; JOINT_COUNT],
+            valid: [true; JOINT_COUNT],
+        };
+        annotation.valid[THUMB0] = false;
+        for j in 0..JOINT_COUNT {
+            let noise: [f64; 3] =
+                std::array::from_fn(|_| config.annotation_noise_mm * rng.normal());
+            if j != THUMB0 {
+                annotation.joints[j] = std::array::from_fn(|k| joints_world[j][k] + noise[k]);
+            }
+        }
+        write_keypoints(&layout.keypoints_path(subject, pf.frame), &annotation)?;
+        write_ply(
+            &layout.scan_path(subject, pf.frame),
+            &TriangleMesh {
+                positions: verts_world.clone(),
+                triangles: faces_idx.clone(),
+            },
+            PlyFormat::BinaryLittleEndian,
+        )?;
+
+        let verts_f32: Vec<[f32; 3]> = verts_world.iter().map(|p| p.map(|x| x as f32)).collect();
+        cameras.par_iter().zip(&calibrations).try_for_each(
+            |(cam, calib)| -> Result<(), SynthError> {
+                let frags = dhm_raster::rasterize(&verts_f32, &faces, cam, &raster_config);
+                let img = dhm_raster::shade(
+                    &verts_f32,
+                    &faces,
+                    cam,
+                    &frags,
+                    &shade_config,
+                    Some(&background),
+                )?;
+                let depth = DepthMap {
+                    width: frags.width as usize,
+                    height: frags.height as usize,
+                    depth_mm: frags.depth,
+                };
+                write_depth_map(
+                    &layout.depth_path(subject, pf.frame, &calib.name),
+                    &depth,
+                    PickleProtocol::V2,
+                )?;
+                let path = layout.image_path(subject, &pf.sequence, &calib.name, pf.frame);
+                let mut jpeg = Vec::new();
+                image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg, config.jpeg_quality)
+                    .encode_image(&img)
+                    .map_err(|e| SynthError::Image {
+                        path: path.clone(),
+                        message: e.to_string(),
+                    })?;
+                dhm_model::atomic::write_atomic(&path, &jpeg)
+                    .map_err(|e| SynthError::Data(DataError::io(&path, e)))?;
+                Ok(())
+            },
+        )?;
+
+        truths.push(FrameTruth {
+            frame: pf.frame,
+            sequence: pf.sequence.clone(),
+            test: pf.test,
+            keyframes: (pf.from.clone(), pf.to.clone(), pf.t),
+            euler,
+            world_rotation,
+            world_translation,
+            joints_world,
+            contact_vertices,
+        });
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+
+    write_json(
+        &ground_truth_path(out, subject),
+        &GroundTruth {
+            subject,
+            seed: config.seed,
+            model_centre: centre,
+            annotation_noise_mm: config.annotation_noise_mm,
+            frames: truths,
+        },
+    )?;
+    Ok(SynthSummary {
+        frames: plan.len(),
+        cameras: calibrations.iter().map(|c| c.name.clone()).collect(),
+        images: plan.len() * calibrations.len(),
+        split,
+    })
+}
