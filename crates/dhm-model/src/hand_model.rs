@@ -131,22 +131,52 @@ pub fn write_obj_mm(
     vertices: &[[f64; 3]],
     faces: &[[u32; 3]],
 ) -> Result<(), HandModelError> {
+    write_atomic(path, obj_mm_text(vertices, faces, None).as_bytes()).map_err(|source| {
+        HandModelError::Io {
+            path: path.to_path_buf(),
+            source,
+        }
+    })
+}
+
+/// The text of a Wavefront OBJ in millimetres (the one OBJ formatter of
+/// meshes in mm; the reference `hand.obj` in cm is `files`'): `v x y z` in
+/// full `f64` precision, with `r g b` in `[0, 1]` after them when `colors`
+/// are given (the extension MeshLab and Blender read), and 1-based
+/// `f a b c`.
+///
+/// # Shapes
+/// - vertices: `[V]`, faces: `[F]`, colors: `[V]` if given.
+pub fn obj_mm_text(
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    colors: Option<&[[u8; 3]]>,
+) -> String {
     use std::fmt::Write;
-    let mut s = String::with_capacity(vertices.len() * 40 + faces.len() * 24);
+    if let Some(c) = colors {
+        assert_eq!(
+            c.len(),
+            vertices.len(),
+            "obj_mm_text: one colour per vertex"
+        );
+    }
+    let mut s = String::with_capacity(vertices.len() * 64 + faces.len() * 24);
     let _ = writeln!(
         s,
         "# DeepHandMesh-rs mesh, millimetres, {} vertices, {} faces",
         vertices.len(),
         faces.len()
     );
-    for v in vertices {
-        let _ = writeln!(s, "v {:.6} {:.6} {:.6}", v[0], v[1], v[2]);
+    for (k, v) in vertices.iter().enumerate() {
+        let _ = write!(s, "v {} {} {}", v[0], v[1], v[2]);
+        if let Some(c) = colors {
+            let [r, g, b] = c[k].map(|x| x as f64 / 255.0);
+            let _ = write!(s, " {r:.6} {g:.6} {b:.6}");
+        }
+        s.push('\n');
     }
     for f in faces {
         let _ = writeln!(s, "f {} {} {}", f[0] + 1, f[1] + 1, f[2] + 1);
     }
-    write_atomic(path, s.as_bytes()).map_err(|source| HandModelError::Io {
-        path: path.to_path_buf(),
-        source,
-    })
+    s
 }

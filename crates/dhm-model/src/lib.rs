@@ -22,7 +22,7 @@ pub use bundled::BundledHandModel;
 pub use deep_hand_mesh::{DeepHandMesh, DeepHandMeshConfig, HandPrediction};
 pub use error::HandModelError;
 pub use hand_model::{
-    HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, write_obj_mm,
+    HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, obj_mm_text, write_obj_mm,
 };
 pub use host_decoder::{HostDecoder, HostHand};
 pub use nn::{

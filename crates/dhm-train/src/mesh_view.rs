@@ -704,20 +704,10 @@ pub fn write_obj_with_colors(
     colors: Option<&[[u8; 3]]>,
 ) -> Result<(), MeshViewError> {
     check_mesh_file(verts, faces, colors).map_err(input_err(path))?;
-    let mut s = String::with_capacity(64 * verts.len() + 32 * faces.len());
-    s.push_str("# dhm mesh (mm)\n");
-    for (k, p) in verts.iter().enumerate() {
-        let _ = write!(s, "v {} {} {}", p[0], p[1], p[2]);
-        if let Some(c) = colors {
-            let [r, g, b] = c[k].map(|x| x as f64 / 255.0);
-            let _ = write!(s, " {r:.6} {g:.6} {b:.6}");
-        }
-        s.push('\n');
-    }
-    for f in faces {
-        let _ = writeln!(s, "f {} {} {}", f[0] + 1, f[1] + 1, f[2] + 1);
-    }
-    write_file(path, s.as_bytes())
+    write_file(
+        path,
+        dhm_model::obj_mm_text(verts, faces, colors).as_bytes(),
+    )
 }
 
 /// Writes a binary little-endian PLY: `float x y z` (rounded to `f32`),
