@@ -40,6 +40,7 @@ use crate::layout::{
     read_rgb_image,
 };
 use crate::pickle::read_depth_map;
+use dhm_raster::draw::{draw_disc, draw_line};
 
 // ---------------------------------------------------------------------------
 // Configuration.
@@ -1066,51 +1067,6 @@ fn draw_skeleton(
             draw_disc(img, a, radius as f64 + 1.0, [0, 0, 0]);
             draw_disc(img, a, radius as f64, FINGER_COLOURS[finger_of(j)]);
         }
-    }
-}
-
-fn put(img: &mut image::RgbImage, x: i64, y: i64, colour: [u8; 3]) {
-    if x >= 0 && y >= 0 && x < img.width() as i64 && y < img.height() as i64 {
-        img.put_pixel(x as u32, y as u32, image::Rgb(colour));
-    }
-}
-
-/// Pixels whose centre is within `radius` of `c` (integer centres).
-fn draw_disc(img: &mut image::RgbImage, c: [f64; 2], radius: f64, colour: [u8; 3]) {
-    if !(c[0].is_finite() && c[1].is_finite()) {
-        return;
-    }
-    let (x0, x1) = (
-        (c[0] - radius).floor() as i64,
-        (c[0] + radius).ceil() as i64,
-    );
-    let (y0, y1) = (
-        (c[1] - radius).floor() as i64,
-        (c[1] + radius).ceil() as i64,
-    );
-    for y in y0..=y1 {
-        for x in x0..=x1 {
-            let (dx, dy) = (x as f64 - c[0], y as f64 - c[1]);
-            if dx * dx + dy * dy <= radius * radius {
-                put(img, x, y, colour);
-            }
-        }
-    }
-}
-
-/// A one-pixel line: one pixel per step along the longer axis.
-fn draw_line(img: &mut image::RgbImage, a: [f64; 2], b: [f64; 2], colour: [u8; 3]) {
-    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let len = dx.abs().max(dy.abs());
-    // Guard against joints projected absurdly far outside the crop.
-    if !len.is_finite() || len > 1e5 {
-        return;
-    }
-    let steps = len.ceil().max(1.0) as usize;
-    for s in 0..=steps {
-        let t = s as f64 / steps as f64;
-        let (x, y) = (a[0] + t * dx, a[1] + t * dy);
-        put(img, x.round() as i64, y.round() as i64, colour);
     }
 }
 

@@ -12,7 +12,10 @@
 //! - [`render_depth_pixel_objective`]: rendered depth reduced by a per-pixel
 //!   host objective `Σ_p φ_p(D_p)` (the depth loss), value and vertex
 //!   gradient from one host pass: no per-pixel tensor ops.
-//! - [`shade`](mod@shade): Lambert head-light previews and PNG output.
+//! - [`shade`](mod@shade): Lambert head-light previews and PNG encoding
+//!   (the bytes; callers write them).
+//! - [`draw`]: the one pixel-drawing kit of the preview images (pixels,
+//!   rectangles, discs, lines, a bitmap font).
 //!
 //! It is not a general renderer: no clipping at the near plane (faces
 //! crossing it are dropped), no anti-aliasing, no textures. It knows nothing
@@ -20,6 +23,7 @@
 
 pub mod camera;
 mod depth_op;
+pub mod draw;
 mod error;
 pub mod grad;
 mod mesh;

@@ -15,7 +15,7 @@ use dhm_raster::{
 use image::{Rgb, RgbImage};
 use serde::{Deserialize, Serialize};
 
-use crate::plot::{GLYPH_HEIGHT, draw_text, text_size};
+use dhm_raster::draw::{GLYPH_HEIGHT, draw_text, text_size};
 
 /// Stops of [`error_colormap`]: blue, green, yellow, red at `0, 1/3, 2/3, 1`.
 const COLORMAP_STOPS: [[f64; 3]; 4] = [
