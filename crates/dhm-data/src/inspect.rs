@@ -807,14 +807,26 @@ fn depth_stats(paths: &[PathBuf], image: ImageSize) -> Result<DepthStats, DataEr
 /// are counted and the first `max_listed` named with the decoder's error.
 fn decode_images(layout: &DatasetLayout, images: &[PathBuf], max_listed: usize) -> FileCount {
     use rayon::prelude::*;
+    // Hours on the full released data: show progress (drawn only on a
+    // terminal).
+    let bar = indicatif::ProgressBar::new(images.len() as u64);
+    bar.set_style(
+        indicatif::ProgressStyle::with_template(
+            "decode images [{elapsed_precise}] {wide_bar} {pos}/{len} ETA {eta}",
+        )
+        .expect("valid template"),
+    );
     let failures: Vec<(PathBuf, String)> = images
         .par_iter()
         .filter_map(|p| {
-            read_rgb_image(p)
+            let failed = read_rgb_image(p)
                 .err()
-                .map(|e| (relative(layout, p), e.to_string()))
+                .map(|e| (relative(layout, p), e.to_string()));
+            bar.inc(1);
+            failed
         })
         .collect();
+    bar.finish_and_clear();
     FileCount {
         present: images.len(),
         missing: failures.len(),
