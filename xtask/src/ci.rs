@@ -8,10 +8,15 @@ use anyhow::{Result, bail};
 /// Options of `cargo xtask ci`.
 #[derive(Debug, clap::Args)]
 pub struct CiArgs {
-    /// Skip the wgpu build (its compile gate, and the smoke run on a software
-    /// Vulkan driver when one is installed).
+    /// Skip the GPU backend's compile gate (`cargo check` of every target
+    /// with the `wgpu` feature).
     #[arg(long)]
-    pub skip_wgpu: bool,
+    pub skip_gpu: bool,
+    /// Also build the wgpu smoke test and run it on a software Vulkan
+    /// driver (Mesa lavapipe) when one is installed: a second full build of
+    /// Burn (tens of minutes on 2 cores); the run is reported, not gating.
+    #[arg(long)]
+    pub wgpu_smoke: bool,
 }
 
 fn cargo(args: &[&str], envs: &[(&str, &str)]) -> Result<()> {
@@ -76,16 +81,35 @@ fn vulkan_driver_present() -> bool {
         })
 }
 
-/// Runs formatting check, all tests on the CPU backend, and the wgpu build
-/// (compile gate; the smoke run on a software Vulkan driver is reported).
+/// Runs the formatting check, all tests on the CPU backend, the compile
+/// gate of the wgpu backend, and (with `--wgpu-smoke`) the wgpu smoke test.
 pub fn run(args: &CiArgs) -> Result<()> {
     cargo(&["fmt", "--all", "--", "--check"], &[])?;
     cargo(&["test", "--workspace"], &[])?;
-    if args.skip_wgpu {
-        eprintln!("xtask ci: wgpu skipped (--skip-wgpu)");
+    if args.skip_gpu {
+        eprintln!("xtask ci: GPU backends skipped (--skip-gpu)");
+    } else {
+        // Every target type-checks with the wgpu backend (no code is
+        // generated: a second full build of Burn would double CI's time).
+        // The `cuda` feature is not checked: burn-cuda's build script
+        // downloads an LLVM bundle, which needs network access.
+        cargo(
+            &[
+                "check",
+                "-p",
+                "dhm-tests",
+                "-p",
+                "dhm-train",
+                "--all-targets",
+                "--features",
+                "dhm-tests/wgpu",
+            ],
+            &[],
+        )?;
+    }
+    if !args.wgpu_smoke {
         return Ok(());
     }
-    // The wgpu build gates CI: every test target with the wgpu backend compiles.
     let smoke = [
         "test",
         "-p",
@@ -97,12 +121,12 @@ pub fn run(args: &CiArgs) -> Result<()> {
     ];
     cargo(&[&smoke[..], &["--no-run"]].concat(), &[])?;
     // Running it on a software Vulkan driver is reported loudly but does not
-    // gate CI yet: it has not been validated on lavapipe (see README).
+    // gate: lavapipe's results are for correctness, not speed.
     if vulkan_driver_present() {
         match reported_run(
             &smoke,
             &[("CUBECL_AUTOTUNE_LEVEL", "minimal")],
-            Duration::from_secs(300),
+            Duration::from_secs(600),
         ) {
             Ok(true) => eprintln!("xtask ci: wgpu smoke test passed on the software Vulkan driver"),
             Ok(false) => eprintln!(

@@ -130,13 +130,17 @@ pub const DHM_WITH_WGPU: [&str; 6] = [
     "dhm",
 ];
 
-/// `dhm` through cargo with the wgpu feature, for `--backend wgpu`.
-fn dhm_wgpu(args: &[String]) -> Result<()> {
+/// Runs `dhm --backend KIND ARGS` built with that GPU backend's feature.
+fn dhm_gpu(kind: BackendKind, args: &[String]) -> Result<()> {
     let mut cmd = Command::new(std::env::var("CARGO").unwrap_or_else(|_| "cargo".into()));
+    let backend = clap::ValueEnum::to_possible_value(&kind)
+        .expect("every backend has a name")
+        .get_name()
+        .to_string();
     cmd.arg("run")
-        .args(DHM_WITH_WGPU)
-        .arg("--")
-        .args(["--backend", "wgpu"])
+        .args(["--package", "dhm-train", "--features", kind.feature()])
+        .args(["--bin", "dhm", "--"])
+        .args(["--backend", backend.as_str()])
         .args(args);
     eprintln!("xtask train: {cmd:?}");
     let status = cmd.status()?;
@@ -278,7 +282,7 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
             Some(ScheduleArg::EndToEnd),
         ));
     }
-    if args.backend == BackendKind::Wgpu {
+    if matches!(args.backend, BackendKind::Wgpu | BackendKind::Cuda) {
         let s = |p: &Path| p.display().to_string();
         for (variant, run, schedule) in &variants {
             let mut a = vec![
@@ -330,9 +334,9 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
                         .to_string(),
                 );
             }
-            dhm_wgpu(&a)?;
+            dhm_gpu(args.backend, &a)?;
         }
-        dhm_wgpu(&["eval".into(), "--run".into(), s(out)])?;
+        dhm_gpu(args.backend, &["eval".into(), "--run".into(), s(out)])?;
         return Ok(EvalReport::read(&out.join(REPORT_JSON))?);
     }
     let hand_model = dhm_model::bundled_hand_model_dir();

@@ -11,6 +11,8 @@ pub enum BackendKind {
     Cpu,
     /// GPU through wgpu (Vulkan, Metal, DX12); feature `wgpu`.
     Wgpu,
+    /// NVIDIA GPUs through CUDA (first device); feature `cuda`.
+    Cuda,
     /// The deprecated ndarray CPU backend; feature `ndarray`.
     Ndarray,
 }
@@ -28,6 +30,8 @@ impl BackendKind {
             BackendKind::Cpu => Ok(Device::flex()),
             #[cfg(feature = "wgpu")]
             BackendKind::Wgpu => Ok(Device::wgpu(burn::tensor::DeviceKind::DefaultDevice)),
+            #[cfg(feature = "cuda")]
+            BackendKind::Cuda => Ok(Device::cuda(0)),
             #[cfg(feature = "ndarray")]
             #[allow(deprecated)]
             BackendKind::Ndarray => Ok(Device::ndarray()),
@@ -41,6 +45,7 @@ impl BackendKind {
         match self {
             BackendKind::Cpu => "flex",
             BackendKind::Wgpu => "wgpu",
+            BackendKind::Cuda => "cuda",
             BackendKind::Ndarray => "ndarray",
         }
     }
@@ -50,16 +55,17 @@ impl BackendKind {
     /// tensor ops on GPUs (no round trip through host memory).
     pub fn skinning_path(self) -> dhm_skin::SkinningPath {
         match self {
-            BackendKind::Wgpu => dhm_skin::SkinningPath::Tensor,
+            BackendKind::Wgpu | BackendKind::Cuda => dhm_skin::SkinningPath::Tensor,
             BackendKind::Cpu | BackendKind::Ndarray => dhm_skin::SkinningPath::Host,
         }
     }
 
     /// The most precise float dtype this backend computes in: f64 on the
-    /// CPU backends, f32 on GPUs (wgpu has no portable f64).
+    /// CPU backends, f32 on GPUs (wgpu has no portable f64; CUDA runs
+    /// the same code paths as wgpu).
     pub fn precise_dtype(self) -> DType {
         match self {
-            BackendKind::Wgpu => DType::F32,
+            BackendKind::Wgpu | BackendKind::Cuda => DType::F32,
             BackendKind::Cpu | BackendKind::Ndarray => DType::F64,
         }
     }

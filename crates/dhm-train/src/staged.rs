@@ -177,7 +177,7 @@ pub(crate) fn encoder_stage_losses(
 fn optimizer_for(backend: BackendKind) -> ModuleOptimizer {
     match backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
-        BackendKind::Wgpu => AdamConfig::new().init(),
+        BackendKind::Wgpu | BackendKind::Cuda => AdamConfig::new().init(),
     }
 }
 

@@ -371,7 +371,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     let stem = config.encoder_kernels_on(skinning);
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
-        BackendKind::Wgpu => AdamConfig::new().init(),
+        BackendKind::Wgpu | BackendKind::Cuda => AdamConfig::new().init(),
     };
     let mut state = TrainState {
         step: 0,
