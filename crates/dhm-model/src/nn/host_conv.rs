@@ -29,6 +29,8 @@ use dhm_skin::host_lbs::HostFloat;
 
 use rayon::prelude::*;
 
+use super::row_dots::row_dots;
+
 /// A float type the kernels run in: a [`HostFloat`] with the rest of the
 /// arithmetic they need.
 pub trait Real:
@@ -38,16 +40,65 @@ pub trait Real:
     const ZERO: Self;
     /// One.
     const ONE: Self;
+    /// `f32` (the type the vector kernels are compiled for).
+    const IS_F32: bool;
+    /// `self + a b`, as one fused multiply-add when `FUSED` (compile it
+    /// where the CPU has one: elsewhere it is a slow library call).
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self;
+    /// The values as f32, when they are.
+    fn f32_slice(values: &[Self]) -> Option<&[f32]>;
+    /// A tile of accumulators as f32, when they are.
+    fn f32_tile<const L: usize, const R: usize>(
+        tile: &mut [[[Self; L]; R]; R],
+    ) -> Option<&mut [[[f32; L]; R]; R]>;
 }
 
 impl Real for f32 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
+    const IS_F32: bool = true;
+    #[inline(always)]
+    fn f32_slice(values: &[Self]) -> Option<&[f32]> {
+        Some(values)
+    }
+    #[inline(always)]
+    fn f32_tile<const L: usize, const R: usize>(
+        tile: &mut [[[Self; L]; R]; R],
+    ) -> Option<&mut [[[f32; L]; R]; R]> {
+        Some(tile)
+    }
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        if FUSED {
+            a.mul_add(b, self)
+        } else {
+            self + a * b
+        }
+    }
 }
 
 impl Real for f64 {
     const ZERO: Self = 0.0;
     const ONE: Self = 1.0;
+    const IS_F32: bool = false;
+    #[inline(always)]
+    fn f32_slice(_: &[Self]) -> Option<&[f32]> {
+        None
+    }
+    #[inline(always)]
+    fn f32_tile<const L: usize, const R: usize>(
+        _: &mut [[[Self; L]; R]; R],
+    ) -> Option<&mut [[[f32; L]; R]; R]> {
+        None
+    }
+    #[inline(always)]
+    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+        if FUSED {
+            a.mul_add(b, self)
+        } else {
+            self + a * b
+        }
+    }
 }
 
 /// A strided row-major view of a `[rows, cols]` matrix in a slice:
@@ -118,7 +169,7 @@ pub(crate) enum Layout {
 /// `dst = a b` (or `dst += a b` with `accumulate`), `dst` a contiguous
 /// `[a.rows, b.cols]` matrix in `layout`. The GEMM vectorises along the
 /// columns of a column-major result (rows of a row-major one).
-#[allow(unsafe_code)]
+#[cfg(test)]
 pub(crate) fn gemm<T: Real>(
     dst: &mut [T],
     accumulate: bool,
@@ -126,14 +177,53 @@ pub(crate) fn gemm<T: Real>(
     a: MatRef<'_, T>,
     b: MatRef<'_, T>,
 ) {
-    let (m, k, n) = (a.rows, a.cols, b.cols);
-    assert_eq!(b.rows, k, "gemm: inner dimensions {k} and {}", b.rows);
     assert_eq!(
         dst.len(),
-        m * n,
-        "gemm: dst has {} values, expected {m} x {n}",
-        dst.len()
+        a.rows * b.cols,
+        "gemm: dst has {} values, expected {} x {}",
+        dst.len(),
+        a.rows,
+        b.cols
     );
+    // SAFETY: `dst` holds the `m n` initialised values the product needs.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm_raw(dst.as_mut_ptr(), accumulate, layout, a, b)
+    };
+}
+
+/// `a b` in a new contiguous `[a.rows, b.cols]` matrix in `layout`,
+/// written once by the GEMM (no zeroing pass first).
+pub(crate) fn gemm_new<T: Real>(layout: Layout, a: MatRef<'_, T>, b: MatRef<'_, T>) -> Vec<T> {
+    let len = a.rows * b.cols;
+    let mut dst = Vec::<T>::with_capacity(len);
+    // SAFETY: the buffer has room for `len` values; `gemm_raw` without
+    // `accumulate` writes every one of them (zeros when the inner dimension
+    // is 0) and reads none before, so all `len` are initialised when the
+    // length is set.
+    #[allow(unsafe_code)]
+    unsafe {
+        gemm_raw(dst.as_mut_ptr(), false, layout, a, b);
+        dst.set_len(len);
+    }
+    dst
+}
+
+/// The product behind [`gemm`] and [`gemm_new`].
+///
+/// # Safety
+/// `dst` must be valid for writes of `a.rows * b.cols` values, and for
+/// reads of as many initialised values when `accumulate`.
+#[allow(unsafe_code)]
+unsafe fn gemm_raw<T: Real>(
+    dst: *mut T,
+    accumulate: bool,
+    layout: Layout,
+    a: MatRef<'_, T>,
+    b: MatRef<'_, T>,
+) {
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    assert_eq!(b.rows, k, "gemm: inner dimensions {k} and {}", b.rows);
     a.check("lhs");
     b.check("rhs");
     if m == 0 || n == 0 {
@@ -141,7 +231,8 @@ pub(crate) fn gemm<T: Real>(
     }
     if k == 0 {
         if !accumulate {
-            dst.fill(T::ZERO);
+            // SAFETY: `dst` is valid for `m n` writes (the caller's contract).
+            unsafe { std::ptr::write_bytes(dst, 0, m * n) };
         }
         return;
     }
@@ -158,15 +249,16 @@ pub(crate) fn gemm<T: Real>(
     // r < m, c < k and `rhs` at `r * rhs_rs + c * rhs_cs` for r < k, c < n,
     // inside their slices by `MatRef::check`; it writes `dst` at
     // `r * dst_rs + c * dst_cs` for r < m, c < n, at most m n - 1 in
-    // either layout, inside `dst` (length m n, asserted).
-    // The three slices are distinct borrows (one is `&mut`), so they do not
-    // alias. `T` is f32 or f64 (the only `Real`s), types `gemm` supports.
+    // either layout, inside `dst` (valid for m n values, the caller's
+    // contract), and reads it only when `accumulate`. `dst` is a distinct
+    // allocation from the two borrowed inputs. `T` is f32 or f64 (the only
+    // `Real`s), types `gemm` supports.
     unsafe {
         gemm::gemm(
             m,
             n,
             k,
-            dst.as_mut_ptr(),
+            dst,
             dst_cs,
             dst_rs,
             accumulate,
@@ -293,7 +385,29 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
         return p;
     }
     let taps = g.kernel[0] * g.kernel[1];
-    let (plane, out_plane) = (g.height * g.width, g.out_height * g.out_width);
+    let out_plane = g.out_height * g.out_width;
+    // With a column stride s, each input row is first split into its s
+    // column phases (`x[.., j s + ph]` as row `ph`), so that every patch
+    // row reads a contiguous run.
+    let sx = g.stride[1];
+    let phase_width = g.width.div_ceil(sx);
+    let phased: Vec<T>;
+    let (rows, row_len) = if sx == 1 {
+        (x, g.width)
+    } else {
+        let mut ph = vec![T::ZERO; x.len() / g.width * sx * phase_width];
+        ph.par_chunks_mut(sx * phase_width)
+            .zip(x.par_chunks(g.width))
+            .with_min_len(min_items(g.width))
+            .for_each(|(dst, src)| {
+                for (i, &v) in src.iter().enumerate() {
+                    dst[(i % sx) * phase_width + i / sx] = v;
+                }
+            });
+        phased = ph;
+        (&phased[..], sx * phase_width)
+    };
+    let plane = g.height * row_len;
     p.par_chunks_mut(cols)
         .with_min_len(min_items(cols))
         .enumerate()
@@ -301,23 +415,23 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
             let (c, t) = (row / taps, row % taps);
             let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
             let inside = g.inside_columns(kx);
-            let ix0 = (inside.start * g.stride[1] + kx).wrapping_sub(g.padding[1]);
+            let n = inside.len();
+            // The first input column read, and where it lies in its row.
+            let ix0 = (inside.start * sx + kx).wrapping_sub(g.padding[1]);
+            let offset = if n == 0 {
+                0
+            } else {
+                (ix0 % sx) * phase_width + ix0 / sx
+            };
             for b in 0..g.batch {
-                let src = &x[(c * g.batch + b) * plane..][..plane];
+                let src = &rows[(c * g.batch + b) * plane..][..plane];
                 for oy in 0..g.out_height {
                     let Some(iy) = g.input_row(oy, ky) else {
                         continue;
                     };
                     let out = &mut dst[b * out_plane + oy * g.out_width..][..g.out_width];
-                    let row_in = &src[iy * g.width..(iy + 1) * g.width];
-                    if g.stride[1] == 1 {
-                        let n = inside.len();
-                        copy(&mut out[inside.clone()], &row_in[ix0..ix0 + n]);
-                    } else {
-                        for (k, ox) in inside.clone().enumerate() {
-                            out[ox] = row_in[ix0 + k * g.stride[1]];
-                        }
-                    }
+                    let row_in = &src[iy * row_len..(iy + 1) * row_len];
+                    copy(&mut out[inside.clone()], &row_in[offset..offset + n]);
                 }
             }
         });
@@ -416,17 +530,18 @@ pub(crate) fn patches_of<'a, T: Real>(x: &'a [T], g: &ConvGeometry) -> Cow<'a, [
 pub(crate) fn conv_forward<T: Real>(p: &[T], g: &ConvGeometry, w: &[T]) -> Vec<T> {
     let (cols, k, co) = (g.out_pixels(), g.patch_len(), g.c_out);
     assert_eq!(w.len(), co * k, "conv_forward: weights");
-    let mut y = vec![T::ZERO; co * cols];
     // As Y^T = P^T W^T: the pixels are the GEMM's long, vectorised side.
-    gemm(
-        &mut y,
-        false,
+    gemm_new(
         Layout::ColumnMajor,
         MatRef::transposed(p, cols, k),
         MatRef::transposed(w, k, co),
-    );
-    y
+    )
 }
+
+/// Weight gradients take [`row_dots`] when the pixels are at least this
+/// many times `max(C_out, C_in kh kw)` (measured on the encoder's layers,
+/// `docs/benchmarks.md`).
+const ROW_DOTS_PIXELS_PER_ENTRY: usize = 4;
 
 /// Gradients of [`conv_forward`]: `dW = dY P(X)^T` (`[C_out, C_in kh
 /// kw]`) and, when `input_gradient`, `dX` (`[C_in, B H W]`).
@@ -443,20 +558,21 @@ pub(crate) fn conv_backward<T: Real>(
     let (cols, k, co) = (g.out_pixels(), g.patch_len(), g.c_out);
     assert_eq!(dy.len(), co * cols, "conv_backward: output gradient");
     assert_eq!(w.len(), co * k, "conv_backward: weights");
-    let mut dw = vec![T::ZERO; co * k];
-    gemm(
-        &mut dw,
-        false,
-        Layout::RowMajor,
-        MatRef::rows(dy, co, cols),
-        MatRef::transposed(p, cols, k),
-    );
+    // dW[o, j] = Σ_p dY[o, p] P[j, p]. With many pixels per entry of dW,
+    // as dot products along them; otherwise as a GEMM (which does better
+    // when dW is large and the pixels few).
+    let dw = if cols >= ROW_DOTS_PIXELS_PER_ENTRY * co.max(k) {
+        row_dots(dy, co, p, k, cols)
+    } else {
+        gemm_new(
+            Layout::RowMajor,
+            MatRef::rows(dy, co, cols),
+            MatRef::transposed(p, cols, k),
+        )
+    };
     let dx = input_gradient.then(|| {
         // dP = W^T dY, as dP^T = dY^T W.
-        let mut dp = vec![T::ZERO; k * cols];
-        gemm(
-            &mut dp,
-            false,
+        let dp = gemm_new(
             Layout::ColumnMajor,
             MatRef::transposed(dy, cols, co),
             MatRef::rows(w, co, k),
@@ -478,6 +594,33 @@ fn per_channel<R: Send>(c: usize, n: usize, f: impl Fn(usize) -> R + Sync + Send
         .with_min_len(min_items(n))
         .map(f)
         .collect()
+}
+
+/// A new `[C, N]` matrix whose rows `write(channel, row)` fills, in
+/// parallel over channels, with what each call returns; no zeroing pass.
+///
+/// # Safety
+/// `write` must initialise every value of the row it is given.
+#[allow(unsafe_code)]
+unsafe fn per_channel_new<T: Real, R: Send>(
+    c: usize,
+    n: usize,
+    write: impl Fn(usize, &mut [std::mem::MaybeUninit<T>]) -> R + Sync + Send,
+) -> (Vec<T>, Vec<R>) {
+    let mut out = Vec::<T>::with_capacity(c * n);
+    let results = if n == 0 {
+        (0..c).map(|ch| write(ch, &mut [])).collect()
+    } else {
+        out.spare_capacity_mut()[..c * n]
+            .par_chunks_mut(n)
+            .with_min_len(min_items(n))
+            .enumerate()
+            .map(|(ch, row)| write(ch, row))
+            .collect()
+    };
+    // SAFETY: every row was initialised by `write` (the caller's contract).
+    unsafe { out.set_len(c * n) };
+    (out, results)
 }
 
 /// `Σ v` of a row, in blocks of f32 partial sums gathered in f64.
@@ -548,19 +691,20 @@ pub(crate) fn normalize<T: Real>(
         "normalize: [C]"
     );
     let n = z.len() / c;
-    let mut y = vec![T::ZERO; z.len()];
-    y.par_chunks_mut(n.max(1))
-        .zip(z.par_chunks(n.max(1)))
-        .with_min_len(min_items(n))
-        .enumerate()
-        .for_each(|(ch, (out, src))| {
+    // SAFETY: each channel's closure writes every value of its row once
+    // (one zip over the row and its source, of equal lengths).
+    #[allow(unsafe_code)]
+    let (y, _) = unsafe {
+        per_channel_new(c, n, |ch, out| {
+            let src = &z[ch * n..(ch + 1) * n];
             let scale = T::from_f64(gamma[ch].to_f64() * inv_std[ch]);
             let (m, b) = (T::from_f64(mean[ch]), beta[ch]);
             for (o, &s) in out.iter_mut().zip(src) {
                 let v = (s - m) * scale + b;
-                *o = if relu && !(v > T::ZERO) { T::ZERO } else { v };
+                o.write(if relu && !(v > T::ZERO) { T::ZERO } else { v });
             }
-        });
+        })
+    };
     y
 }
 
@@ -600,12 +744,11 @@ pub(crate) fn normalize_backward<T: Real>(
     assert_eq!(dy.len(), z.len(), "normalize_backward: dy");
     let n = z.len() / c;
     let inv_n = 1.0 / n.max(1) as f64;
-    let mut dz = vec![T::ZERO; z.len()];
-    let sums: Vec<(f64, f64)> = dz
-        .par_chunks_mut(n.max(1))
-        .with_min_len(min_items(n))
-        .enumerate()
-        .map(|(ch, out)| {
+    // SAFETY: each channel's closure writes every value of its row once
+    // (one zip over the row and its sources, of equal lengths).
+    #[allow(unsafe_code)]
+    let (dz, sums) = unsafe {
+        per_channel_new(c, n, |ch, out| {
             let (zr, dr) = (&z[ch * n..(ch + 1) * n], &dy[ch * n..(ch + 1) * n]);
             let m = T::from_f64(mean[ch]);
             let dbeta = row_sum(dr, |i| dr[i]);
@@ -623,11 +766,11 @@ pub(crate) fn normalize_backward<T: Real>(
                 (T::ZERO, T::ZERO)
             };
             for ((o, &d), &zv) in out.iter_mut().zip(dr).zip(zr) {
-                *o = d * a + (zv - m) * b + k;
+                o.write(d * a + (zv - m) * b + k);
             }
             (dgamma, dbeta)
         })
-        .collect();
+    };
     let dgamma = sums.iter().map(|s| T::from_f64(s.0)).collect();
     let dbeta = sums.iter().map(|s| T::from_f64(s.1)).collect();
     (dz, dgamma, dbeta)

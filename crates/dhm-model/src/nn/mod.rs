@@ -13,6 +13,7 @@ mod host_backbone;
 mod host_conv;
 pub mod pretrained;
 pub mod resnet;
+mod row_dots;
 pub mod skeleton_form;
 pub mod wide_linear;
 

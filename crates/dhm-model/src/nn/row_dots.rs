@@ -1,0 +1,398 @@
+//! All dot products between the rows of two row-major matrices,
+//! `C = A B^T` with `C[i, j] = Σ_p A[i, p] B[j, p]`, for long rows and few
+//! of them: a convolution's weight gradient `dW = dY P(X)^T`, whose rows
+//! run along the batch's pixels (tens of thousands) while `C` is only
+//! `[C_out, C_in kh kw]`.
+//!
+//! A general GEMM handles this shape badly (its inner dimension is the
+//! long one, and it packs both operands first). Here each 4 x 4 tile of `C`
+//! keeps 16 vector accumulators along `p` in registers while it streams
+//! through a cache-sized chunk of the 4 + 4 rows (blocks of 32 x 32
+//! entries share each chunk); the lanes are summed once at the end, in
+//! f64. On x86-64 with AVX-512 the f32 kernel is
+//! compiled for it (fused multiply-adds on 16 lanes), chosen at run time;
+//! elsewhere the same code runs with separate multiplies and adds.
+//! Parallel over blocks of `C`: every entry is summed in the same order
+//! whatever the number of threads.
+//!
+//! `tests` compares it with the plain double loop in f64 and f32.
+
+use rayon::prelude::*;
+
+use super::host_conv::Real;
+
+/// Vector lanes of the accumulators.
+const LANES: usize = 16;
+/// Rows of `A` and of `B` per tile (16 vector accumulators).
+const TILE: usize = 4;
+/// Tiles per side of a work item's block (32 x 32 entries of `C`).
+const BLOCK_TILES: usize = 8;
+/// Pixels per streamed chunk: the 64 rows of a block over 256 f32 values
+/// fill 64 KiB (L2).
+const CHUNK: usize = 512;
+
+/// `C = A B^T`: `a` is `[m, n]`, `b` is `[k, n]`, both row-major; returns
+/// `[m, k]` row-major.
+///
+/// # Panics
+/// If a length does not match its shape.
+pub(crate) fn row_dots<T: Real>(a: &[T], m: usize, b: &[T], k: usize, n: usize) -> Vec<T> {
+    assert_eq!(a.len(), m * n, "row_dots: a is not [{m}, {n}]");
+    assert_eq!(b.len(), k * n, "row_dots: b is not [{k}, {n}]");
+    let mut c = vec![T::ZERO; m * k];
+    if m == 0 || k == 0 {
+        return c;
+    }
+    let side = TILE * BLOCK_TILES;
+    let (mb, kb) = (m.div_ceil(side), k.div_ceil(side));
+    // One block of C per work item, each entry summed in the same order
+    // whatever the block or thread it falls in.
+    let blocks: Vec<Vec<f64>> = (0..mb * kb)
+        .into_par_iter()
+        .map(|t| {
+            let (bi, bj) = (t / kb, t % kb);
+            block_dots(
+                a,
+                bi * side..(m.min((bi + 1) * side)),
+                b,
+                bj * side..(k.min((bj + 1) * side)),
+                n,
+            )
+        })
+        .collect();
+    for (t, block) in blocks.iter().enumerate() {
+        let (bi, bj) = (t / kb, t % kb);
+        let (rows, cols) = (
+            bi * side..m.min((bi + 1) * side),
+            bj * side..k.min((bj + 1) * side),
+        );
+        let width = cols.len();
+        for (di, i) in rows.enumerate() {
+            for (dj, j) in cols.clone().enumerate() {
+                c[i * k + j] = T::from_f64(block[di * width + dj]);
+            }
+        }
+    }
+    c
+}
+
+/// The block of `A B^T` at rows `rows` of `A` and `cols` of `B`, row-major
+/// `[rows.len(), cols.len()]`, in f64.
+fn block_dots<T: Real>(
+    a: &[T],
+    rows: std::ops::Range<usize>,
+    b: &[T],
+    cols: std::ops::Range<usize>,
+    n: usize,
+) -> Vec<f64> {
+    #[cfg(target_arch = "x86_64")]
+    if T::IS_F32
+        && std::arch::is_x86_feature_detected!("avx512f")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU has the features the function is compiled for.
+        #[allow(unsafe_code)]
+        return unsafe { block_dots_avx512(a, rows, b, cols, n) };
+    }
+    block_dots_body::<T, false>(a, rows, b, cols, n)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f,fma")]
+fn block_dots_avx512<T: Real>(
+    a: &[T],
+    rows: std::ops::Range<usize>,
+    b: &[T],
+    cols: std::ops::Range<usize>,
+    n: usize,
+) -> Vec<f64> {
+    block_dots_body::<T, true>(a, rows, b, cols, n)
+}
+
+/// Row `r` of `[_, n]` `data` over `range`, zeros past `end`.
+#[inline(always)]
+fn chunk_row<'a, T>(
+    data: &'a [T],
+    zeros: &'a [T],
+    r: usize,
+    end: usize,
+    n: usize,
+    range: std::ops::Range<usize>,
+) -> &'a [T] {
+    if r < end {
+        &data[r * n + range.start..r * n + range.end]
+    } else {
+        &zeros[..range.len()]
+    }
+}
+
+type Accumulators<T> = [[[T; LANES]; TILE]; TILE];
+
+/// `acc[i][j] += ra[i][p] rb[j][p]` lane-wise over the first `body`
+/// values (a multiple of [`LANES`]).
+#[inline(always)]
+fn tile_update<T: Real, const FUSED: bool>(
+    acc: &mut Accumulators<T>,
+    ra: &[&[T]; TILE],
+    rb: &[&[T]; TILE],
+    body: usize,
+) {
+    #[cfg(target_arch = "x86_64")]
+    if FUSED {
+        if let (Some(a0), Some(a1), Some(a2), Some(a3), Some(b0), Some(b1), Some(b2), Some(b3)) = (
+            T::f32_slice(ra[0]),
+            T::f32_slice(ra[1]),
+            T::f32_slice(ra[2]),
+            T::f32_slice(ra[3]),
+            T::f32_slice(rb[0]),
+            T::f32_slice(rb[1]),
+            T::f32_slice(rb[2]),
+            T::f32_slice(rb[3]),
+        ) {
+            let acc32 = T::f32_tile(acc).expect("an f32 tile for f32 rows");
+            // SAFETY: FUSED is only instantiated inside functions compiled
+            // for AVX-512 and FMA, called after checking the CPU has them.
+            #[allow(unsafe_code)]
+            unsafe {
+                avx512::tile_update(acc32, [a0, a1, a2, a3], [b0, b1, b2, b3], body)
+            };
+            return;
+        }
+    }
+    let mut tile = *acc;
+    let mut p = 0;
+    while p < body {
+        for (acc_i, ra_i) in tile.iter_mut().zip(ra) {
+            for (acc_ij, rb_j) in acc_i.iter_mut().zip(rb) {
+                for l in 0..LANES {
+                    acc_ij[l] = acc_ij[l].madd::<FUSED>(ra_i[p + l], rb_j[p + l]);
+                }
+            }
+        }
+        p += LANES;
+    }
+    *acc = tile;
+}
+
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx512 {
+    use std::arch::x86_64::{__m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_storeu_ps};
+
+    use super::{LANES, TILE};
+
+    /// [`super::tile_update`] for f32 with 16 zmm accumulators.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512F and FMA.
+    #[target_feature(enable = "avx512f,fma")]
+    pub(super) unsafe fn tile_update(
+        acc: &mut [[[f32; LANES]; TILE]; TILE],
+        ra: [&[f32]; TILE],
+        rb: [&[f32]; TILE],
+        body: usize,
+    ) {
+        assert!(body % LANES == 0, "tile_update: body of whole vectors");
+        for r in ra.iter().chain(&rb) {
+            assert!(r.len() >= body, "tile_update: rows shorter than the body");
+        }
+        // SAFETY (all loads and stores below): every row holds `body`
+        // values and `p + LANES <= body`; each accumulator is LANES values.
+        unsafe {
+            let [pa0, pa1, pa2, pa3] = ra.map(<[f32]>::as_ptr);
+            let [pb0, pb1, pb2, pb3] = rb.map(<[f32]>::as_ptr);
+            let ld = |i: usize, j: usize| _mm512_loadu_ps(acc[i][j].as_ptr());
+            let (mut c00, mut c01, mut c02, mut c03) = (ld(0, 0), ld(0, 1), ld(0, 2), ld(0, 3));
+            let (mut c10, mut c11, mut c12, mut c13) = (ld(1, 0), ld(1, 1), ld(1, 2), ld(1, 3));
+            let (mut c20, mut c21, mut c22, mut c23) = (ld(2, 0), ld(2, 1), ld(2, 2), ld(2, 3));
+            let (mut c30, mut c31, mut c32, mut c33) = (ld(3, 0), ld(3, 1), ld(3, 2), ld(3, 3));
+            let mut p = 0;
+            while p < body {
+                let a0 = _mm512_loadu_ps(pa0.add(p));
+                let a1 = _mm512_loadu_ps(pa1.add(p));
+                let a2 = _mm512_loadu_ps(pa2.add(p));
+                let a3 = _mm512_loadu_ps(pa3.add(p));
+                let b = _mm512_loadu_ps(pb0.add(p));
+                c00 = _mm512_fmadd_ps(a0, b, c00);
+                c10 = _mm512_fmadd_ps(a1, b, c10);
+                c20 = _mm512_fmadd_ps(a2, b, c20);
+                c30 = _mm512_fmadd_ps(a3, b, c30);
+                let b = _mm512_loadu_ps(pb1.add(p));
+                c01 = _mm512_fmadd_ps(a0, b, c01);
+                c11 = _mm512_fmadd_ps(a1, b, c11);
+                c21 = _mm512_fmadd_ps(a2, b, c21);
+                c31 = _mm512_fmadd_ps(a3, b, c31);
+                let b = _mm512_loadu_ps(pb2.add(p));
+                c02 = _mm512_fmadd_ps(a0, b, c02);
+                c12 = _mm512_fmadd_ps(a1, b, c12);
+                c22 = _mm512_fmadd_ps(a2, b, c22);
+                c32 = _mm512_fmadd_ps(a3, b, c32);
+                let b = _mm512_loadu_ps(pb3.add(p));
+                c03 = _mm512_fmadd_ps(a0, b, c03);
+                c13 = _mm512_fmadd_ps(a1, b, c13);
+                c23 = _mm512_fmadd_ps(a2, b, c23);
+                c33 = _mm512_fmadd_ps(a3, b, c33);
+                p += LANES;
+            }
+            let c: [[__m512; TILE]; TILE] = [
+                [c00, c01, c02, c03],
+                [c10, c11, c12, c13],
+                [c20, c21, c22, c23],
+                [c30, c31, c32, c33],
+            ];
+            for (acc_i, c_i) in acc.iter_mut().zip(&c) {
+                for (acc_ij, &c_ij) in acc_i.iter_mut().zip(c_i) {
+                    _mm512_storeu_ps(acc_ij.as_mut_ptr(), c_ij);
+                }
+            }
+        }
+    }
+}
+
+#[inline(always)]
+fn block_dots_body<T: Real, const FUSED: bool>(
+    a: &[T],
+    rows: std::ops::Range<usize>,
+    b: &[T],
+    cols: std::ops::Range<usize>,
+    n: usize,
+) -> Vec<f64> {
+    let (ti_n, tj_n) = (rows.len().div_ceil(TILE), cols.len().div_ceil(TILE));
+    let zeros = vec![T::ZERO; CHUNK];
+    let mut acc: Vec<Accumulators<T>> = vec![[[[T::ZERO; LANES]; TILE]; TILE]; ti_n * tj_n];
+    let mut out = vec![0.0f64; rows.len() * cols.len()];
+    let mut start = 0;
+    while start < n {
+        let len = CHUNK.min(n - start);
+        let body = len - len % LANES;
+        let range = start..start + len;
+        for ti in 0..ti_n {
+            let ra: [&[T]; TILE] = std::array::from_fn(|d| {
+                chunk_row(
+                    a,
+                    &zeros,
+                    rows.start + ti * TILE + d,
+                    rows.end,
+                    n,
+                    range.clone(),
+                )
+            });
+            for tj in 0..tj_n {
+                let rb: [&[T]; TILE] = std::array::from_fn(|d| {
+                    chunk_row(
+                        b,
+                        &zeros,
+                        cols.start + tj * TILE + d,
+                        cols.end,
+                        n,
+                        range.clone(),
+                    )
+                });
+                tile_update::<T, FUSED>(&mut acc[ti * tj_n + tj], &ra, &rb, body);
+                // The chunk's last values (fewer than a vector), in f64.
+                for di in 0..TILE {
+                    let i = ti * TILE + di;
+                    if i >= rows.len() {
+                        break;
+                    }
+                    for dj in 0..TILE {
+                        let j = tj * TILE + dj;
+                        if j >= cols.len() {
+                            break;
+                        }
+                        for q in body..len {
+                            out[i * cols.len() + j] += (ra[di][q] * rb[dj][q]).to_f64();
+                        }
+                    }
+                }
+            }
+        }
+        start += len;
+    }
+    for ti in 0..ti_n {
+        for tj in 0..tj_n {
+            let tile = &acc[ti * tj_n + tj];
+            for di in 0..TILE {
+                let i = ti * TILE + di;
+                if i >= rows.len() {
+                    break;
+                }
+                for dj in 0..TILE {
+                    let j = tj * TILE + dj;
+                    if j < cols.len() {
+                        out[i * cols.len() + j] +=
+                            tile[di][dj].iter().map(|v| v.to_f64()).sum::<f64>();
+                    }
+                }
+            }
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dhm_skin::rng::SplitMix64;
+
+    fn plain(a: &[f64], m: usize, b: &[f64], k: usize, n: usize) -> Vec<f64> {
+        let mut c = vec![0.0; m * k];
+        for i in 0..m {
+            for j in 0..k {
+                c[i * k + j] = (0..n).map(|p| a[i * n + p] * b[j * n + p]).sum();
+            }
+        }
+        c
+    }
+
+    #[test]
+    fn row_dots_match_the_plain_loop() {
+        let mut rng = SplitMix64::new(3);
+        // Shapes on and off the tile, lane and chunk sizes.
+        for (m, k, n) in [
+            (1, 1, 1),
+            (4, 4, 16),
+            (3, 5, 17),
+            (16, 147, 2500),
+            (7, 9, 1024),
+            (5, 6, 1031),
+            (2, 3, 0),
+        ] {
+            let a: Vec<f64> = (0..m * n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let b: Vec<f64> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0)).collect();
+            let want = plain(&a, m, &b, k, n);
+            let got = row_dots(&a, m, &b, k, n);
+            for (g, w) in got.iter().zip(&want) {
+                assert!(
+                    (g - w).abs() <= 1e-12 * (1.0 + w.abs()),
+                    "{m}x{k}x{n}: {g} vs {w}"
+                );
+            }
+            let a32: Vec<f32> = a.iter().map(|&v| v as f32).collect();
+            let b32: Vec<f32> = b.iter().map(|&v| v as f32).collect();
+            let got32 = row_dots(&a32, m, &b32, k, n);
+            for (g, w) in got32.iter().zip(&want) {
+                let tol = 1e-5 * (n as f64).sqrt() + 1e-6;
+                assert!(
+                    (f64::from(*g) - w).abs() <= tol,
+                    "f32 {m}x{k}x{n}: {g} vs {w}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn row_dots_do_not_depend_on_the_thread_count() {
+        let mut rng = SplitMix64::new(5);
+        let (m, k, n) = (16, 37, 3000);
+        let a: Vec<f32> = (0..m * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let b: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let many = row_dots(&a, m, &b, k, n);
+        let one = rayon::ThreadPoolBuilder::new()
+            .num_threads(1)
+            .build()
+            .expect("a thread pool")
+            .install(|| row_dots(&a, m, &b, k, n));
+        assert_eq!(many, one);
+    }
+}
