@@ -7,7 +7,7 @@
 //! A general GEMM handles this shape badly (its inner dimension is the
 //! long one, and it packs both operands first). Here each 4 x 4 tile of `C`
 //! keeps 16 vector accumulators along `p` in registers while it streams
-//! through a cache-sized chunk of the 4 + 4 rows (blocks of 32 x 32
+//! through a cache-sized chunk of the 4 + 4 rows (blocks of 32 x 16
 //! entries share each chunk); the lanes are summed once at the end, in
 //! f64. On x86-64 with AVX-512 the f32 kernel is
 //! compiled for it (fused multiply-adds on 16 lanes), chosen at run time;
@@ -25,10 +25,13 @@ use super::host_conv::Real;
 const LANES: usize = 16;
 /// Rows of `A` and of `B` per tile (16 vector accumulators).
 const TILE: usize = 4;
-/// Tiles per side of a work item's block (32 x 32 entries of `C`).
-const BLOCK_TILES: usize = 8;
-/// Pixels per streamed chunk: the 64 rows of a block over 256 f32 values
-/// fill 64 KiB (L2).
+/// Rows of `A` per work item's block of `C`.
+const BLOCK_ROWS: usize = 32;
+/// Rows of `B` per work item's block of `C` (32 x 16 entries: small
+/// enough that even a short `C` splits over the threads).
+const BLOCK_COLS: usize = 16;
+/// Pixels per streamed chunk: a block's 48 rows over 512 f32 values fill
+/// 96 KiB (L2); the accumulators stay in registers through each chunk.
 const CHUNK: usize = 512;
 
 /// `C = A B^T`: `a` is `[m, n]`, `b` is `[k, n]`, both row-major; returns
@@ -43,8 +46,7 @@ pub(crate) fn row_dots<T: Real>(a: &[T], m: usize, b: &[T], k: usize, n: usize) 
     if m == 0 || k == 0 {
         return c;
     }
-    let side = TILE * BLOCK_TILES;
-    let (mb, kb) = (m.div_ceil(side), k.div_ceil(side));
+    let (mb, kb) = (m.div_ceil(BLOCK_ROWS), k.div_ceil(BLOCK_COLS));
     // One block of C per work item, each entry summed in the same order
     // whatever the block or thread it falls in.
     let blocks: Vec<Vec<f64>> = (0..mb * kb)
@@ -53,9 +55,9 @@ pub(crate) fn row_dots<T: Real>(a: &[T], m: usize, b: &[T], k: usize, n: usize) 
             let (bi, bj) = (t / kb, t % kb);
             block_dots(
                 a,
-                bi * side..(m.min((bi + 1) * side)),
+                bi * BLOCK_ROWS..m.min((bi + 1) * BLOCK_ROWS),
                 b,
-                bj * side..(k.min((bj + 1) * side)),
+                bj * BLOCK_COLS..k.min((bj + 1) * BLOCK_COLS),
                 n,
             )
         })
@@ -63,8 +65,8 @@ pub(crate) fn row_dots<T: Real>(a: &[T], m: usize, b: &[T], k: usize, n: usize) 
     for (t, block) in blocks.iter().enumerate() {
         let (bi, bj) = (t / kb, t % kb);
         let (rows, cols) = (
-            bi * side..m.min((bi + 1) * side),
-            bj * side..k.min((bj + 1) * side),
+            bi * BLOCK_ROWS..m.min((bi + 1) * BLOCK_ROWS),
+            bj * BLOCK_COLS..k.min((bj + 1) * BLOCK_COLS),
         );
         let width = cols.len();
         for (di, i) in rows.enumerate() {
@@ -177,9 +179,36 @@ fn tile_update<T: Real, const FUSED: bool>(
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx512 {
-    use std::arch::x86_64::{__m512, _mm512_fmadd_ps, _mm512_loadu_ps, _mm512_storeu_ps};
+    use std::arch::x86_64::{__m512, _mm512_fmadd_ps};
 
     use super::{LANES, TILE};
+
+    /// A vector at any address: dereferencing a pointer to it is one
+    /// unaligned load or store, without the debug builds' run-time checks
+    /// of `_mm512_loadu_ps` (which go through a stack copy).
+    #[repr(C, packed)]
+    #[derive(Clone, Copy)]
+    struct Unaligned(__m512);
+
+    /// The 16 values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for reads of 16 f32.
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m512 {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { (*p.cast::<Unaligned>()).0 }
+    }
+
+    /// Writes `v` to the 16 values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for writes of 16 f32.
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m512) {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { *p.cast::<Unaligned>() = Unaligned(v) };
+    }
 
     /// [`super::tile_update`] for f32 with 16 zmm accumulators.
     ///
@@ -201,33 +230,33 @@ mod avx512 {
         unsafe {
             let [pa0, pa1, pa2, pa3] = ra.map(<[f32]>::as_ptr);
             let [pb0, pb1, pb2, pb3] = rb.map(<[f32]>::as_ptr);
-            let ld = |i: usize, j: usize| _mm512_loadu_ps(acc[i][j].as_ptr());
+            let ld = |i: usize, j: usize| load(acc[i][j].as_ptr());
             let (mut c00, mut c01, mut c02, mut c03) = (ld(0, 0), ld(0, 1), ld(0, 2), ld(0, 3));
             let (mut c10, mut c11, mut c12, mut c13) = (ld(1, 0), ld(1, 1), ld(1, 2), ld(1, 3));
             let (mut c20, mut c21, mut c22, mut c23) = (ld(2, 0), ld(2, 1), ld(2, 2), ld(2, 3));
             let (mut c30, mut c31, mut c32, mut c33) = (ld(3, 0), ld(3, 1), ld(3, 2), ld(3, 3));
             let mut p = 0;
             while p < body {
-                let a0 = _mm512_loadu_ps(pa0.add(p));
-                let a1 = _mm512_loadu_ps(pa1.add(p));
-                let a2 = _mm512_loadu_ps(pa2.add(p));
-                let a3 = _mm512_loadu_ps(pa3.add(p));
-                let b = _mm512_loadu_ps(pb0.add(p));
+                let a0 = load(pa0.wrapping_add(p));
+                let a1 = load(pa1.wrapping_add(p));
+                let a2 = load(pa2.wrapping_add(p));
+                let a3 = load(pa3.wrapping_add(p));
+                let b = load(pb0.wrapping_add(p));
                 c00 = _mm512_fmadd_ps(a0, b, c00);
                 c10 = _mm512_fmadd_ps(a1, b, c10);
                 c20 = _mm512_fmadd_ps(a2, b, c20);
                 c30 = _mm512_fmadd_ps(a3, b, c30);
-                let b = _mm512_loadu_ps(pb1.add(p));
+                let b = load(pb1.wrapping_add(p));
                 c01 = _mm512_fmadd_ps(a0, b, c01);
                 c11 = _mm512_fmadd_ps(a1, b, c11);
                 c21 = _mm512_fmadd_ps(a2, b, c21);
                 c31 = _mm512_fmadd_ps(a3, b, c31);
-                let b = _mm512_loadu_ps(pb2.add(p));
+                let b = load(pb2.wrapping_add(p));
                 c02 = _mm512_fmadd_ps(a0, b, c02);
                 c12 = _mm512_fmadd_ps(a1, b, c12);
                 c22 = _mm512_fmadd_ps(a2, b, c22);
                 c32 = _mm512_fmadd_ps(a3, b, c32);
-                let b = _mm512_loadu_ps(pb3.add(p));
+                let b = load(pb3.wrapping_add(p));
                 c03 = _mm512_fmadd_ps(a0, b, c03);
                 c13 = _mm512_fmadd_ps(a1, b, c13);
                 c23 = _mm512_fmadd_ps(a2, b, c23);
@@ -242,7 +271,7 @@ mod avx512 {
             ];
             for (acc_i, c_i) in acc.iter_mut().zip(&c) {
                 for (acc_ij, &c_ij) in acc_i.iter_mut().zip(c_i) {
-                    _mm512_storeu_ps(acc_ij.as_mut_ptr(), c_ij);
+                    store(acc_ij.as_mut_ptr(), c_ij);
                 }
             }
         }
