@@ -53,53 +53,43 @@ pub trait Real:
     ) -> Option<&mut [[[f32; L]; R]; R]>;
 }
 
-impl Real for f32 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    const IS_F32: bool = true;
-    #[inline(always)]
-    fn f32_slice(values: &[Self]) -> Option<&[f32]> {
-        Some(values)
-    }
-    #[inline(always)]
-    fn f32_tile<const L: usize, const R: usize>(
-        tile: &mut [[[Self; L]; R]; R],
-    ) -> Option<&mut [[[f32; L]; R]; R]> {
-        Some(tile)
-    }
-    #[inline(always)]
-    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
-        if FUSED {
-            a.mul_add(b, self)
-        } else {
-            self + a * b
+/// `Real` for a float type; `$as_f32` turns its slices and tiles into f32
+/// ones where it is f32.
+macro_rules! impl_real {
+    ($t:ty, $is_f32:expr, |$v:ident| $as_f32:expr) => {
+        impl Real for $t {
+            const ZERO: Self = 0.0;
+            const ONE: Self = 1.0;
+            const IS_F32: bool = $is_f32;
+            #[inline(always)]
+            fn f32_slice(values: &[Self]) -> Option<&[f32]> {
+                let $v = values;
+                $as_f32
+            }
+            #[inline(always)]
+            fn f32_tile<const L: usize, const R: usize>(
+                tile: &mut [[[Self; L]; R]; R],
+            ) -> Option<&mut [[[f32; L]; R]; R]> {
+                let $v = tile;
+                $as_f32
+            }
+            #[inline(always)]
+            fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
+                if FUSED {
+                    a.mul_add(b, self)
+                } else {
+                    self + a * b
+                }
+            }
         }
-    }
+    };
 }
 
-impl Real for f64 {
-    const ZERO: Self = 0.0;
-    const ONE: Self = 1.0;
-    const IS_F32: bool = false;
-    #[inline(always)]
-    fn f32_slice(_: &[Self]) -> Option<&[f32]> {
-        None
-    }
-    #[inline(always)]
-    fn f32_tile<const L: usize, const R: usize>(
-        _: &mut [[[Self; L]; R]; R],
-    ) -> Option<&mut [[[f32; L]; R]; R]> {
-        None
-    }
-    #[inline(always)]
-    fn madd<const FUSED: bool>(self, a: Self, b: Self) -> Self {
-        if FUSED {
-            a.mul_add(b, self)
-        } else {
-            self + a * b
-        }
-    }
-}
+impl_real!(f32, true, |v| Some(v));
+impl_real!(f64, false, |v| {
+    let _ = v;
+    None
+});
 
 /// A strided row-major view of a `[rows, cols]` matrix in a slice:
 /// entry `(r, c)` is `data[r * row_stride + c * col_stride]`.

@@ -241,26 +241,20 @@ mod avx512 {
                 let a1 = load(pa1.wrapping_add(p));
                 let a2 = load(pa2.wrapping_add(p));
                 let a3 = load(pa3.wrapping_add(p));
-                let b = load(pb0.wrapping_add(p));
-                c00 = _mm512_fmadd_ps(a0, b, c00);
-                c10 = _mm512_fmadd_ps(a1, b, c10);
-                c20 = _mm512_fmadd_ps(a2, b, c20);
-                c30 = _mm512_fmadd_ps(a3, b, c30);
-                let b = load(pb1.wrapping_add(p));
-                c01 = _mm512_fmadd_ps(a0, b, c01);
-                c11 = _mm512_fmadd_ps(a1, b, c11);
-                c21 = _mm512_fmadd_ps(a2, b, c21);
-                c31 = _mm512_fmadd_ps(a3, b, c31);
-                let b = load(pb2.wrapping_add(p));
-                c02 = _mm512_fmadd_ps(a0, b, c02);
-                c12 = _mm512_fmadd_ps(a1, b, c12);
-                c22 = _mm512_fmadd_ps(a2, b, c22);
-                c32 = _mm512_fmadd_ps(a3, b, c32);
-                let b = load(pb3.wrapping_add(p));
-                c03 = _mm512_fmadd_ps(a0, b, c03);
-                c13 = _mm512_fmadd_ps(a1, b, c13);
-                c23 = _mm512_fmadd_ps(a2, b, c23);
-                c33 = _mm512_fmadd_ps(a3, b, c33);
+                // Column j of the tile: one load of B's row, four FMAs.
+                macro_rules! column {
+                    ($pb:ident, $c0:ident, $c1:ident, $c2:ident, $c3:ident) => {
+                        let b = load($pb.wrapping_add(p));
+                        $c0 = _mm512_fmadd_ps(a0, b, $c0);
+                        $c1 = _mm512_fmadd_ps(a1, b, $c1);
+                        $c2 = _mm512_fmadd_ps(a2, b, $c2);
+                        $c3 = _mm512_fmadd_ps(a3, b, $c3);
+                    };
+                }
+                column!(pb0, c00, c10, c20, c30);
+                column!(pb1, c01, c11, c21, c31);
+                column!(pb2, c02, c12, c22, c32);
+                column!(pb3, c03, c13, c23, c33);
                 p += LANES;
             }
             let c: [[__m512; TILE]; TILE] = [
