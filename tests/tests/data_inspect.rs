@@ -478,7 +478,8 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
 #[test]
 fn inspect_names_what_training_rejects_and_broken_files() {
     use dhm_data::keypoints::{Hand, read_keypoints, write_keypoints};
-    use dhm_data::pickle::{DepthMap, PickleProtocol, read_depth_map, write_depth_map};
+    use dhm_data::pickle::{PickleProtocol, read_depth_map, write_depth_map};
+    use dhm_raster::DepthMap;
     let dir = TempDir::new("rejects");
     let root = dir.0.join("data");
     synthesize_small(&root);
@@ -510,14 +511,17 @@ fn inspect_names_what_training_rejects_and_broken_files() {
     let t = DepthMap {
         width: m.height,
         height: m.width,
-        depth_mm: (0..m.width * m.height)
-            .map(|i| m.depth_mm[(i % m.height) * m.width + i / m.height])
+        depth: (0..(m.width * m.height) as usize)
+            .map(|i| {
+                let (w, h) = (m.width as usize, m.height as usize);
+                m.depth[(i % h) * w + i / h]
+            })
             .collect(),
     };
     write_depth_map(&d, &t, PickleProtocol::V2).unwrap();
     let d = layout.depth_path(SUBJECT, 1, "400001");
     let mut m = read_depth_map(&d).unwrap();
-    m.depth_mm[0] = 20_000.0;
+    m.depth[0] = 20_000.0;
     write_depth_map(&d, &m, PickleProtocol::V2).unwrap();
 
     let args = small_args(&root, 0);

@@ -117,7 +117,7 @@ fn render_writes_reference_depth_maps_that_match_the_pose() {
         for joint in [10usize, 14, 6, 21] {
             let (u, v, z) = cam.project(posed.joints[joint]);
             let (i, j) = (u.round(), v.round());
-            let d = map.depth_mm[j as usize * map.width + i as usize] as f64;
+            let d = map.at(i as usize, j as usize) as f64;
             let nearest = projected
                 .iter()
                 .filter(|(pu, pv, _)| (pu - i).hypot(pv - j) < 2.5)

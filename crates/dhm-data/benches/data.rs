@@ -7,8 +7,9 @@ use std::path::Path;
 
 use dhm_data::augment::{Augmentation, augment_chw};
 use dhm_data::crop::{CropBox, DepthInterpolation, ImageSize, crop_affine, warp_depth, warp_rgb};
-use dhm_data::pickle::{DepthMap, PickleProtocol, numpy_pickle_f32, parse_numpy_pickle};
+use dhm_data::pickle::{PickleProtocol, numpy_pickle_f32, parse_numpy_pickle};
 use dhm_data::ply::{PlyFormat, TriangleMesh, format_ply, parse_ply};
+use dhm_raster::DepthMap;
 
 fn main() {
     divan::main();
@@ -30,7 +31,7 @@ fn depth() -> DepthMap {
     DepthMap {
         width: w,
         height: h,
-        depth_mm: (0..w * h)
+        depth: (0..w * h)
             .map(|i| {
                 if (i % w) > 100 && (i % w) < 250 {
                     800.0 + (i % 97) as f32
@@ -73,7 +74,7 @@ fn warp_depth_334x512_to_256(bencher: divan::Bencher, mode: DepthInterpolation) 
 #[divan::bench(args = [PickleProtocol::V2, PickleProtocol::V4])]
 fn read_depth_pickle_512x334(bencher: divan::Bencher, protocol: PickleProtocol) {
     let d = depth();
-    let bytes = numpy_pickle_f32(d.height, d.width, &d.depth_mm, protocol);
+    let bytes = numpy_pickle_f32(d.height as usize, d.width as usize, &d.depth, protocol);
     bencher.bench(|| parse_numpy_pickle(Path::new("bench.pkl"), divan::black_box(&bytes)).unwrap());
 }
 

@@ -400,7 +400,7 @@ impl ExampleLoader {
                     out.height,
                 );
                 Some(Arc::new(Crop {
-                    pixels: Arc::new(warped.depth_mm),
+                    pixels: Arc::new(warped.depth),
                     camera,
                 }))
             }

@@ -40,7 +40,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::keypoints::{JOINT_COUNT, JointAnnotation};
 use crate::krt::CameraCalibration;
-use crate::pickle::DepthMap;
+use dhm_raster::DepthMap;
 
 /// A 2x3 affine `[[a, b, c], [d, e, f]]`: `x' = a x + b y + c`, `y' = d x + e y + f`.
 pub type Affine2 = [[f64; 3]; 2];
@@ -319,7 +319,7 @@ pub enum DepthInterpolation {
 pub fn sample_depth(depth: &DepthMap, x: f64, y: f64, mode: DepthInterpolation) -> f32 {
     let (w, h) = (depth.width as i64, depth.height as i64);
     let tap = |i: i64, j: i64| -> Option<f32> {
-        (i >= 0 && j >= 0 && i < w && j < h).then(|| depth.depth_mm[(j * w + i) as usize])
+        (i >= 0 && j >= 0 && i < w && j < h).then(|| depth.depth[(j * w + i) as usize])
     };
     let nearest = || tap(nearest_index(x), nearest_index(y)).unwrap_or(0.0);
     if mode == DepthInterpolation::Nearest {
@@ -375,9 +375,9 @@ pub fn warp_depth(
         }
     }
     DepthMap {
-        width: out.width as usize,
-        height: out.height as usize,
-        depth_mm: values,
+        width: out.width,
+        height: out.height,
+        depth: values,
     }
 }
 
@@ -595,7 +595,7 @@ mod tests {
         DepthMap {
             width: 2,
             height: 2,
-            depth_mm: values.to_vec(),
+            depth: values.to_vec(),
         }
     }
 
@@ -677,7 +677,7 @@ mod tests {
             DepthInterpolation::BilinearIfAllValid,
         );
         assert_eq!((w.width, w.height), (1, 1));
-        assert!((w.depth_mm[0] - 250.0).abs() < 1e-4);
+        assert!((w.depth[0] - 250.0).abs() < 1e-4);
         let two = ImageSize {
             width: 2,
             height: 2,
@@ -712,8 +712,8 @@ mod tests {
             two,
             DepthInterpolation::BilinearIfAllValid,
         );
-        for (got, want) in w.depth_mm.iter().zip([100.0, 150.0, 300.0, 350.0]) {
-            assert!((got - want).abs() < 1e-4, "{:?}", w.depth_mm);
+        for (got, want) in w.depth.iter().zip([100.0, 150.0, 300.0, 350.0]) {
+            assert!((got - want).abs() < 1e-4, "{:?}", w.depth);
         }
     }
 

@@ -776,7 +776,7 @@ fn depth_stats(paths: &[PathBuf], image: ImageSize) -> Result<DepthStats, DataEr
             implausible.not_finite += bad.not_finite;
         }
         let before = n;
-        for &d in &map.depth_mm {
+        for &d in &map.depth {
             if d > 0.0 && d <= crate::validate::MAX_DEPTH_MM {
                 let d = d as f64;
                 lo = lo.min(d);
@@ -1017,7 +1017,7 @@ pub fn contact_sheet(
             let gray = dhm_raster::shade::depth_to_gray(&dhm_raster::DepthMap {
                 width: out.width,
                 height: out.height,
-                depth: warped.depth_mm,
+                depth: warped.depth,
             });
             image::RgbImage::from_fn(out.width, out.height, |i, j| {
                 let g = gray[(j * out.width + i) as usize];

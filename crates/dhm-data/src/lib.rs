@@ -57,7 +57,7 @@ pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};
 pub use layout::{
     DatasetLayout, DatasetReport, Sample, SampleRequirements, SplitConfig, SplitPart, SplitSource,
 };
-pub use pickle::{DepthMap, NumpyArray, PickleProtocol};
+pub use pickle::{NumpyArray, PickleProtocol};
 pub use ply::{PlyFormat, TriangleMesh};
 
 #[cfg(test)]

@@ -22,6 +22,8 @@ use std::rc::Rc;
 
 use serde::{Deserialize, Serialize};
 
+use dhm_raster::DepthMap;
+
 use crate::error::{DataError, read_bytes, write_bytes};
 
 /// A numeric numpy array, converted to `f64`, in C (row-major) order.
@@ -660,24 +662,6 @@ pub fn read_numpy_pickle(path: &Path) -> Result<NumpyArray, DataError> {
     parse_numpy_pickle(path, &read_bytes(path)?)
 }
 
-/// A depth map: camera z in mm per pixel, 0 = no depth.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct DepthMap {
-    /// Columns.
-    pub width: usize,
-    /// Rows.
-    pub height: usize,
-    /// Row-major `height x width` depths (mm).
-    pub depth_mm: Vec<f32>,
-}
-
-impl DepthMap {
-    /// Depth at column `x`, row `y`.
-    pub fn at(&self, x: usize, y: usize) -> f32 {
-        self.depth_mm[y * self.width + x]
-    }
-}
-
 /// Reads a reference `depthmap<cam>.pkl`: a 2-D numeric numpy array.
 /// Non-finite or negative depths are a [`DataError::Invalid`] naming the
 /// first bad pixel.
@@ -706,10 +690,19 @@ pub fn depth_map_from_array(path: &Path, array: NumpyArray) -> Result<DepthMap, 
             ),
         ));
     }
+    let side = |n: usize, what: &str| {
+        u32::try_from(n).map_err(|_| {
+            DataError::invalid(
+                path,
+                "shape",
+                format!("{what} {n} is too large for a depth map"),
+            )
+        })
+    };
     Ok(DepthMap {
-        width,
-        height,
-        depth_mm: array.values.iter().map(|&v| v as f32).collect(),
+        width: side(width, "width")?,
+        height: side(height, "height")?,
+        depth: array.values.iter().map(|&v| v as f32).collect(),
     })
 }
 
@@ -844,7 +837,12 @@ pub fn write_depth_map(
 ) -> Result<(), DataError> {
     write_bytes(
         path,
-        &numpy_pickle_f32(depth.height, depth.width, &depth.depth_mm, protocol),
+        &numpy_pickle_f32(
+            depth.height as usize,
+            depth.width as usize,
+            &depth.depth,
+            protocol,
+        ),
     )
 }
 

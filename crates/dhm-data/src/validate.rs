@@ -22,7 +22,7 @@ use serde::{Deserialize, Serialize};
 use crate::crop::{ImageSize, hand_crop_box, project_valid_joints};
 use crate::krt::CameraCalibration;
 use crate::layout::Sample;
-use crate::pickle::DepthMap;
+use dhm_raster::DepthMap;
 
 /// Largest plausible depth (mm): 10 m, far beyond any capture studio.
 pub const MAX_DEPTH_MM: f32 = 10_000.0;
@@ -139,7 +139,7 @@ impl ImplausibleDepth {
     /// Counts the implausible pixels of a map.
     pub fn of(map: &DepthMap) -> Self {
         let mut c = Self::default();
-        for &d in &map.depth_mm {
+        for &d in &map.depth {
             if !d.is_finite() {
                 c.not_finite += 1;
             } else if d < 0.0 {
@@ -248,7 +248,7 @@ mod tests {
         let map = DepthMap {
             width: 5,
             height: 1,
-            depth_mm: vec![0.0, 700.0, -1.0, 20_000.0, f32::NAN],
+            depth: vec![0.0, 700.0, -1.0, 20_000.0, f32::NAN],
         };
         let c = ImplausibleDepth::of(&map);
         assert_eq!(

@@ -5,9 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use dhm_data::pickle::{
-    DepthMap, PickleProtocol, numpy_pickle_f32, parse_numpy_pickle, read_depth_map,
-    read_numpy_pickle, write_depth_map,
+    PickleProtocol, numpy_pickle_f32, parse_numpy_pickle, read_depth_map, read_numpy_pickle,
+    write_depth_map,
 };
+use dhm_raster::DepthMap;
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -83,7 +84,7 @@ fn python_loads_our_writer_output() {
     let depth = DepthMap {
         width: 300,
         height: 2,
-        depth_mm: (0..600)
+        depth: (0..600)
             .map(|i| {
                 if i % 7 == 0 {
                     0.0

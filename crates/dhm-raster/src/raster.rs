@@ -100,15 +100,24 @@ pub struct Fragments {
     pub depth: Vec<f32>,
 }
 
-/// One depth map, row-major `[H][W]`, camera z in mm, 0 = background.
-#[derive(Clone, Debug, PartialEq)]
+/// One depth map, row-major `[H][W]`, camera z in mm, 0 = background (or
+/// no measurement): what the renderer draws and what a capture's depth
+/// pickles hold.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct DepthMap {
     /// Width `W`.
     pub width: u32,
     /// Height `H`.
     pub height: u32,
-    /// `[H][W]` depth values.
+    /// `[H][W]` depth values (mm).
     pub depth: Vec<f32>,
+}
+
+impl DepthMap {
+    /// Depth at column `x`, row `y`.
+    pub fn at(&self, x: usize, y: usize) -> f32 {
+        self.depth[y * self.width as usize + x]
+    }
 }
 
 /// Vertices of one view: camera space (f64) and output-image position (f32).

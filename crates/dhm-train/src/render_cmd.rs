@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, Result};
 use burn::tensor::{DType, Device};
 use dhm_data::krt::{KrtReadConfig, read_krt};
-use dhm_data::pickle::{DepthMap as PickledDepth, PickleProtocol, write_depth_map};
+use dhm_data::pickle::{PickleProtocol, write_depth_map};
 use dhm_model::HandModel;
 use dhm_raster::{Camera, Faces, RasterConfig, depth_png, render_depth_maps};
 
@@ -72,12 +72,7 @@ pub fn run_render(
     let mut views = Vec::new();
     for (map, calib) in maps.iter().zip(&set.cameras) {
         let pkl = out.join(format!("depthmap{}.pkl", calib.name));
-        let pickled = PickledDepth {
-            width: map.width as usize,
-            height: map.height as usize,
-            depth_mm: map.depth.clone(),
-        };
-        write_depth_map(&pkl, &pickled, PickleProtocol::V2)?;
+        write_depth_map(&pkl, map, PickleProtocol::V2)?;
         let png = out.join(format!("depth{}.png", calib.name));
         dhm_model::atomic::write_atomic(&png, &depth_png(map)?)
             .with_context(|| format!("{}: cannot write", png.display()))?;

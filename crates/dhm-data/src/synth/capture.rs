@@ -308,9 +308,9 @@ pub fn synthesize(
                     Some(&background),
                 )?;
                 let depth = DepthMap {
-                    width: frags.width as usize,
-                    height: frags.height as usize,
-                    depth_mm: frags.depth,
+                    width: frags.width,
+                    height: frags.height,
+                    depth: frags.depth,
                 };
                 write_depth_map(
                     &layout.depth_path(subject, pf.frame, &calib.name),

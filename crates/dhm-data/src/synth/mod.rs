@@ -48,7 +48,9 @@ use crate::error::DataError;
 use crate::keypoints::{JOINT_COUNT, JointAnnotation, THUMB0, write_keypoints};
 use crate::krt::{CameraCalibration, write_krt};
 use crate::layout::{DatasetLayout, SplitConfig};
-use crate::pickle::{DepthMap, PickleProtocol, write_depth_map};
+use dhm_raster::DepthMap;
+
+use crate::pickle::{PickleProtocol, write_depth_map};
 use crate::ply::{PlyFormat, TriangleMesh, write_ply};
 
 mod cameras;
