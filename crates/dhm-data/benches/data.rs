@@ -106,6 +106,6 @@ fn scan() -> TriangleMesh {
 
 #[divan::bench(args = [PlyFormat::BinaryLittleEndian, PlyFormat::Ascii])]
 fn read_ply_12k_vertices(bencher: divan::Bencher, format: PlyFormat) {
-    let bytes = format_ply(&scan(), format);
+    let bytes = format_ply(&scan(), None, format);
     bencher.bench(|| parse_ply(Path::new("bench.ply"), divan::black_box(&bytes)).unwrap());
 }

@@ -542,9 +542,22 @@ pub fn read_ply(path: &Path) -> Result<TriangleMesh, DataError> {
     parse_ply(path, &read_bytes(path)?)
 }
 
-/// Encodes a mesh as PLY: `float x y z` (positions rounded to f32) and
-/// `list uchar int vertex_indices`.
-pub fn format_ply(mesh: &TriangleMesh, format: PlyFormat) -> Vec<u8> {
+/// Encodes a mesh as PLY: `float x y z` (positions rounded to f32), `uchar
+/// red green blue` when per-vertex colours are given, and `list uchar int
+/// vertex_indices`.
+///
+/// # Panics
+/// If `colors` is given and not one per vertex.
+pub fn format_ply(mesh: &TriangleMesh, colors: Option<&[[u8; 3]]>, format: PlyFormat) -> Vec<u8> {
+    if let Some(c) = colors {
+        assert_eq!(
+            c.len(),
+            mesh.positions.len(),
+            "format_ply: {} colours for {} vertices",
+            c.len(),
+            mesh.positions.len()
+        );
+    }
     let name = match format {
         PlyFormat::Ascii => "ascii",
         PlyFormat::BinaryLittleEndian => "binary_little_endian",
@@ -553,17 +566,27 @@ pub fn format_ply(mesh: &TriangleMesh, format: PlyFormat) -> Vec<u8> {
     let mut header = String::new();
     let _ = write!(
         header,
-        "ply\nformat {name} 1.0\ncomment dhm-data\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n\
-element face {}\nproperty list uchar int vertex_indices\nend_header\n",
+        "ply\nformat {name} 1.0\ncomment dhm-data\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n",
         mesh.positions.len(),
+    );
+    if colors.is_some() {
+        header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
+    }
+    let _ = write!(
+        header,
+        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
         mesh.triangles.len()
     );
     let mut out = header.into_bytes();
     match format {
         PlyFormat::Ascii => {
             let mut body = String::new();
-            for p in &mesh.positions {
-                let _ = writeln!(body, "{} {} {}", p[0] as f32, p[1] as f32, p[2] as f32);
+            for (k, p) in mesh.positions.iter().enumerate() {
+                let _ = write!(body, "{} {} {}", p[0] as f32, p[1] as f32, p[2] as f32);
+                if let Some(c) = colors {
+                    let _ = write!(body, " {} {} {}", c[k][0], c[k][1], c[k][2]);
+                }
+                body.push('\n');
             }
             for t in &mesh.triangles {
                 let _ = writeln!(body, "3 {} {} {}", t[0], t[1], t[2]);
@@ -572,7 +595,7 @@ element face {}\nproperty list uchar int vertex_indices\nend_header\n",
         }
         PlyFormat::BinaryLittleEndian | PlyFormat::BinaryBigEndian => {
             let big = format == PlyFormat::BinaryBigEndian;
-            for p in &mesh.positions {
+            for (k, p) in mesh.positions.iter().enumerate() {
                 for &c in p {
                     let c = c as f32;
                     out.extend(if big {
@@ -580,6 +603,9 @@ element face {}\nproperty list uchar int vertex_indices\nend_header\n",
                     } else {
                         c.to_le_bytes()
                     });
+                }
+                if let Some(c) = colors {
+                    out.extend(c[k]);
                 }
             }
             for t in &mesh.triangles {
@@ -600,7 +626,7 @@ element face {}\nproperty list uchar int vertex_indices\nend_header\n",
 
 /// Writes a mesh as PLY (see [`format_ply`]).
 pub fn write_ply(path: &Path, mesh: &TriangleMesh, format: PlyFormat) -> Result<(), DataError> {
-    write_bytes(path, &format_ply(mesh, format))
+    write_bytes(path, &format_ply(mesh, None, format))
 }
 
 #[cfg(test)]
@@ -686,17 +712,28 @@ property list uchar int vertex_indices\nend_header\n"
             PlyFormat::BinaryBigEndian,
         ] {
             assert_eq!(
-                parse_ply(p(), &format_ply(&mesh, format)).unwrap(),
+                parse_ply(p(), &format_ply(&mesh, None, format)).unwrap(),
                 mesh,
                 "{format:?}"
             );
+            // Per-vertex colours are extra properties the reader skips.
+            let colors: Vec<[u8; 3]> = (0..mesh.positions.len() as u8)
+                .map(|k| [k, 200, 255 - k])
+                .collect();
+            let colored = format_ply(&mesh, Some(&colors), format);
+            assert!(String::from_utf8_lossy(&colored).contains("property uchar red\n"));
+            assert_eq!(
+                parse_ply(p(), &colored).unwrap(),
+                mesh,
+                "{format:?} with colours"
+            );
         }
-        let text = String::from_utf8(format_ply(&mesh, PlyFormat::Ascii)).unwrap();
+        let text = String::from_utf8(format_ply(&mesh, None, PlyFormat::Ascii)).unwrap();
         assert!(
             text.ends_with("end_header\n0 0 0\n1 0 0\n1 1 0\n0 1 2.5\n3 0 1 2\n3 0 2 3\n3 3 2 1\n"),
             "{text}"
         );
-        let bin = format_ply(&mesh, PlyFormat::BinaryLittleEndian);
+        let bin = format_ply(&mesh, None, PlyFormat::BinaryLittleEndian);
         let header_len = bin.windows(11).position(|w| w == b"end_header\n").unwrap() + 11;
         assert_eq!(bin.len() - header_len, 4 * 12 + 3 * 13);
     }
@@ -731,7 +768,7 @@ property list uchar int vertex_indices\nend_header\n"
 
         let e = parse_ply(p(), b"obj\n").unwrap_err().to_string();
         assert!(e.contains("000123.ply:1:") && e.contains("magic"), "{e}");
-        let mut nan = format_ply(&expected(), PlyFormat::BinaryLittleEndian);
+        let mut nan = format_ply(&expected(), None, PlyFormat::BinaryLittleEndian);
         let at = nan.len() - 3 * 13 - 4;
         nan[at..at + 4].copy_from_slice(&f32::NAN.to_le_bytes());
         let e = parse_ply(p(), &nan).unwrap_err().to_string();
@@ -741,7 +778,7 @@ property list uchar int vertex_indices\nend_header\n"
     #[test]
     fn random_and_mutated_bytes_never_panic() {
         let mut rng = crate::test_rng::Rng::new(5);
-        let good = format_ply(&expected(), PlyFormat::BinaryLittleEndian);
+        let good = format_ply(&expected(), None, PlyFormat::BinaryLittleEndian);
         for _ in 0..2000 {
             let mut b = good.clone();
             for _ in 0..1 + rng.below(3) {

@@ -710,9 +710,8 @@ pub fn write_obj_with_colors(
     )
 }
 
-/// Writes a binary little-endian PLY: `float x y z` (rounded to `f32`),
-/// `uchar red green blue` when colours are given, and
-/// `list uchar int vertex_indices`.
+/// Writes a binary little-endian PLY ([`dhm_data::ply::format_ply`]):
+/// positions rounded to `f32`, per-vertex colours when given.
 ///
 /// # Shapes
 /// - verts: `[V]`, faces: `[F]`, colors: `[V]` if given.
@@ -723,38 +722,14 @@ pub fn write_ply_with_colors(
     colors: Option<&[[u8; 3]]>,
 ) -> Result<(), MeshViewError> {
     check_mesh_file(verts, faces, colors).map_err(input_err(path))?;
-    let mut header = format!(
-        "ply\nformat binary_little_endian 1.0\ncomment dhm mesh (mm)\nelement vertex {}\n\
-property float x\nproperty float y\nproperty float z\n",
-        verts.len()
-    );
-    if colors.is_some() {
-        header.push_str("property uchar red\nproperty uchar green\nproperty uchar blue\n");
-    }
-    let _ = write!(
-        header,
-        "element face {}\nproperty list uchar int vertex_indices\nend_header\n",
-        faces.len()
-    );
-    let per_vertex = 12 + if colors.is_some() { 3 } else { 0 };
-    let mut out = Vec::with_capacity(header.len() + per_vertex * verts.len() + 13 * faces.len());
-    out.extend_from_slice(header.as_bytes());
-    for (k, p) in verts.iter().enumerate() {
-        for &c in p {
-            out.extend_from_slice(&(c as f32).to_le_bytes());
-        }
-        if let Some(c) = colors {
-            out.extend_from_slice(&c[k]);
-        }
-    }
-    for f in faces {
-        out.push(3);
-        for &i in f {
-            // Indices were checked against the vertex count; PLY `int` is signed.
-            out.extend_from_slice(&(i as i32).to_le_bytes());
-        }
-    }
-    write_file(path, &out)
+    let mesh = dhm_data::ply::TriangleMesh {
+        positions: verts.to_vec(),
+        triangles: faces.to_vec(),
+    };
+    write_file(
+        path,
+        &dhm_data::ply::format_ply(&mesh, colors, dhm_data::ply::PlyFormat::BinaryLittleEndian),
+    )
 }
 
 #[cfg(test)]
