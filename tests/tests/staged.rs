@@ -167,7 +167,13 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
         burn::tensor::TensorData::new(theta.iter().map(|&x| x as f32).collect::<Vec<_>>(), [1, 28]),
         &device,
     );
-    let pred = trained.decode(&rig, t, dhm_skin::RootMode::Identity);
+    let pred = trained.decode(
+        &rig,
+        t,
+        dhm_skin::RootMode::Identity,
+        dhm_skin::Kernels::Tensor,
+        None,
+    );
     let want = pred.hand.vertices.try_into_vec_as::<f64>().unwrap();
     let worst = posed
         .vertices

@@ -10,12 +10,11 @@ use burn::module::{ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossInputs, PoseTarget};
-use dhm_model::nn::Kernels;
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::rng::SplitMix64;
-use dhm_skin::{RootMode, SkinningPath};
+use dhm_skin::{Kernels, RootMode};
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 use dhm_train::step::{
@@ -139,6 +138,8 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
             target_joints: target.clone(),
             joint_weights: Some(valid.clone()),
         },
+        Kernels::Tensor,
+        None,
     );
     let depth = depth_pixel_sum(
         pred.hand.vertices.clone(),
@@ -184,7 +185,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
             target: &depth_target,
             beta_mm: beta,
         }),
-        skinning: SkinningPath::Host,
+        skinning: Kernels::Host,
     };
     let (terms, backward) = step_losses(&model, theta, &inputs, &mut StepTimes::default()).unwrap();
     let backward = backward.with_backbone(backbone);

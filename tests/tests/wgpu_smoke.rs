@@ -5,7 +5,7 @@
 
 use burn::tensor::{DType, Device, DeviceKind, Tensor, TensorData};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
-use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
+use dhm_skin::{Kernels, PoseInput, RootMode, euler_from_theta, pose_hand};
 
 fn pose(device: &Device, model: &HandModel) -> (Vec<f32>, Vec<f32>) {
     let rig = model.rig(device, DType::F32);
@@ -19,7 +19,7 @@ fn pose(device: &Device, model: &HandModel) -> (Vec<f32>, Vec<f32>) {
             vertex_offset: None,
             skinning_weights: None,
             root: RootMode::Rest,
-            skinning: SkinningPath::Tensor,
+            skinning: Kernels::Tensor,
         },
     );
     let v = out.vertices.clone().try_into_vec_as::<f32>().unwrap();
@@ -182,7 +182,7 @@ fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec
             vertex_offset: None,
             skinning_weights: None,
             root: RootMode::Rest,
-            skinning: SkinningPath::Tensor,
+            skinning: Kernels::Tensor,
         },
     );
     let faces = Faces::new(model.faces().to_vec(), nv).unwrap();
@@ -367,7 +367,7 @@ fn wgpu_render_depth_matches_flex() {
 fn decoder_step_probe(
     device: &Device,
     model: &HandModel,
-    skinning: SkinningPath,
+    skinning: Kernels,
 ) -> Vec<(String, Vec<f32>)> {
     use burn::module::{Module, ModuleVisitor, Param};
     use burn::optim::GradientsParams;
@@ -472,11 +472,11 @@ fn decoder_step_probe(
 #[test]
 fn wgpu_decoder_step_matches_flex() {
     let model = HandModel::load(&bundled_low_res_hand_model_dir()).unwrap();
-    let cpu = decoder_step_probe(&Device::flex().autodiff(), &model, SkinningPath::Host);
+    let cpu = decoder_step_probe(&Device::flex().autodiff(), &model, Kernels::Host);
     let gpu = decoder_step_probe(
         &Device::wgpu(DeviceKind::DefaultDevice).autodiff(),
         &model,
-        SkinningPath::Tensor,
+        Kernels::Tensor,
     );
     assert_eq!(cpu.len(), gpu.len());
     let mut failures = Vec::new();

@@ -20,9 +20,10 @@ use burn::module::Module;
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor};
 use dhm_model::nn::{
-    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoder,
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoder,
     PoseEncoderConfig, ResNetConfig, ResNetDepth,
 };
+use dhm_skin::Kernels;
 use dhm_skin::NUM_DOF;
 
 const V: usize = 12_553;

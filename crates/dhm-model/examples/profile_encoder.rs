@@ -8,7 +8,8 @@ use std::time::Instant;
 
 use burn::optim::GradientsParams;
 use burn::tensor::{Device, Distribution, Tensor};
-use dhm_model::nn::{EncoderHead, Kernels, PoseEncoderConfig, ResNetConfig, ResNetDepth};
+use dhm_model::nn::{EncoderHead, PoseEncoderConfig, ResNetConfig, ResNetDepth};
+use dhm_skin::Kernels;
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).collect();

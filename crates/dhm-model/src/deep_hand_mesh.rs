@@ -4,10 +4,10 @@
 use burn::config::Config;
 use burn::module::Module;
 use burn::tensor::{Device, Tensor};
-use dhm_skin::{PoseInput, PosedHand, Rig, RootMode, SkinningPath, euler_from_theta, pose_hand};
+use dhm_skin::{Kernels, PoseInput, PosedHand, Rig, RootMode, euler_from_theta, pose_hand};
 
 use crate::nn::{
-    Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, Kernels, PoseEncoder,
+    Correctives, HandDecoder, HandDecoderConfig, IdentityCorrectives, PoseEncoder,
     PoseEncoderConfig, SkeletonCorrectiveForm, VertexCorrectiveTape,
 };
 
@@ -64,69 +64,54 @@ pub struct HandPrediction {
 }
 
 impl DeepHandMesh {
-    /// Poses the hand for given pose vectors (the decoder half).
+    /// Poses the hand for given pose vectors (the decoder half), for
+    /// inference and evaluation.
     ///
     /// Steps: theta to Euler angles; the decoder's correctives; the refined
-    /// skeleton, root placement, forward kinematics and LBS.
-    ///
-    /// # Shapes
-    /// - theta: `[B, 28]`
-    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
-    pub fn decode(&self, rig: &Rig, theta: Tensor<2>, root: RootMode) -> HandPrediction {
-        self.decode_with(rig, theta, root, &self.decoder.identity_correctives())
-    }
-
-    /// [`DeepHandMesh::decode`] with the decoder's beta-only correctives
-    /// computed beforehand ([`HandDecoder::identity_correctives`]): what
-    /// inference does for every batch after the first.
+    /// skeleton, root placement, forward kinematics and LBS. `identity` is
+    /// the decoder's beta-only correctives computed beforehand
+    /// ([`HandDecoder::identity_correctives`], what inference does for every
+    /// batch after the first); `None` computes them. With
+    /// [`Kernels::Host`] on an autodiff device, backpropagate through
+    /// [`dhm_skin::StagedBackward`] (the vertices are a leaf).
     ///
     /// # Shapes
     /// - theta: `[B, 28]`; identity: as [`IdentityCorrectives`]
     /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
-    pub fn decode_with(
+    pub fn decode(
         &self,
         rig: &Rig,
         theta: Tensor<2>,
         root: RootMode,
-        identity: &IdentityCorrectives,
-    ) -> HandPrediction {
-        self.decode_with_path(rig, theta, root, identity, SkinningPath::Tensor)
-    }
-
-    /// [`DeepHandMesh::decode_with`] with a choice of LBS implementation.
-    /// With [`SkinningPath::Host`] on an autodiff device, backpropagate
-    /// through [`dhm_skin::StagedBackward`] (the vertices are a leaf).
-    ///
-    /// # Shapes
-    /// - theta: `[B, 28]`; identity: as [`IdentityCorrectives`]
-    /// - returns: joints `[B, J, 3]`, vertices `[B, V, 3]` (mm)
-    pub fn decode_with_path(
-        &self,
-        rig: &Rig,
-        theta: Tensor<2>,
-        root: RootMode,
-        identity: &IdentityCorrectives,
-        skinning: SkinningPath,
+        kernels: Kernels,
+        identity: Option<&IdentityCorrectives>,
     ) -> HandPrediction {
         check_theta(&theta);
         // 1. Euler angles.
         let euler = euler_from_theta(theta.clone());
         // 2. Correctives.
+        let computed;
+        let identity = match identity {
+            Some(i) => i,
+            None => {
+                computed = self.decoder.identity_correctives();
+                &computed
+            }
+        };
         let correctives = self
             .decoder
             .forward_with(theta.clone(), euler.clone(), identity);
         // 3. Skeleton, root, FK, LBS.
         let form = self.decoder.skeleton_form();
-        Self::pose_with(rig, theta, euler, correctives, form, root, skinning)
+        Self::pose_with(rig, theta, euler, correctives, form, root, kernels)
     }
 
-    /// [`DeepHandMesh::decode_with_path`] for training: the vertex
-    /// correctives take the decoder's hand-written backward
+    /// [`DeepHandMesh::decode`] for training: the vertex correctives take
+    /// the decoder's hand-written backward
     /// ([`crate::nn::HandDecoder::forward_with_tape`]); after the backward,
     /// call [`VertexCorrectiveTape::register_grads`] to add their parameter
-    /// gradients. With [`SkinningPath::Host`] (the CPU backends) the vertex
-    /// correctives' products also run on the host
-    /// ([`Kernels::Host`]).
+    /// gradients. With [`Kernels::Host`] (the CPU backends) the vertex
+    /// correctives' products also run on the host.
     ///
     /// # Shapes
     /// - theta: `[B, 28]`
@@ -136,14 +121,10 @@ impl DeepHandMesh {
         rig: &Rig,
         theta: Tensor<2>,
         root: RootMode,
-        skinning: SkinningPath,
+        kernels: Kernels,
     ) -> (HandPrediction, VertexCorrectiveTape) {
         check_theta(&theta);
         let euler = euler_from_theta(theta.clone());
-        let kernels = match skinning {
-            SkinningPath::Host => Kernels::Host,
-            SkinningPath::Tensor => Kernels::Tensor,
-        };
         let (correctives, tape) =
             self.decoder
                 .forward_with_tape(theta.clone(), euler.clone(), kernels);
@@ -155,7 +136,7 @@ impl DeepHandMesh {
                 correctives,
                 self.decoder.skeleton_form(),
                 root,
-                skinning,
+                kernels,
             ),
             tape,
         )
@@ -172,7 +153,7 @@ impl DeepHandMesh {
         mut correctives: Correctives,
         form: SkeletonCorrectiveForm,
         root: RootMode,
-        skinning: SkinningPath,
+        skinning: Kernels,
     ) -> HandPrediction {
         correctives.skeleton = correctives
             .skeleton
@@ -210,6 +191,6 @@ impl DeepHandMesh {
     /// - returns: as [`DeepHandMesh::decode`]
     pub fn forward(&self, rig: &Rig, images: Tensor<4>, root: RootMode) -> HandPrediction {
         let theta = self.encoder.forward(images);
-        self.decode(rig, theta, root)
+        self.decode(rig, theta, root, Kernels::Tensor, None)
     }
 }

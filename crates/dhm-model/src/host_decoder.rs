@@ -16,7 +16,7 @@
 //! widest vector unit at run time (`pulp`). For one sample the kernel skips
 //! the hidden units the ReLU zeroed, which skips their rows of `W2`.
 //!
-//! The tensor path ([`crate::DeepHandMesh::decode_with_path`]) is the
+//! The tensor path ([`crate::DeepHandMesh::decode`]) is the
 //! reference; `tests::matches_the_tensor_decoder` compares the two.
 
 use std::sync::Arc;
@@ -413,9 +413,9 @@ mod tests {
     use burn::tensor::{DType, Device, Tensor, TensorData};
     use dhm_skin::rng::SplitMix64;
     use dhm_skin::synthetic::random_reference_rig;
-    use dhm_skin::{Rig, RootMode, SkinningPath, euler_from_theta};
+    use dhm_skin::{Kernels, Rig, RootMode, euler_from_theta};
 
-    /// The tensor decoder and `pose_hand` (`DeepHandMesh::decode_with_path`).
+    /// The tensor decoder and `pose_hand` (`DeepHandMesh::decode`).
     fn tensor_decode(
         decoder: &HandDecoder,
         rig: &Rig,
@@ -434,7 +434,7 @@ mod tests {
             correctives,
             decoder.skeleton_form(),
             root,
-            SkinningPath::Tensor,
+            Kernels::Tensor,
         );
         (host_f32(pred.hand.joints), host_f32(pred.hand.vertices))
     }

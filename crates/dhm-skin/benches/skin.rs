@@ -9,9 +9,7 @@ use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertice
 use dhm_skin::reference::{Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
 use dhm_skin::rng::SplitMix64;
 use dhm_skin::synthetic::random_reference_rig;
-use dhm_skin::{
-    PoseInput, PosedHand, Rig, RigData, RootMode, SkinningPath, StagedBackward, pose_hand,
-};
+use dhm_skin::{Kernels, PoseInput, PosedHand, Rig, RigData, RootMode, StagedBackward, pose_hand};
 
 const V: usize = 12_553;
 
@@ -30,7 +28,7 @@ fn inputs(b: usize, device: &Device) -> (Tensor<3>, Tensor<3>, Tensor<3>) {
 }
 
 fn run(rig: &Rig, euler: Tensor<3>, ds: Tensor<3>, off: Tensor<3>) -> Tensor<3> {
-    run_with(rig, euler, ds, off, SkinningPath::Tensor).vertices
+    run_with(rig, euler, ds, off, Kernels::Tensor).vertices
 }
 
 fn run_with(
@@ -38,7 +36,7 @@ fn run_with(
     euler: Tensor<3>,
     ds: Tensor<3>,
     off: Tensor<3>,
-    skinning: SkinningPath,
+    skinning: Kernels,
 ) -> PosedHand {
     pose_hand(
         rig,
@@ -83,14 +81,14 @@ fn fk_lbs_forward_backward(bencher: divan::Bencher, b: usize) {
     });
 }
 
-/// [`fk_lbs_forward`] with the sparse host LBS kernel (`SkinningPath::Host`).
+/// [`fk_lbs_forward`] with the sparse host LBS kernel (`Kernels::Host`).
 #[divan::bench(args = [1, 32], sample_count = 20)]
 fn fk_lbs_forward_host(bencher: divan::Bencher, b: usize) {
     let device = Device::flex();
     let rig = Rig::new(&random_reference_rig(3, V), &device, DType::F32).unwrap();
     let (e, d, o) = inputs(b, &device);
     bencher.bench_local(|| {
-        let v = run_with(&rig, e.clone(), d.clone(), o.clone(), SkinningPath::Host).vertices;
+        let v = run_with(&rig, e.clone(), d.clone(), o.clone(), Kernels::Host).vertices;
         let _ = divan::black_box(v.into_data());
     });
 }
@@ -109,7 +107,7 @@ fn fk_lbs_forward_backward_host(bencher: divan::Bencher, b: usize) {
             d.clone().require_grad(),
             o.clone().require_grad(),
         );
-        let hand = run_with(&rig, e.clone(), d.clone(), o.clone(), SkinningPath::Host);
+        let hand = run_with(&rig, e.clone(), d.clone(), o.clone(), Kernels::Host);
         let mut stage = StagedBackward::new();
         let v = stage.cut_vertices(&hand);
         let grads = stage.backward(&(v * up.clone()).sum());

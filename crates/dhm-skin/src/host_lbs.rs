@@ -1,6 +1,6 @@
 //! Linear blend skinning on the host with sparse weights: the forward map
 //! and its vector-Jacobian product, for the CPU fast path
-//! ([`crate::SkinningPath::Host`]).
+//! ([`crate::Kernels::Host`]).
 //!
 //! With the skinning transforms `A_bj = [R_bj | t_bj]` (3 x 4, row-major,
 //! `T_j = G_j global_pose_inv_j` of [`crate::lbs`]) and rest vertices

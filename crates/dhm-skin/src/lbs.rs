@@ -133,21 +133,6 @@ fn blend_planar(weights: Tensor<2>, per_joint: Tensor<3>, vertices: Tensor<3>) -
     Tensor::cat(rows, 0).permute([1, 2, 0])
 }
 
-/// Which implementation skins the vertices in [`crate::pose_hand`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
-pub enum SkinningPath {
-    /// Burn tensor ops: any backend, gradients through a plain `backward()`.
-    #[default]
-    Tensor,
-    /// The sparse host kernel of [`crate::host_lbs`] (~10x faster on CPU
-    /// backends; a download and an upload on GPU ones). On an autodiff
-    /// device the posed vertices are a fresh leaf: their gradient reaches
-    /// the skinning inputs only through [`crate::StagedBackward`]. Used only
-    /// with the rig's own weights (a skinning-weight corrective falls back
-    /// to [`SkinningPath::Tensor`]).
-    Host,
-}
-
 /// Host copies of one host-skinning call, for its backward.
 #[derive(Debug, Clone)]
 pub(crate) enum HostBuffers {
@@ -205,7 +190,7 @@ impl HostBuffers {
 }
 
 /// [`linear_blend_skinning`] through the sparse host kernel
-/// ([`SkinningPath::Host`]): downloads the skinning transforms and rest
+/// ([`crate::Kernels::Host`]): downloads the skinning transforms and rest
 /// vertices, skins on the host, uploads the result. On an autodiff graph the
 /// result is a leaf and the [`HostSkinningLink`] carries what
 /// [`crate::StagedBackward`] needs; otherwise the link is `None`.

@@ -3,7 +3,7 @@
 //! (`R = Rz Ry Rx`), forward kinematics with the skeleton corrective, Kabsch
 //! root alignment, and linear blend skinning; batched, any backend, any
 //! float dtype (f32 for training, f64 for checks). LBS also has a sparse
-//! host kernel ([`host_lbs`], [`SkinningPath::Host`]) whose gradient a
+//! host kernel ([`host_lbs`], [`Kernels::Host`]) whose gradient a
 //! two-stage backward ([`StagedBackward`]) carries upstream.
 //!
 //! It knows nothing of files (`dhm-model` loads them into a [`RigData`]),
@@ -14,6 +14,7 @@ pub mod euler;
 pub mod host_fk;
 pub mod host_lbs;
 pub mod kabsch;
+mod kernels;
 pub mod kinematics;
 pub mod lbs;
 pub mod pose;
@@ -28,9 +29,10 @@ mod tensor_util;
 pub use euler::{euler_from_theta, rotation_from_euler};
 pub use host_fk::{HostRoot, HostSkeleton};
 pub use kabsch::kabsch_align;
+pub use kernels::Kernels;
 pub use kinematics::{RigidTransforms, RootTransform, forward_kinematics};
 pub use lbs::{
-    HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
+    HostSkinningLink, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
 };
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};

@@ -2,10 +2,11 @@
 
 use burn::tensor::Tensor;
 
+use crate::Kernels;
 use crate::kabsch::kabsch_align;
 use crate::kinematics::{RigidTransforms, RootTransform, forward_kinematics};
 use crate::lbs::{
-    HostSkinningLink, SkinningPath, linear_blend_skinning, linear_blend_skinning_host,
+    HostSkinningLink, linear_blend_skinning, linear_blend_skinning_host,
     linear_blend_skinning_with_weights, skinning_transforms,
 };
 use crate::rig::Rig;
@@ -45,8 +46,8 @@ pub struct PoseInput {
     pub skinning_weights: Option<Tensor<3>>,
     /// Root placement.
     pub root: RootMode,
-    /// Tensor ops or the host kernel for LBS (see [`SkinningPath`]).
-    pub skinning: SkinningPath,
+    /// Tensor ops or the host kernel for LBS (see [`Kernels`]).
+    pub skinning: Kernels,
 }
 
 /// The posed hand and the intermediate quantities the losses need.
@@ -184,13 +185,11 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
             linear_blend_skinning_with_weights(rig, w.clone(), &posed, rest_vertices.clone()),
             None,
         ),
-        (None, SkinningPath::Tensor) => (
+        (None, Kernels::Tensor) => (
             linear_blend_skinning(rig, &posed, rest_vertices.clone()),
             None,
         ),
-        (None, SkinningPath::Host) => {
-            linear_blend_skinning_host(rig, &posed, rest_vertices.clone())
-        }
+        (None, Kernels::Host) => linear_blend_skinning_host(rig, &posed, rest_vertices.clone()),
     };
     PosedHand {
         joints: posed.positions(),
@@ -276,7 +275,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Rest,
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let j = host(out.joints);
@@ -306,7 +305,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Rest,
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let j = host(out.joints);
@@ -338,7 +337,7 @@ mod tests {
                     vertex_offset: None,
                     skinning_weights: None,
                     root,
-                    skinning: SkinningPath::Tensor,
+                    skinning: Kernels::Tensor,
                 },
             );
             let v = host(out.vertices);
@@ -425,7 +424,7 @@ mod tests {
                 vertex_offset: Some(inputs[2].clone()),
                 skinning_weights: None,
                 root,
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         (out.joints, out.vertices, inputs)
@@ -486,7 +485,7 @@ mod tests {
                     target_joints: cat(&|c| c.target.clone()),
                     joint_weights: None,
                 },
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let v = host(out.vertices);
@@ -630,14 +629,14 @@ mod tests {
         };
 
         let tensor_inputs = fresh();
-        let tensor_hand = pose(&tensor_inputs, SkinningPath::Tensor);
+        let tensor_hand = pose(&tensor_inputs, Kernels::Tensor);
         assert!(tensor_hand.host_skinning.is_none());
         let tensor_rest = host(tensor_hand.rest_pose_vertices_detached(&rig));
         let tensor_verts = host(tensor_hand.vertices.clone());
         let tensor_grads = objective(tensor_hand.joints, tensor_hand.vertices).backward();
 
         let host_inputs = fresh();
-        let host_hand = pose(&host_inputs, SkinningPath::Host);
+        let host_hand = pose(&host_inputs, Kernels::Host);
         assert!(host_hand.host_skinning.is_some());
         for (a, b) in host(host_hand.vertices.clone()).iter().zip(&tensor_verts) {
             assert!((a - b).abs() < 1e-9, "vertex {a} vs {b}");
@@ -677,8 +676,8 @@ mod tests {
             root: RootMode::Rest,
             skinning,
         };
-        let a = pose_hand(&rig, input(SkinningPath::Tensor));
-        let b = pose_hand(&rig, input(SkinningPath::Host));
+        let a = pose_hand(&rig, input(Kernels::Tensor));
+        let b = pose_hand(&rig, input(Kernels::Host));
         assert!(b.host_skinning.is_none());
         for (x, y) in host(a.vertices).iter().zip(&host(b.vertices)) {
             assert!((x - y).abs() < 1e-3, "{x} vs {y}");
@@ -724,7 +723,7 @@ mod tests {
                     target_joints: t3(&c.target, 1, &device),
                     joint_weights: None,
                 },
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let v_ref = reference(&weights);
@@ -782,7 +781,7 @@ mod tests {
                     target_joints: t3(&c.target, 1, &device),
                     joint_weights: None,
                 },
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let zero = vec![[0.0; 3]; 22];
@@ -815,7 +814,7 @@ mod tests {
                 vertex_offset: None,
                 skinning_weights: None,
                 root: RootMode::Identity,
-                skinning: SkinningPath::Tensor,
+                skinning: Kernels::Tensor,
             },
         );
         let g = out.vertices.sum().backward();

@@ -23,7 +23,7 @@ use dhm_model::{DeepHandMesh, HandModel, HostDecoder, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::rng::SplitMix64;
-use dhm_skin::{HostRoot, Rig, RootMode, SkinningPath};
+use dhm_skin::{HostRoot, Kernels, Rig, RootMode};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
@@ -107,16 +107,16 @@ fn random_theta(b: usize, device: &Device) -> Tensor<2> {
 
 #[divan::bench(sample_count = 10)]
 fn decoder_path(bencher: divan::Bencher) {
-    decoder_path_with(bencher, SkinningPath::Host);
+    decoder_path_with(bencher, Kernels::Host);
 }
 
 /// [`decoder_path`] with LBS in Burn tensor ops (what wgpu runs).
 #[divan::bench(sample_count = 10)]
 fn decoder_path_tensor_lbs(bencher: divan::Bencher) {
-    decoder_path_with(bencher, SkinningPath::Tensor);
+    decoder_path_with(bencher, Kernels::Tensor);
 }
 
-fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
+fn decoder_path_with(bencher: divan::Bencher, skinning: Kernels) {
     let b = 32;
     let device = Device::flex().autodiff();
     let f = fixture(&device, b, false);
@@ -157,28 +157,28 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: SkinningPath) {
 
 #[divan::bench(args = [1, 32], sample_count = 20)]
 fn decode_inference(bencher: divan::Bencher, b: usize) {
-    decode_inference_with(bencher, b, SkinningPath::Host);
+    decode_inference_with(bencher, b, Kernels::Host);
 }
 
 /// [`decode_inference`] with LBS in Burn tensor ops.
 #[divan::bench(args = [1, 32], sample_count = 20)]
 fn decode_inference_tensor_lbs(bencher: divan::Bencher, b: usize) {
-    decode_inference_with(bencher, b, SkinningPath::Tensor);
+    decode_inference_with(bencher, b, Kernels::Tensor);
 }
 
-fn decode_inference_with(bencher: divan::Bencher, b: usize, skinning: SkinningPath) {
+fn decode_inference_with(bencher: divan::Bencher, b: usize, skinning: Kernels) {
     let device = Device::flex();
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
     // The beta-only correctives are computed once, as `dhm infer` does.
     let identity = f.model.decoder.identity_correctives();
     bencher.bench_local(|| {
-        let pred = f.model.decode_with_path(
+        let pred = f.model.decode(
             &f.rig,
             theta.clone(),
             RootMode::Identity,
-            &identity,
             skinning,
+            Some(&identity),
         );
         divan::black_box(pred.hand.vertices.into_data());
     });
@@ -191,7 +191,13 @@ fn decode_inference_uncached(bencher: divan::Bencher, b: usize) {
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
     bencher.bench_local(|| {
-        let pred = f.model.decode(&f.rig, theta.clone(), RootMode::Identity);
+        let pred = f.model.decode(
+            &f.rig,
+            theta.clone(),
+            RootMode::Identity,
+            Kernels::Tensor,
+            None,
+        );
         divan::black_box(pred.hand.vertices.into_data());
     });
 }
@@ -281,7 +287,7 @@ fn default_preset_step(bencher: divan::Bencher) {
                 target: &gt_depth,
                 beta_mm: 1.0,
             }),
-            skinning: SkinningPath::Host,
+            skinning: Kernels::Host,
         };
         let (terms, step_backward) =
             step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();

@@ -11,7 +11,7 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::rng::SplitMix64;
-use dhm_skin::{PoseInput, RootMode, SkinningPath, euler_from_theta, pose_hand};
+use dhm_skin::{Kernels, PoseInput, RootMode, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
 use dhm_train::step::{StepInputs, StepTimes, TrainedPart, step_losses};
@@ -82,7 +82,7 @@ fn main() {
                     vertex_offset: off,
                     skinning_weights: None,
                     root: RootMode::Identity,
-                    skinning: SkinningPath::Host,
+                    skinning: Kernels::Host,
                 },
             );
             sync(&hand.joints);
@@ -150,7 +150,7 @@ fn train_path(hm: &HandModel, config: &RunConfig, weights: &[f32], lc: &LossConf
             joints: target.clone(),
             valid: valid.clone(),
             depth: None,
-            skinning: SkinningPath::Host,
+            skinning: Kernels::Host,
         };
         let mut times = StepTimes::default();
         let (terms, step_backward) = step_losses(&m, theta.clone(), &inputs, &mut times).unwrap();
@@ -191,7 +191,13 @@ fn probe_backward(hm: &HandModel, config: &RunConfig, weights: &[f32]) {
             "pose corrective",
             "identity corrective",
         ] {
-            let pred = model.decode(&rig, theta.clone(), RootMode::Identity);
+            let pred = model.decode(
+                &rig,
+                theta.clone(),
+                RootMode::Identity,
+                Kernels::Tensor,
+                None,
+            );
             let out = match what {
                 "joints" => pred.hand.joints.sum(),
                 "vertices" => pred.hand.vertices.sum(),

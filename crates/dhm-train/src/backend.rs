@@ -50,13 +50,13 @@ impl BackendKind {
         }
     }
 
-    /// The LBS implementation for this backend: the sparse host kernel on
-    /// the CPU backends (with [`dhm_skin::StagedBackward`] in training),
+    /// The kernels of this backend's hot paths: host kernels on the CPU
+    /// backends (skinning with [`dhm_skin::StagedBackward`] in training),
     /// tensor ops on GPUs (no round trip through host memory).
-    pub fn skinning_path(self) -> dhm_skin::SkinningPath {
+    pub fn kernels(self) -> dhm_skin::Kernels {
         match self {
-            BackendKind::Wgpu | BackendKind::Cuda => dhm_skin::SkinningPath::Tensor,
-            BackendKind::Cpu | BackendKind::Ndarray => dhm_skin::SkinningPath::Host,
+            BackendKind::Wgpu | BackendKind::Cuda => dhm_skin::Kernels::Tensor,
+            BackendKind::Cpu | BackendKind::Ndarray => dhm_skin::Kernels::Host,
         }
     }
 

@@ -172,7 +172,7 @@ pub struct LoadedRun {
     /// The device.
     pub device: Device,
     /// The LBS implementation for this backend.
-    pub skinning: dhm_skin::SkinningPath,
+    pub skinning: dhm_skin::Kernels,
 }
 
 impl LoadedRun {
@@ -211,7 +211,7 @@ impl LoadedRun {
             identity,
             checkpoint,
             device,
-            skinning: backend.skinning_path(),
+            skinning: backend.kernels(),
         })
     }
 
@@ -252,14 +252,14 @@ impl LoadedRun {
             },
             None => RootMode::Identity,
         };
-        let stem = self.config.encoder_kernels_on(self.skinning);
-        let theta = self.model.encoder.forward_with(images, stem).0;
-        let pred = self.model.decode_with_path(
+        let encoder_kernels = self.config.encoder_kernels_on(self.skinning);
+        let theta = self.model.encoder.forward_with(images, encoder_kernels).0;
+        let pred = self.model.decode(
             &self.setup.rig,
             theta,
             root,
-            &self.identity,
             self.skinning,
+            Some(&self.identity),
         );
         let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
             let [_, n, _] = t.dims();
@@ -490,15 +490,15 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
         let theta = Tensor::<2>::from_data(TensorData::new(theta, [1, dhm_skin::NUM_DOF]), opts);
         let joints: Vec<f32> = f.joints_world.iter().flatten().map(|&x| x as f32).collect();
         let target = Tensor::<3>::from_data(TensorData::new(joints, [1, nj, 3]), opts);
-        let pred = loaded.model.decode_with_path(
+        let pred = loaded.model.decode(
             &loaded.setup.rig,
             theta,
             RootMode::Aligned {
                 target_joints: target,
                 joint_weights: None,
             },
-            &loaded.identity,
             loaded.skinning,
+            Some(&loaded.identity),
         );
         let pj = pred
             .hand

@@ -10,7 +10,7 @@ use dhm_data::crop::warp_rgb_f32;
 use dhm_data::layout::read_rgb_image;
 use dhm_model::HostDecoder;
 use dhm_model::atomic::write_atomic;
-use dhm_skin::{HostRoot, SkinningPath};
+use dhm_skin::{HostRoot, Kernels};
 use serde::Serialize;
 
 use crate::BackendKind;
@@ -62,9 +62,9 @@ pub fn run_infer(
     let (joints, verts, theta) = match loaded.skinning {
         // CPU backends: the decoder half on host buffers (`HostDecoder`,
         // tested against the tensor path), the encoder in Burn.
-        SkinningPath::Host => {
-            let stem = loaded.config.encoder_kernels_on(loaded.skinning);
-            let theta = loaded.model.encoder.forward_with(images, stem).0;
+        Kernels::Host => {
+            let encoder_kernels = loaded.config.encoder_kernels_on(loaded.skinning);
+            let theta = loaded.model.encoder.forward_with(images, encoder_kernels).0;
             let theta = theta.try_into_vec_as::<f32>().context("theta to host")?;
             let decoder = HostDecoder::with_identity(
                 &loaded.model.decoder,
@@ -85,7 +85,7 @@ pub fn run_infer(
                 vec![theta.iter().map(|&t| t as f64).collect()],
             )
         }
-        SkinningPath::Tensor => loaded.predict(images, None),
+        Kernels::Tensor => loaded.predict(images, None),
     };
     write_obj_with_colors(out, &verts[0], loaded.faces(), None)?;
     let output = InferOutput {

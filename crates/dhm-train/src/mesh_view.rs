@@ -5,7 +5,6 @@
 //!
 //! Every file is written atomically ([`dhm_model::atomic::write_atomic`]).
 
-use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
 use dhm_raster::{

@@ -8,7 +8,7 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossConfig, PoseTarget};
 use dhm_model::{HandModel, write_obj_mm};
 use dhm_skin::{
-    ALIGNMENT_JOINTS, NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode, SkinningPath,
+    ALIGNMENT_JOINTS, Kernels, NUM_DOF, NUM_JOINTS, PoseInput, PosedHand, RootMode,
     euler_from_theta, pose_hand,
 };
 use serde::{Deserialize, Serialize};
@@ -195,7 +195,7 @@ pub fn pose_request(
                 .map(|o| rows_tensor(o, device, dtype)),
             skinning_weights: None,
             root,
-            skinning: SkinningPath::Tensor,
+            skinning: Kernels::Tensor,
         },
     )
 }

@@ -8,9 +8,10 @@ use dhm_data::{ImageSize, KrtReadConfig};
 use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
-    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, Kernels, PoseEncoderConfig,
+    CorrectiveSwitches, DecoderLayout, EncoderHead, HandDecoderConfig, PoseEncoderConfig,
     ResNetConfig, ResNetDepth, SkeletonCorrectiveForm,
 };
+use dhm_skin::Kernels;
 use serde::{Deserialize, Serialize};
 
 /// Named training presets.
@@ -691,13 +692,14 @@ impl RunConfig {
         self
     }
 
-    /// The encoder kernels on a backend that skins on `skinning`'s path:
-    /// the configured ones on the CPU backends (host skinning), the tensor
-    /// ops elsewhere. Training, evaluation and inference all use this.
-    pub fn encoder_kernels_on(&self, skinning: dhm_skin::SkinningPath) -> Kernels {
-        match skinning {
-            dhm_skin::SkinningPath::Host => self.encoder_kernels,
-            dhm_skin::SkinningPath::Tensor => Kernels::Tensor,
+    /// The encoder's kernels on a backend whose hot paths take `backend`:
+    /// the configured ones where the backend takes host kernels (the CPU),
+    /// the tensor ops elsewhere. Training, evaluation and inference all use
+    /// this.
+    pub fn encoder_kernels_on(&self, backend: Kernels) -> Kernels {
+        match backend {
+            Kernels::Host => self.encoder_kernels,
+            Kernels::Tensor => Kernels::Tensor,
         }
     }
 
@@ -930,16 +932,10 @@ mod tests {
         assert_eq!(json(&c), json(&expected));
         assert_ne!(json(&c), json(&preset()));
         // The host kernels only where the backend skins on the host.
+        assert_eq!(c.encoder_kernels_on(Kernels::Host), Kernels::Tensor);
+        assert_eq!(preset().encoder_kernels_on(Kernels::Host), Kernels::Host);
         assert_eq!(
-            c.encoder_kernels_on(dhm_skin::SkinningPath::Host),
-            Kernels::Tensor
-        );
-        assert_eq!(
-            preset().encoder_kernels_on(dhm_skin::SkinningPath::Host),
-            Kernels::Host
-        );
-        assert_eq!(
-            preset().encoder_kernels_on(dhm_skin::SkinningPath::Tensor),
+            preset().encoder_kernels_on(Kernels::Tensor),
             Kernels::Tensor
         );
         assert_eq!(c.optim.learning_rate_at(8), 5e-4);

@@ -279,7 +279,7 @@ pub(crate) fn build_subject_model(
             state.step
         );
     }
-    let skinning = backend.skinning_path();
+    let skinning = backend.kernels();
     let raster = RasterConfig::default();
     let nj = dhm_skin::NUM_JOINTS;
     let opts = (device, DType::F32);

@@ -18,7 +18,7 @@ use dhm_losses::{
 use dhm_model::{BackboneTape, DeepHandMesh, HandDecoder, VertexCorrectiveTape};
 use dhm_raster::raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
-use dhm_skin::{PosedHand, Rig, RootMode, SkinningPath, StagedBackward};
+use dhm_skin::{Kernels, PosedHand, Rig, RootMode, StagedBackward};
 use serde::{Deserialize, Serialize};
 
 use crate::run_config::{LearningRates, RunConfig};
@@ -105,7 +105,7 @@ pub struct StepInputs<'a> {
     /// The depth term's inputs, `None` when it is disabled.
     pub depth: Option<DepthInputs<'a>>,
     /// LBS implementation.
-    pub skinning: SkinningPath,
+    pub skinning: Kernels,
 }
 
 impl<'a> StepInputs<'a> {
@@ -116,7 +116,7 @@ impl<'a> StepInputs<'a> {
         losses: &'a DeepHandMeshLoss,
         bt: &'a BatchTensors,
         raster: &'a RasterConfig,
-        skinning: SkinningPath,
+        skinning: Kernels,
     ) -> Self {
         let depth = &losses.config().depth;
         StepInputs {

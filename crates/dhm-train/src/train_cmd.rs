@@ -366,9 +366,9 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
     }
     // The same Adam update either way; fused on the host for the CPU
     // backends, Burn's tensor-op Adam on GPUs (same checkpoint format).
-    let skinning = options.backend.skinning_path();
+    let skinning = options.backend.kernels();
     // The host backbone is a CPU kernel; wgpu keeps the tensor ops.
-    let stem = config.encoder_kernels_on(skinning);
+    let encoder_kernels = config.encoder_kernels_on(skinning);
     let mut optimizer: ModuleOptimizer = match options.backend {
         BackendKind::Cpu | BackendKind::Ndarray => crate::fused_adam::FusedAdam::default().init(),
         BackendKind::Wgpu | BackendKind::Cuda => AdamConfig::new().init(),
@@ -444,7 +444,9 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         let rates = config.optim.learning_rates_at(epoch);
         let bt = batch_tensors(&batch, &config, &device);
         let t = Instant::now();
-        let (theta, backbone) = model.encoder.forward_with(bt.images.clone(), stem);
+        let (theta, backbone) = model
+            .encoder
+            .forward_with(bt.images.clone(), encoder_kernels);
         times.encoder_ms = ms(t);
         let losses = encoder_phase.as_ref().map_or(&s.losses, |(_, l, _)| l);
         let step_inputs = StepInputs::of_batch(&s, losses, &bt, &raster, skinning);

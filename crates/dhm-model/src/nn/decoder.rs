@@ -30,7 +30,9 @@ use dhm_skin::NUM_DOF;
 use dhm_skin::rng::SplitMix64;
 use serde::{Deserialize, Serialize};
 
-use super::{Kernels, SkeletonCorrectiveForm, wide_linear};
+use dhm_skin::Kernels;
+
+use super::{SkeletonCorrectiveForm, wide_linear};
 
 /// Hidden width of the decoder MLPs (all but the reference skeleton one).
 pub const DECODER_HIDDEN: usize = 256;

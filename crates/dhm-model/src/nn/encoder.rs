@@ -15,10 +15,10 @@ use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, assert_shape};
 use dhm_skin::NUM_DOF;
 
-use super::Kernels;
 use super::host_backbone::BackboneTape;
 use super::pretrained::{NetworkError, PretrainedReport};
 use super::resnet::{ResNet, ResNetConfig};
+use dhm_skin::Kernels;
 
 /// Width of the encoder's hidden FC layers.
 pub const ENCODER_HIDDEN: usize = 512;

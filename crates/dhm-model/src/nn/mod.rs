@@ -27,26 +27,6 @@ pub use pretrained::{NetworkError, PretrainedReport};
 pub use resnet::{ResNet, ResNetConfig, ResNetDepth, ResidualBlock};
 pub use skeleton_form::SkeletonCorrectiveForm;
 
-/// Where a network's CPU-unfriendly products run: as Burn tensor ops on the
-/// module's device (any backend, any float dtype), or in host kernels for
-/// the f32 CPU backends, with the same math up to f32 rounding. Used for
-/// the vertex correctives' weight gradients in training
-/// ([`HandDecoder::forward_with_tape`], [`wide_linear`]) and the encoder's
-/// whole backbone ([`ResNet::forward_with`]: every convolution as patches
-/// times weights through one GEMM, forward and backward, channel-major;
-/// Burn's CPU convolution runs at a few per cent of the CPU's peak at
-/// these widths). Inputs the host kernels do not cover (other dtypes, an
-/// image that needs a gradient) take the tensor ops.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
-pub enum Kernels {
-    /// Burn tensor ops.
-    #[default]
-    Tensor,
-    /// Host kernels (CPU backends, f32).
-    Host,
-}
-
 /// Helpers of the gradient checks: f64 copies of modules, nudging one
 /// parameter entry, looking gradients up by parameter path.
 #[cfg(test)]

@@ -18,8 +18,8 @@ use burn::nn::{BatchNorm, BatchNormConfig, Initializer, PaddingConfig2d};
 use burn::tensor::activation::relu;
 use burn::tensor::{Device, Tensor, assert_shape};
 
-use super::Kernels;
 use super::host_backbone::BackboneTape;
+use dhm_skin::Kernels;
 
 /// Which ResNet: the number of blocks per stage and the block type.
 #[derive(Config, Debug, Copy, PartialEq, Eq)]
