@@ -4,7 +4,7 @@
 use std::path::{Path, PathBuf};
 
 use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
-use dhm_data::{ImageSize, KrtReadConfig};
+use dhm_data::{crop::ImageSize, krt::KrtReadConfig};
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_train::run_config::{
     DataConfig, ModelVariant, RunConfig, Schedule, ScheduleArg, TrainOverrides, TrainPreset,
@@ -119,7 +119,7 @@ pub fn cpu_train_options(
     stop_after: Option<u64>,
 ) -> dhm_train::train_cmd::TrainOptions {
     dhm_train::train_cmd::TrainOptions {
-        backend: dhm_train::BackendKind::Cpu,
+        backend: dhm_train::backend::BackendKind::Cpu,
         resume,
         stop_after,
         progress: false,

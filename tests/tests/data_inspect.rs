@@ -7,7 +7,7 @@ use std::path::PathBuf;
 
 use dhm_data::layout::read_rgb_image;
 use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
-use dhm_data::{DatasetLayout, DatasetSummary, SplitPart};
+use dhm_data::{inspect::DatasetSummary, layout::DatasetLayout, layout::SplitPart};
 use dhm_train::inspect_cmd::{DataInspectArgs, data_inspect, run_data_inspect};
 
 const SUBJECT: u32 = 2;
@@ -299,7 +299,7 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
     use dhm_data::krt::read_krt;
     use dhm_data::pickle::read_depth_map;
     use dhm_data::ply::read_ply;
-    use dhm_data::{JointValidityRule, KrtReadConfig, SplitConfig};
+    use dhm_data::{keypoints::JointValidityRule, krt::KrtReadConfig, layout::SplitConfig};
     let tmp = TempDir::new("corpus");
     let root = tmp.0.join("data");
     synthesize_small(&root);
@@ -486,7 +486,12 @@ fn inspect_names_what_training_rejects_and_broken_files() {
     let layout = DatasetLayout::new(&root);
     // Frame 2 (train_b): every joint collapsed onto the wrist.
     let kp = layout.keypoints_path(SUBJECT, 2);
-    let mut a = read_keypoints(&kp, Hand::Right, dhm_data::JointValidityRule::RowPresent).unwrap();
+    let mut a = read_keypoints(
+        &kp,
+        Hand::Right,
+        dhm_data::keypoints::JointValidityRule::RowPresent,
+    )
+    .unwrap();
     let wrist = a.joints[21];
     a.joints = [wrist; 22];
     write_keypoints(&kp, &a).unwrap();

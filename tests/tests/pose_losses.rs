@@ -7,7 +7,8 @@ use std::path::PathBuf;
 
 use burn::tensor::{DType, Device};
 use dhm_model::{HandModel, bundled_hand_model_dir};
-use dhm_skin::reference::{PosedF64, RootF64, pose_hand_f64, translation};
+use dhm_skin::mat64::translation;
+use dhm_skin::reference::{PosedF64, RootF64, pose_hand_f64};
 use dhm_train::pose_cmd::{PoseResponse, run_pose};
 
 const STEPS: [f64; 10] = [0.0, 0.1, 0.2, 0.3, 0.4, 0.5, 0.6, 0.7, 0.8, 0.9];

@@ -5,7 +5,7 @@
 
 use dhm_model::HandModel;
 use dhm_tests::{TempDir, tiny_capture, tiny_staged_config};
-use dhm_train::BackendKind;
+use dhm_train::backend::BackendKind;
 use dhm_train::checkpoint::{latest_checkpoint, load_model, load_module};
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, run_eval};
 use dhm_train::export_cmd::run_export;

@@ -3,7 +3,7 @@
 
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_tests::{TempDir, tiny_capture, tiny_config};
-use dhm_train::BackendKind;
+use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL};

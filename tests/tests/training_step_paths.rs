@@ -76,7 +76,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
         root: "unused".into(),
         subject: 1,
         split_file: None,
-        krt: dhm_data::KrtReadConfig::default(),
+        krt: dhm_data::krt::KrtReadConfig::default(),
     };
     let config = RunConfig::preset(
         TrainPreset::Default,

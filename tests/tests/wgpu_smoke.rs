@@ -380,7 +380,7 @@ fn decoder_step_probe(
         root: "unused".into(),
         subject: 1,
         split_file: None,
-        krt: dhm_data::KrtReadConfig::default(),
+        krt: dhm_data::krt::KrtReadConfig::default(),
     };
     let mut config = RunConfig::preset(
         TrainPreset::Default,
@@ -521,7 +521,7 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
 #[test]
 fn wgpu_resumes_a_cpu_run_with_its_losses() {
     use dhm_tests::{TempDir, tiny_capture, tiny_config};
-    use dhm_train::BackendKind;
+    use dhm_train::backend::BackendKind;
     use dhm_train::run_config::ModelVariant;
     use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
 

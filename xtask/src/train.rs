@@ -10,7 +10,7 @@ use std::process::Command;
 use std::time::Instant;
 
 use anyhow::{Context, Result, bail};
-use dhm_train::BackendKind;
+use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::report::{BASELINE_MODEL, EvalReport, FULL_MODEL, REPORT_JSON};
 use dhm_train::run_config::{
@@ -349,7 +349,7 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
             root: args.data.clone(),
             subject: args.subject,
             split_file: None,
-            krt: dhm_data::KrtReadConfig::default(),
+            krt: dhm_data::krt::KrtReadConfig::default(),
         };
         let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv)
             .with_overrides(&TrainOverrides {

@@ -22,12 +22,12 @@ use std::thread::JoinHandle;
 use dhm_raster::Camera;
 use serde::{Deserialize, Serialize};
 
-use crate::DataError;
 use crate::augment::{Augmentation, augment_chw};
 use crate::crop::{
     DepthInterpolation, ImageSize, crop_affine, hand_crop_box, project_valid_joints,
     scale_crop_box, warp_depth, warp_rgb_f32,
 };
+use crate::error::DataError;
 use crate::keypoints::{JOINT_COUNT, JointAnnotation};
 use crate::krt::CameraCalibration;
 use crate::layout::{DatasetLayout, Sample, read_rgb_image};

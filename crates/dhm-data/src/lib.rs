@@ -29,7 +29,7 @@
 //!
 //! What it is not: apart from posing the synthetic subject through
 //! `dhm-skin`'s f64 reference it does no tensor math: the training crate
-//! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`] naming the file,
+//! turns these plain arrays into tensors. Units are millimetres; errors are [`DataError`](error::DataError) naming the file,
 //! the 1-based line and the field; bad files never panic.
 
 pub mod augment;
@@ -44,21 +44,6 @@ pub mod pickle;
 pub mod ply;
 pub mod synth;
 pub mod validate;
-
-pub use augment::{AugmentDraw, Augmentation};
-pub use crop::{Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize};
-pub use error::DataError;
-pub use inspect::{
-    DatasetSummary, InspectConfig, Inspection, SheetConfig, contact_sheet, inspect,
-    inspect_dataset, pick_sheet_samples,
-};
-pub use keypoints::{JointAnnotation, JointValidityRule};
-pub use krt::{CameraCalibration, CameraSet, KrtReadConfig};
-pub use layout::{
-    DatasetLayout, DatasetReport, Sample, SampleRequirements, SplitConfig, SplitPart, SplitSource,
-};
-pub use pickle::{NumpyArray, PickleProtocol};
-pub use ply::{PlyFormat, TriangleMesh};
 
 #[cfg(test)]
 pub(crate) mod test_rng {

@@ -14,7 +14,8 @@ use dhm_data::synth::{
 };
 use dhm_data::synth::{PoseLibrary, splits_path};
 use dhm_data::{
-    DatasetLayout, JointValidityRule, KrtReadConfig, SampleRequirements, SplitConfig, SplitPart,
+    keypoints::JointValidityRule, krt::KrtReadConfig, layout::DatasetLayout,
+    layout::SampleRequirements, layout::SplitConfig, layout::SplitPart,
 };
 
 fn temp_dir(tag: &str) -> PathBuf {

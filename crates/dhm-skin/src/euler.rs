@@ -2,6 +2,7 @@
 
 use burn::tensor::Tensor;
 
+use crate::mat64::{Mat3, mul3};
 use crate::skeleton::{NUM_DOF, NUM_JOINTS, dof_entries};
 use crate::tensor_util::{assert_shape, constant_like};
 
@@ -49,10 +50,31 @@ pub fn rotation_from_euler(euler: Tensor<3>) -> Tensor<4> {
     Tensor::cat(vec![r00, r01, r02, r10, r11, r12, r20, r21, r22], 2).reshape([b, j, 3, 3])
 }
 
+/// `R = Rz(z) Ry(y) Rx(x)`.
+pub fn rotation_from_euler_f64(e: [f64; 3]) -> Mat3 {
+    let (sx, cx) = e[0].sin_cos();
+    let (sy, cy) = e[1].sin_cos();
+    let (sz, cz) = e[2].sin_cos();
+    let rx = [[1.0, 0.0, 0.0], [0.0, cx, -sx], [0.0, sx, cx]];
+    let ry = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]];
+    let rz = [[cz, -sz, 0.0], [sz, cz, 0.0], [0.0, 0.0, 1.0]];
+    mul3(&rz, &mul3(&ry, &rx))
+}
+
+/// Theta `[28]` -> Euler `[22][3]` through the DOF mask.
+pub fn euler_from_theta_f64(theta: &[f64]) -> Vec<[f64; 3]> {
+    assert_eq!(theta.len(), 28, "theta: expected 28 values");
+    let mut e = vec![[0.0; 3]; 22];
+    for (k, (j, a)) in dof_entries().into_iter().enumerate() {
+        e[j][a] = theta[k];
+    }
+    e
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reference::rotation_from_euler_f64;
+    use crate::euler::rotation_from_euler_f64;
     use burn::tensor::{Device, TensorData};
 
     #[test]

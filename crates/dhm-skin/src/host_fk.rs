@@ -11,9 +11,11 @@
 //! skeleton corrective `dS`, fixed per subject, enters at construction; the
 //! Kabsch-aligned root of training stays on the tensor path.
 
+use crate::euler::rotation_from_euler_f64;
 use crate::host_lbs::{HostFloat, TRANSFORM_LEN};
-use crate::reference::{IDENTITY4, Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
+use crate::mat64::{IDENTITY4, Mat4, mul4, rigid4};
 use crate::rig::RigData;
+use crate::skeleton::topological_order;
 
 /// Where the root joint goes in [`HostSkeleton::posed_transforms`].
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -136,7 +138,8 @@ impl HostSkeleton {
 mod tests {
     use super::*;
     use crate::host_lbs::{SparseSkinningWeights, skin_vertices_host};
-    use crate::reference::{RootF64, pose_hand_f64, translation};
+    use crate::mat64::translation;
+    use crate::reference::{RootF64, pose_hand_f64};
     use crate::rng::SplitMix64;
     use crate::synthetic::random_reference_rig;
 

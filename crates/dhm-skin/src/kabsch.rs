@@ -300,7 +300,9 @@ pub fn kabsch_align(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::reference::{kabsch_svd_f64, mat3_vec, rotation_from_euler_f64};
+    use crate::euler::rotation_from_euler_f64;
+    use crate::mat64::mat3_vec;
+    use crate::reference::kabsch_svd_f64;
     use crate::rng::SplitMix64;
     use burn::tensor::{DType, Device, TensorData};
 

@@ -17,6 +17,7 @@ pub mod kabsch;
 mod kernels;
 pub mod kinematics;
 pub mod lbs;
+pub mod mat64;
 pub mod pose;
 pub mod reference;
 pub mod rig;

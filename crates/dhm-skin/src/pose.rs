@@ -206,7 +206,9 @@ pub fn pose_hand(rig: &Rig, input: PoseInput) -> PosedHand {
 mod tests {
     use super::*;
     use crate::euler::euler_from_theta;
-    use crate::reference::{IDENTITY4, RootF64, pose_hand_f64, rigid4, rotation_from_euler_f64};
+    use crate::euler::rotation_from_euler_f64;
+    use crate::mat64::{IDENTITY4, rigid4};
+    use crate::reference::{RootF64, pose_hand_f64};
     use crate::rig::RigData;
     use crate::rng::SplitMix64;
     use crate::synthetic::random_reference_rig;
@@ -371,7 +373,7 @@ mod tests {
             .rest_joint_positions()
             .iter()
             .map(|p| {
-                let q = crate::reference::mat3_vec(&rot, *p);
+                let q = crate::mat64::mat3_vec(&rot, *p);
                 let n = r3(3.0);
                 [
                     q[0] + shift[0] + n[0],

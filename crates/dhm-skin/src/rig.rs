@@ -6,7 +6,7 @@ use std::sync::Arc;
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 
 use crate::host_lbs::SparseSkinningWeights;
-use crate::reference::{Mat4, transform_point};
+use crate::mat64::{Mat4, transform_point};
 use crate::skeleton::{Skeleton, SkeletonError};
 
 /// A rigged template in f64 host memory, millimetres. Built by `dhm-model`

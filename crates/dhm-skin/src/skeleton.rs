@@ -260,6 +260,24 @@ impl Skeleton {
     }
 }
 
+/// Joints ordered so that parents come before children.
+pub fn topological_order(parents: &[Option<usize>]) -> Vec<usize> {
+    let n = parents.len();
+    let mut done = vec![false; n];
+    let mut order = Vec::with_capacity(n);
+    while order.len() < n {
+        let before = order.len();
+        for j in 0..n {
+            if !done[j] && parents[j].is_none_or(|p| done[p]) {
+                done[j] = true;
+                order.push(j);
+            }
+        }
+        assert!(order.len() > before, "parents must be acyclic");
+    }
+    order
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

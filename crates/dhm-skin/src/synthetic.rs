@@ -1,10 +1,12 @@
 //! Seeded synthetic rigs with the reference hierarchy, for tests and
 //! benchmarks that must not depend on the bundled asset.
 
-use crate::reference::{IDENTITY4, Mat4, mul4, rigid4, rotation_from_euler_f64, topological_order};
+use crate::euler::rotation_from_euler_f64;
+use crate::mat64::{IDENTITY4, Mat4, mul4, rigid4};
 use crate::rig::RigData;
 use crate::rng::SplitMix64;
 use crate::skeleton::REFERENCE_PARENTS;
+use crate::skeleton::topological_order;
 
 /// Inverse of a rigid 4x4 transform.
 pub fn rigid_inverse(m: &Mat4) -> Mat4 {

@@ -17,7 +17,7 @@
 
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
-use dhm_data::ImageSize;
+use dhm_data::crop::ImageSize;
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{DeepHandMesh, HandModel, HostDecoder, bundled_hand_model_dir};
 use dhm_raster::raster::RasterConfig;
@@ -53,7 +53,7 @@ fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
         root: "unused".into(),
         subject: 1,
         split_file: None,
-        krt: dhm_data::KrtReadConfig::default(),
+        krt: dhm_data::krt::KrtReadConfig::default(),
     };
     let config = RunConfig::preset(
         TrainPreset::Default,

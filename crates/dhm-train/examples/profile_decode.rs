@@ -33,7 +33,7 @@ fn main() {
         root: "unused".into(),
         subject: 1,
         split_file: None,
-        krt: dhm_data::KrtReadConfig::default(),
+        krt: dhm_data::krt::KrtReadConfig::default(),
     };
     let config = RunConfig::preset(
         TrainPreset::Default,

@@ -18,7 +18,7 @@ use dhm_model::{CorrectiveSwitches, DeepHandMesh, HandDecoder, IdentityCorrectiv
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
-use crate::BackendKind;
+use crate::backend::BackendKind;
 use crate::checkpoint::{latest_checkpoint, load_model};
 use crate::mesh_view::{
     ComparisonConfig, FramingConfig, error_colormap, frame_mesh, render_comparison_png,

@@ -11,7 +11,7 @@ use dhm_model::personalised::{POSE_CORRECTIVE_FILE, PoseCorrectiveWeights};
 use dhm_model::{HandModel, personalised_hand_model, write_obj_mm, write_personalised_hand_model};
 use serde::Serialize;
 
-use crate::BackendKind;
+use crate::backend::BackendKind;
 use crate::checkpoint::{latest_checkpoint, load_model};
 use crate::run_config::RunConfig;
 use crate::run_setup::template_weights;

@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use burn::tensor::{DType, Tensor, TensorData};
-use dhm_data::ImageSize;
+use dhm_data::crop::ImageSize;
 use dhm_data::crop::warp_rgb_f32;
 use dhm_data::layout::read_rgb_image;
 use dhm_model::HostDecoder;
@@ -13,7 +13,7 @@ use dhm_model::atomic::write_atomic;
 use dhm_skin::{HostRoot, Kernels};
 use serde::Serialize;
 
-use crate::BackendKind;
+use crate::backend::BackendKind;
 use crate::eval_cmd::LoadedRun;
 use crate::mesh_view::write_obj_with_colors;
 

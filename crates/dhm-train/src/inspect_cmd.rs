@@ -2,7 +2,7 @@
 //! the JSON summary) of cameras, sequences, frames, files present and
 //! missing, invalid joints, depth range and samples per split part, and a
 //! contact-sheet PNG of a few hand crops with their depth maps and joints.
-//! The inspection itself is [`dhm_data::inspect`](fn@dhm_data::inspect).
+//! The inspection itself is [`dhm_data::inspect::inspect`](fn@dhm_data::inspect::inspect).
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -11,7 +11,10 @@ use anyhow::{Context, Result};
 use dhm_data::inspect::{
     DatasetSummary, InspectConfig, contact_sheet, inspect, pick_sheet_samples, write_png,
 };
-use dhm_data::{DatasetLayout, DatasetReport, KrtReadConfig, SplitPart, SplitSource};
+use dhm_data::{
+    krt::KrtReadConfig, layout::DatasetLayout, layout::DatasetReport, layout::SplitPart,
+    layout::SplitSource,
+};
 use serde::Serialize;
 
 /// Arguments of `dhm data inspect`.

@@ -21,5 +21,3 @@ pub mod staged;
 pub mod step;
 pub mod synth_cmd;
 pub mod train_cmd;
-
-pub use backend::BackendKind;

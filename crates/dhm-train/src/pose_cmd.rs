@@ -283,7 +283,7 @@ fn add_pose_corrective(
             path.display()
         ),
         (PoseCorrectiveInput::Euler, Some(theta), _) => {
-            dhm_skin::reference::euler_from_theta_f64(theta)
+            dhm_skin::euler::euler_from_theta_f64(theta)
                 .into_iter()
                 .flatten()
                 .collect()

@@ -2,9 +2,9 @@
 
 use std::path::{Path, PathBuf};
 
-use dhm_data::Augmentation;
+use dhm_data::augment::Augmentation;
 use dhm_data::batch::{ExampleConfig, PrefetchConfig};
-use dhm_data::{ImageSize, KrtReadConfig};
+use dhm_data::{crop::ImageSize, krt::KrtReadConfig};
 use dhm_losses::{LaplacianTarget, LossConfig, Term};
 use dhm_model::DeepHandMeshConfig;
 use dhm_model::nn::{
@@ -178,9 +178,9 @@ pub struct DataConfig {
     pub root: PathBuf,
     /// Subject number.
     pub subject: u32,
-    /// Split file (JSON [`dhm_data::SplitConfig`]); default
+    /// Split file (JSON [`dhm_data::layout::SplitConfig`]); default
     /// `ROOT/splits.json`, or the authors' sequence selection where there
-    /// is none ([`dhm_data::DatasetLayout::split`]).
+    /// is none ([`dhm_data::layout::DatasetLayout::split`]).
     pub split_file: Option<PathBuf>,
     /// How `annotations/KRT_512` is read.
     pub krt: KrtReadConfig,

@@ -4,8 +4,8 @@
 
 use anyhow::{Context, Result};
 use burn::tensor::{DType, Device};
-use dhm_data::SplitConfig;
 use dhm_data::krt::read_krt;
+use dhm_data::layout::SplitConfig;
 use dhm_data::layout::{DatasetLayout, SampleRequirements};
 use dhm_losses::DeepHandMeshLoss;
 use dhm_model::HandModel;
@@ -21,9 +21,9 @@ pub(crate) struct Setup {
     pub faces: Faces,
     pub losses: DeepHandMeshLoss,
     pub split: SplitConfig,
-    pub split_source: dhm_data::SplitSource,
+    pub split_source: dhm_data::layout::SplitSource,
     pub layout: DatasetLayout,
-    pub cameras: Vec<dhm_data::CameraCalibration>,
+    pub cameras: Vec<dhm_data::krt::CameraCalibration>,
 }
 
 impl Setup {

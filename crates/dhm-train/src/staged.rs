@@ -30,7 +30,7 @@ use dhm_skin::NUM_DOF;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::BackendKind;
+use crate::backend::BackendKind;
 use crate::checkpoint::{
     TrainState, latest_checkpoint, load_module, load_optimizer, prune_checkpoints, read_state,
     save_checkpoint,
@@ -317,7 +317,7 @@ pub(crate) fn build_subject_model(
         .collect();
     let examples = ExampleConfig {
         views: staged.fit_views,
-        augmentation: dhm_data::Augmentation::none(),
+        augmentation: dhm_data::augment::Augmentation::none(),
         ..config.examples.clone()
     };
     let fit_config = RunConfig {

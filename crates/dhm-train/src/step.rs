@@ -456,7 +456,7 @@ mod tests {
                 root: "unused".into(),
                 subject: 1,
                 split_file: None,
-                krt: dhm_data::KrtReadConfig::default(),
+                krt: dhm_data::krt::KrtReadConfig::default(),
             },
             "unused".into(),
             V,

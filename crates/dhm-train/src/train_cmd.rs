@@ -22,7 +22,7 @@ use dhm_raster::raster::RasterConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 
-use crate::BackendKind;
+use crate::backend::BackendKind;
 use crate::checkpoint::{
     TrainState, has_checkpoints, latest_checkpoint, load_model, load_optimizer, prune_checkpoints,
     read_state, save_checkpoint,
@@ -259,7 +259,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         config.data.root.display(),
         s.split_source
     );
-    if s.split_source == dhm_data::SplitSource::Reference {
+    if s.split_source == dhm_data::layout::SplitSource::Reference {
         eprintln!("split: {}", s.split_source);
     }
     eprintln!(

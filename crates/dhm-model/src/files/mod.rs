@@ -69,8 +69,9 @@ use validate::*;
 use weights::*;
 
 // Matrix and hierarchy helpers: the kinematics crate's f64 reference ones.
-use dhm_skin::reference::IDENTITY4 as IDENTITY;
-use dhm_skin::reference::{mul4 as mat_mul, topological_order as parents_first_order};
+use dhm_skin::mat64::IDENTITY4 as IDENTITY;
+use dhm_skin::mat64::mul4 as mat_mul;
+use dhm_skin::skeleton::topological_order as parents_first_order;
 use dhm_skin::synthetic::rigid_inverse;
 
 /// Reference joint names without prefix, in index order (22).

@@ -4,7 +4,7 @@ use std::path::PathBuf;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
-use dhm_train::BackendKind;
+use dhm_train::backend::BackendKind;
 
 /// DeepHandMesh in Rust.
 #[derive(Debug, Parser)]
@@ -431,7 +431,7 @@ fn main() -> Result<()> {
                 root: data,
                 subject,
                 split_file: splits,
-                krt: dhm_data::KrtReadConfig::default(),
+                krt: dhm_data::krt::KrtReadConfig::default(),
             };
             let mut config =
                 RunConfig::preset(preset, variant, data, hand_model, nv).with_ablations(&ablations);
