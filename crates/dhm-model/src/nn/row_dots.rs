@@ -111,21 +111,25 @@ fn block_dots_avx512<T: Real>(
     block_dots_body::<T, true>(a, rows, b, cols, n)
 }
 
-/// Row `r` of `[_, n]` `data` over `range`, zeros past `end`.
+/// Rows `first..first + TILE` of `[_, n]` `data` over `range`, zeros for
+/// rows at or past `end`.
 #[inline(always)]
-fn chunk_row<'a, T>(
+fn tile_rows<'a, T>(
     data: &'a [T],
     zeros: &'a [T],
-    r: usize,
+    first: usize,
     end: usize,
     n: usize,
-    range: std::ops::Range<usize>,
-) -> &'a [T] {
-    if r < end {
-        &data[r * n + range.start..r * n + range.end]
-    } else {
-        &zeros[..range.len()]
-    }
+    range: &std::ops::Range<usize>,
+) -> [&'a [T]; TILE] {
+    std::array::from_fn(|d| {
+        let r = first + d;
+        if r < end {
+            &data[r * n + range.start..r * n + range.end]
+        } else {
+            &zeros[..range.len()]
+        }
+    })
 }
 
 type Accumulators<T> = [[[T; LANES]; TILE]; TILE];
@@ -290,27 +294,9 @@ fn block_dots_body<T: Real, const FUSED: bool>(
         let body = len - len % LANES;
         let range = start..start + len;
         for ti in 0..ti_n {
-            let ra: [&[T]; TILE] = std::array::from_fn(|d| {
-                chunk_row(
-                    a,
-                    &zeros,
-                    rows.start + ti * TILE + d,
-                    rows.end,
-                    n,
-                    range.clone(),
-                )
-            });
+            let ra = tile_rows(a, &zeros, rows.start + ti * TILE, rows.end, n, &range);
             for tj in 0..tj_n {
-                let rb: [&[T]; TILE] = std::array::from_fn(|d| {
-                    chunk_row(
-                        b,
-                        &zeros,
-                        cols.start + tj * TILE + d,
-                        cols.end,
-                        n,
-                        range.clone(),
-                    )
-                });
+                let rb = tile_rows(b, &zeros, cols.start + tj * TILE, cols.end, n, &range);
                 tile_update::<T, FUSED>(&mut acc[ti * tj_n + tj], &ra, &rb, body);
                 // The chunk's last values (fewer than a vector), in f64.
                 for di in 0..TILE {
