@@ -16,7 +16,7 @@ use dhm_raster::{Camera, Faces};
 use dhm_skin::rng::SplitMix64;
 use dhm_skin::{Kernels, RootMode};
 use dhm_train::mesh_view::look_at_camera;
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{ModelVariant, RunConfig, TrainPreset};
 use dhm_train::step::{
     DepthInputs, StepInputs, StepTimes, TrainedPart, depth_pixel_sum, step_losses,
 };
@@ -72,19 +72,7 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
     let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
     let nv = hm.num_vertices();
     let device = Device::flex().autodiff();
-    let data = DataConfig {
-        root: "unused".into(),
-        subject: 1,
-        split_file: None,
-        krt: dhm_data::krt::KrtReadConfig::default(),
-    };
-    let config = RunConfig::preset(
-        TrainPreset::Default,
-        ModelVariant::Full,
-        data,
-        bundled_hand_model_dir(),
-        nv,
-    );
+    let config = RunConfig::preset_without_data(TrainPreset::Default, ModelVariant::Full, nv);
     let rig = hm.rig(&device, DType::F32);
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
     let losses =

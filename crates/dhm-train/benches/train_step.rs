@@ -26,7 +26,7 @@ use dhm_skin::rng::SplitMix64;
 use dhm_skin::{HostRoot, Kernels, Rig, RootMode};
 use dhm_train::fused_adam::FusedAdam;
 use dhm_train::mesh_view::look_at_camera;
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{ModelVariant, RunConfig, TrainPreset};
 use dhm_train::step::{DepthInputs, StepInputs, StepTimes, TrainedPart, apply_step, step_losses};
 
 fn main() {
@@ -49,19 +49,7 @@ struct Fixture {
 fn fixture(device: &Device, b: usize, depth: bool) -> Fixture {
     let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
     let nv = hm.rig_data().template_vertices.len();
-    let data = DataConfig {
-        root: "unused".into(),
-        subject: 1,
-        split_file: None,
-        krt: dhm_data::krt::KrtReadConfig::default(),
-    };
-    let config = RunConfig::preset(
-        TrainPreset::Default,
-        ModelVariant::Full,
-        data,
-        bundled_hand_model_dir(),
-        nv,
-    );
+    let config = RunConfig::preset_without_data(TrainPreset::Default, ModelVariant::Full, nv);
     let rig = hm.rig(device, DType::F32);
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
     // The whole default-preset step uses the preset's losses; the decoder

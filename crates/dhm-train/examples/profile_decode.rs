@@ -13,7 +13,7 @@ use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::rng::SplitMix64;
 use dhm_skin::{Kernels, PoseInput, RootMode, euler_from_theta, pose_hand};
 use dhm_train::fused_adam::FusedAdam;
-use dhm_train::run_config::{DataConfig, ModelVariant, RunConfig, TrainPreset};
+use dhm_train::run_config::{ModelVariant, RunConfig, TrainPreset};
 use dhm_train::step::{StepInputs, StepTimes, TrainedPart, step_losses};
 
 fn ms(t: Instant) -> f64 {
@@ -29,19 +29,7 @@ fn main() {
     dhm_train::alloc::tune_allocator_for_tensors();
     let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
     let nv = hm.num_vertices();
-    let data = DataConfig {
-        root: "unused".into(),
-        subject: 1,
-        split_file: None,
-        krt: dhm_data::krt::KrtReadConfig::default(),
-    };
-    let config = RunConfig::preset(
-        TrainPreset::Default,
-        ModelVariant::Full,
-        data,
-        bundled_hand_model_dir(),
-        nv,
-    );
+    let config = RunConfig::preset_without_data(TrainPreset::Default, ModelVariant::Full, nv);
     let weights = dhm_train::run_setup::template_weights(&hm);
     for b in [1usize, 32] {
         let device = Device::flex();

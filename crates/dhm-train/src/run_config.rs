@@ -476,6 +476,29 @@ fn term(disabled: bool) -> Term {
 }
 
 impl RunConfig {
+    /// The configuration of `preset` on the bundled hand model with no
+    /// dataset (`data.root` is `unused`): the training step that
+    /// benchmarks, examples and tests build without reading a capture.
+    pub fn preset_without_data(
+        preset: TrainPreset,
+        variant: ModelVariant,
+        num_vertices: usize,
+    ) -> Self {
+        let data = DataConfig {
+            root: "unused".into(),
+            subject: 1,
+            split_file: None,
+            krt: dhm_data::krt::KrtReadConfig::default(),
+        };
+        Self::preset(
+            preset,
+            variant,
+            data,
+            dhm_model::bundled_hand_model_dir(),
+            num_vertices,
+        )
+    }
+
     /// The configuration of `preset` for a dataset and hand model with
     /// `num_vertices` vertices.
     pub fn preset(
