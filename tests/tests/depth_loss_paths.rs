@@ -5,7 +5,7 @@
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DepthReduction, DepthTarget, depth_loss, depth_loss_from_pixel_sum};
 use dhm_model::{HandModel, bundled_hand_model_dir};
-use dhm_raster::raster::RasterConfig;
+use dhm_raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth, render_depth_batch};
 use dhm_train::mesh_view::look_at_camera;
 use dhm_train::step::depth_pixel_sum;

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use burn::tensor::{DType, Device};
 use dhm_model::{HandModel, bundled_hand_model_dir};
-use dhm_skin::euler::euler_from_theta_f64;
+use dhm_skin::euler_from_theta_f64;
 use dhm_skin::reference::{RootF64, pose_hand_f64};
 use dhm_train::pose_cmd::{PoseResponse, run_pose};
 

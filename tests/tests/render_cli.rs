@@ -5,9 +5,10 @@
 use burn::tensor::{DType, Device};
 use dhm_data::krt::{KrtReadConfig, read_krt};
 use dhm_data::pickle::read_depth_map;
+use dhm_data::synth::camera_from_calibration;
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::reference::{RootF64, pose_hand_f64};
-use dhm_train::render_cmd::{camera_from_calibration, run_render};
+use dhm_train::render_cmd::run_render;
 
 fn krt_block(name: &str, r: [[f64; 3]; 3], campos: [f64; 3]) -> String {
     let t: Vec<f64> = (0..3)

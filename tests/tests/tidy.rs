@@ -192,16 +192,73 @@ fn math_crates_do_no_file_io_and_writes_are_atomic() {
 fn the_skeleton_copies_agree() {
     assert_eq!(
         dhm_losses::skeleton::dhm_parents(),
-        dhm_skin::skeleton::REFERENCE_PARENTS
-    );
-    assert_eq!(
-        dhm_model::files::REFERENCE_PARENTS,
-        dhm_skin::skeleton::REFERENCE_PARENTS
+        dhm_skin::REFERENCE_PARENTS
     );
 }
 
 /// Files under `dir` (recursively, build output skipped) whose name ends in
 /// `.{ext}`.
+/// The modules a file declares `pub`, and the first path segment of each
+/// of its `pub use` items (multi-line `pub use` blocks included).
+fn public_modules_and_reexports(text: &str) -> (Vec<String>, Vec<String>) {
+    let (mut modules, mut reexports) = (Vec::new(), Vec::new());
+    for line in text.lines() {
+        let line = line.trim();
+        if let Some(rest) = line.strip_prefix("pub mod ") {
+            modules.push(rest.trim_end_matches([';', ' ', '{']).to_string());
+        } else if let Some(rest) = line.strip_prefix("pub use ") {
+            let first = rest.split("::").next().unwrap_or("").trim();
+            reexports.push(first.trim_end_matches(';').to_string());
+        }
+    }
+    (modules, reexports)
+}
+
+#[test]
+fn every_public_item_has_one_path() {
+    // A module is either public (its items are reached through it) or
+    // private and re-exported by its parent, never both; and no crate
+    // re-exports another crate's items.
+    let mut files = Vec::new();
+    rust_files(&root().join("crates"), &mut files);
+    let mut checked = 0;
+    for f in &files {
+        let text = std::fs::read_to_string(f).unwrap();
+        let (modules, reexports) = public_modules_and_reexports(&text);
+        for r in &reexports {
+            assert!(
+                !modules.contains(r),
+                "{}: `pub mod {r}` is also re-exported (`pub use {r}::...`): two paths to one item",
+                f.display()
+            );
+            assert!(
+                !(r.starts_with("dhm_")
+                    || r == "burn"
+                    || r == "glam"
+                    || r == "crate"
+                    || r == "super"),
+                "{}: `pub use {r}::...` gives another module's items a second path",
+                f.display()
+            );
+        }
+        checked += reexports.len();
+    }
+    assert!(
+        checked > 30,
+        "only {checked} re-exports found: is the scan broken?"
+    );
+    let (m, r) = public_modules_and_reexports(
+        "pub mod a;\nmod b;\npub use b::X;\npub use a::{\n    Y,\n};\n",
+    );
+    assert_eq!(
+        (m, r),
+        (
+            vec!["a".to_string()],
+            vec!["b".to_string(), "a".to_string()]
+        )
+    );
+}
+
 fn files_with_extension(dir: &Path, ext: &str, out: &mut Vec<PathBuf>) {
     for entry in std::fs::read_dir(dir).unwrap() {
         let p = entry.unwrap().path();

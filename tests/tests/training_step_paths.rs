@@ -11,7 +11,7 @@ use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_losses::{DeepHandMeshLoss, LossInputs, PoseTarget};
 use dhm_model::{HandModel, bundled_hand_model_dir};
-use dhm_raster::raster::RasterConfig;
+use dhm_raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::rng::SplitMix64;
 use dhm_skin::{Kernels, RootMode};

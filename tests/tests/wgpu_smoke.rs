@@ -163,7 +163,7 @@ fn wgpu_laplacian_matches_flex() {
 /// `(name, values)` of the term values and of the gradient w.r.t. theta.
 fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec<f32>)> {
     use dhm_losses::{DeepHandMeshLoss, LossConfig, LossInputs, PoseTarget};
-    use dhm_raster::raster::RasterConfig;
+    use dhm_raster::RasterConfig;
     use dhm_raster::{Faces, render_depth_batch};
     use dhm_train::mesh_view::look_at_camera;
     use dhm_train::step::depth_pixel_sum;
@@ -294,7 +294,7 @@ fn wgpu_training_losses_match_flex() {
 /// limit of the upstream scatter bug.
 #[test]
 fn wgpu_render_depth_matches_flex() {
-    use dhm_raster::raster::RasterConfig;
+    use dhm_raster::RasterConfig;
     use dhm_raster::{Faces, render_depth};
     use dhm_train::mesh_view::look_at_camera;
     let model = HandModel::load(&dhm_model::bundled_hand_model_dir()).unwrap();

@@ -25,8 +25,8 @@ use std::path::{Path, PathBuf};
 use serde::{Deserialize, Serialize};
 
 use dhm_model::files::JOINT_NAMES;
+use dhm_skin::REFERENCE_PARENTS;
 use dhm_skin::rng::SplitMix64;
-use dhm_skin::skeleton::REFERENCE_PARENTS;
 
 use crate::crop::{
     Affine2, CropBox, CropConfig, DepthInterpolation, ImageSize, apply_affine, crop_affine,
@@ -1014,7 +1014,7 @@ pub fn contact_sheet(
                 out,
                 sheet.depth_interpolation,
             );
-            let gray = dhm_raster::shade::depth_to_gray(&dhm_raster::DepthMap {
+            let gray = dhm_raster::depth_to_gray(&dhm_raster::DepthMap {
                 width: out.width,
                 height: out.height,
                 depth: warped.depth,

@@ -8,7 +8,7 @@
 //!   behind every camera, or collapsed to one point);
 //! - the alignment joints (index1, middle1, ring1, pinky1, wrist) fix a
 //!   rotation: at least three valid and not all on one line
-//!   ([`dhm_skin::kabsch::alignment_degeneracy`]).
+//!   ([`dhm_skin::alignment_degeneracy`]).
 //!
 //! And for depth maps, what a reader of a map reports: a map whose shape is
 //! the transpose of its image's, and depths outside `0..=10 m` (negative,
@@ -75,7 +75,7 @@ pub fn sample_problem(
         .iter()
         .map(|&j| f64::from(u8::from(sample.joints.valid[j])))
         .collect();
-    dhm_skin::kabsch::alignment_degeneracy(&points, &weights)
+    dhm_skin::alignment_degeneracy(&points, &weights)
         .map(|why| format!("the root cannot be aligned: {why}"))
 }
 

@@ -22,7 +22,7 @@
 use std::sync::Arc;
 
 use burn::nn::Linear;
-use dhm_skin::euler::euler_from_theta_f64;
+use dhm_skin::euler_from_theta_f64;
 use dhm_skin::host_lbs::{SparseSkinningWeights, TRANSFORM_LEN, skin_vertices_host};
 use dhm_skin::mat64::translation;
 use dhm_skin::{HostRoot, HostSkeleton, NUM_DOF, RigData};

@@ -8,15 +8,15 @@
 //! It is not the kinematics (that is `dhm-skin`) and does no rendering.
 
 pub mod atomic;
-pub mod bundled;
-pub mod deep_hand_mesh;
-pub mod error;
+mod bundled;
+mod deep_hand_mesh;
+mod error;
 pub mod files;
 pub mod glb;
-pub mod hand_model;
-pub mod host_decoder;
+mod hand_model;
+mod host_decoder;
 pub mod nn;
-pub mod personalised;
+mod personalised;
 
 pub use bundled::BundledHandModel;
 pub use deep_hand_mesh::{DeepHandMesh, DeepHandMeshConfig, HandPrediction};
@@ -25,12 +25,7 @@ pub use hand_model::{
     HandModel, bundled_hand_model_dir, bundled_low_res_hand_model_dir, obj_mm_text, write_obj_mm,
 };
 pub use host_decoder::{HostDecoder, HostHand};
-pub use nn::{
-    BackboneTape, CorrectiveSwitches, Correctives, DecoderLayout, EncoderHead, HandDecoder,
-    HandDecoderConfig, IdentityCorrectives, NetworkError, PoseEncoder, PoseEncoderConfig,
-    PretrainedReport, ResNet, ResNetConfig, ResNetDepth, SkeletonCorrectiveForm,
-    VertexCorrectiveTape,
-};
 pub use personalised::{
-    PersonalisedHandModel, personalised_hand_model, write_personalised_hand_model,
+    POSE_CORRECTIVE_FILE, PersonalisedHandModel, PoseCorrectiveInput, PoseCorrectiveWeights,
+    personalised_hand_model, write_personalised_hand_model,
 };

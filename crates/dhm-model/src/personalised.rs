@@ -77,7 +77,7 @@ pub fn personalised_hand_model(
                 l[i][3] += d[i];
             }
         }
-        let order = dhm_skin::skeleton::topological_order(&rig.parents);
+        let order = dhm_skin::topological_order(&rig.parents);
         let mut global: Vec<Mat4> = files.global_pose.clone();
         for &j in &order {
             if let Some(p) = rig.parents[j] {
@@ -205,7 +205,7 @@ mod tests {
     use crate::nn::{CorrectiveSwitches, DecoderLayout, HandDecoderConfig, SkeletonCorrectiveForm};
     use crate::{HandModel, bundled_low_res_hand_model_dir};
     use burn::tensor::Device;
-    use dhm_skin::euler::euler_from_theta_f64;
+    use dhm_skin::euler_from_theta_f64;
     use dhm_skin::reference::{RootF64, pose_hand_f64};
 
     fn decoder(template: &HandModel, form: SkeletonCorrectiveForm, weights: bool) -> HandDecoder {

@@ -8,7 +8,7 @@ use std::path::Path;
 use common::{
     Rng, TempDir, assert_error, edit_line, line_starting_with, replace_field, write_text,
 };
-use dhm_model::error::HandModelError;
+use dhm_model::HandModelError;
 use dhm_model::files::{
     GLOBAL_POSE_FILE, GLOBAL_POSE_INV_FILE, HandModelFiles, LOCAL_POSE_FILE, OBJ_FILE,
     SKELETON_FILE, SKINNING_WEIGHT_FILE, read_hand_model_dir, write_hand_model_dir,

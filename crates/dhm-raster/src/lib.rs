@@ -21,16 +21,16 @@
 //! crossing it are dropped), no anti-aliasing, no textures. It knows nothing
 //! of hand models, losses or datasets.
 
-pub mod camera;
+mod camera;
 mod depth_op;
 pub mod draw;
 mod error;
-pub mod grad;
+mod grad;
 mod mesh;
 mod objective;
 pub mod primitives;
-pub mod raster;
-pub mod shade;
+mod raster;
+mod shade;
 
 #[cfg(test)]
 mod tests;
@@ -45,4 +45,6 @@ pub use raster::{
     CullMode, DepthMap, Fragments, IndexChunking, NO_FACE, RasterConfig, rasterize,
     rasterize_batch, render_depth_maps,
 };
-pub use shade::{Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, depth_png, rgb_png, shade};
+pub use shade::{
+    Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, depth_png, depth_to_gray, rgb_png, shade,
+};

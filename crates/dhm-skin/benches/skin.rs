@@ -5,12 +5,12 @@
 //! Run: `cargo bench -p dhm-skin --bench skin`
 
 use burn::tensor::{DType, Device, Tensor, TensorData};
-use dhm_skin::euler::rotation_from_euler_f64;
 use dhm_skin::host_lbs::{SparseSkinningWeights, skin_vertices_host, skin_vertices_host_vjp};
 use dhm_skin::mat64::{Mat4, mul4, rigid4};
 use dhm_skin::rng::SplitMix64;
-use dhm_skin::skeleton::topological_order;
+use dhm_skin::rotation_from_euler_f64;
 use dhm_skin::synthetic::random_reference_rig;
+use dhm_skin::topological_order;
 use dhm_skin::{Kernels, PoseInput, PosedHand, Rig, RigData, RootMode, StagedBackward, pose_hand};
 
 const V: usize = 12_553;

@@ -10,26 +10,28 @@
 //! networks, rendering or losses. [`reference`](mod@reference) holds slow f64 versions of
 //! the same math that the tests compare against.
 
-pub mod euler;
-pub mod host_fk;
+mod euler;
+mod host_fk;
 pub mod host_lbs;
-pub mod kabsch;
+mod kabsch;
 mod kernels;
-pub mod kinematics;
-pub mod lbs;
+mod kinematics;
+mod lbs;
 pub mod mat64;
-pub mod pose;
+mod pose;
 pub mod reference;
-pub mod rig;
+mod rig;
 pub mod rng;
-pub mod skeleton;
-pub mod staged;
+mod skeleton;
+mod staged;
 pub mod synthetic;
 mod tensor_util;
 
-pub use euler::{euler_from_theta, rotation_from_euler};
+pub use euler::{
+    euler_from_theta, euler_from_theta_f64, rotation_from_euler, rotation_from_euler_f64,
+};
 pub use host_fk::{HostRoot, HostSkeleton};
-pub use kabsch::kabsch_align;
+pub use kabsch::{alignment_degeneracy, kabsch_align};
 pub use kernels::Kernels;
 pub use kinematics::{RigidTransforms, RootTransform, forward_kinematics};
 pub use lbs::{
@@ -39,6 +41,7 @@ pub use lbs::{
 pub use pose::{PoseInput, PosedHand, RootMode, pose_hand};
 pub use rig::{Rig, RigData};
 pub use skeleton::{
-    ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, Skeleton, SkeletonError, joint,
+    ALIGNMENT_JOINTS, DOF_MASK, NUM_DOF, NUM_JOINTS, REFERENCE_PARENTS, Skeleton, SkeletonError,
+    dof_entries, joint, topological_order,
 };
 pub use staged::StagedBackward;

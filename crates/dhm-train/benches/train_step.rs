@@ -20,7 +20,7 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::crop::ImageSize;
 use dhm_losses::{DeepHandMeshLoss, LossConfig, Term};
 use dhm_model::{DeepHandMesh, HandModel, HostDecoder, bundled_hand_model_dir};
-use dhm_raster::raster::RasterConfig;
+use dhm_raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
 use dhm_skin::rng::SplitMix64;
 use dhm_skin::{HostRoot, Kernels, Rig, RootMode};

@@ -14,7 +14,10 @@ use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
-use dhm_model::{CorrectiveSwitches, DeepHandMesh, HandDecoder, IdentityCorrectives};
+use dhm_model::{
+    DeepHandMesh,
+    nn::{CorrectiveSwitches, HandDecoder, IdentityCorrectives},
+};
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -216,7 +219,7 @@ impl LoadedRun {
     }
 
     /// Replaces the decoder (e.g. the trained one with correctives removed,
-    /// [`dhm_model::HandDecoder::without_correctives`]) and recomputes its
+    /// [`dhm_model::nn::HandDecoder::without_correctives`]) and recomputes its
     /// beta-only correctives.
     pub fn set_decoder(&mut self, decoder: HandDecoder) {
         self.model.decoder = decoder;
@@ -482,7 +485,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
         .collect();
     let faces = loaded.faces().to_vec();
     let nj = dhm_skin::NUM_JOINTS;
-    let dofs = dhm_skin::skeleton::dof_entries();
+    let dofs = dhm_skin::dof_entries();
     let mut acc = ModelAccumulator::default();
     let opts = (&loaded.device, DType::F32);
     for f in &frames {
@@ -516,7 +519,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
         let pv: Vec<[f64; 3]> = pv.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         let gt_joints: Vec<[f64; 3]> = f.joints_world.clone();
         let mut valid = vec![true; nj];
-        valid[dhm_skin::skeleton::joint::THUMB0] = false;
+        valid[dhm_skin::joint::THUMB0] = false;
         acc.p_err.add_joints(&pj, &gt_joints, &valid);
         let scan_path = loaded.setup.layout.scan_path(c.data.subject, f.frame);
         if scan_path.is_file() {

@@ -7,8 +7,8 @@
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result};
-use dhm_model::personalised::{POSE_CORRECTIVE_FILE, PoseCorrectiveWeights};
 use dhm_model::{HandModel, personalised_hand_model, write_obj_mm, write_personalised_hand_model};
+use dhm_model::{POSE_CORRECTIVE_FILE, PoseCorrectiveWeights};
 use serde::Serialize;
 
 use crate::backend::BackendKind;

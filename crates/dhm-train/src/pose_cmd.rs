@@ -134,7 +134,7 @@ impl PoseRequest {
             let valid = req.joint_valid.clone().unwrap_or(vec![1.0; NUM_JOINTS]);
             let points: Vec<[f64; 3]> = ALIGNMENT_JOINTS.iter().map(|&j| t[j]).collect();
             let weights: Vec<f64> = ALIGNMENT_JOINTS.iter().map(|&j| valid[j]).collect();
-            if let Some(why) = dhm_skin::kabsch::alignment_degeneracy(&points, &weights) {
+            if let Some(why) = dhm_skin::alignment_degeneracy(&points, &weights) {
                 bail!(
                     "{}: fields `target_joints` / `joint_valid`: the root cannot be aligned \
                      onto the alignment joints {ALIGNMENT_JOINTS:?}: {why}",
@@ -252,7 +252,7 @@ pub fn pose_losses(
 }
 
 /// When the hand-model directory holds an exported pose corrective
-/// ([`dhm_model::personalised::POSE_CORRECTIVE_FILE`]), adds its `dM_theta`
+/// ([`dhm_model::POSE_CORRECTIVE_FILE`]), adds its `dM_theta`
 /// for the request's pose to the request's vertex offsets.
 fn add_pose_corrective(
     dir: &Path,
@@ -260,9 +260,7 @@ fn add_pose_corrective(
     req: &mut PoseRequest,
     input: &Path,
 ) -> Result<()> {
-    use dhm_model::personalised::{
-        POSE_CORRECTIVE_FILE, PoseCorrectiveInput, PoseCorrectiveWeights,
-    };
+    use dhm_model::{POSE_CORRECTIVE_FILE, PoseCorrectiveInput, PoseCorrectiveWeights};
     let path = dir.join(POSE_CORRECTIVE_FILE);
     if !path.is_file() {
         return Ok(());
@@ -282,12 +280,10 @@ fn add_pose_corrective(
             input.display(),
             path.display()
         ),
-        (PoseCorrectiveInput::Euler, Some(theta), _) => {
-            dhm_skin::euler::euler_from_theta_f64(theta)
-                .into_iter()
-                .flatten()
-                .collect()
-        }
+        (PoseCorrectiveInput::Euler, Some(theta), _) => dhm_skin::euler_from_theta_f64(theta)
+            .into_iter()
+            .flatten()
+            .collect(),
         (PoseCorrectiveInput::Euler, None, Some(e)) => e.iter().flatten().copied().collect(),
         (PoseCorrectiveInput::Euler, None, None) => unreachable!("checked by PoseRequest::read"),
     };

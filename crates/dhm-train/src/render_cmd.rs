@@ -12,7 +12,7 @@ use dhm_raster::{Camera, Faces, RasterConfig, depth_png, render_depth_maps};
 
 use crate::pose_cmd::{PoseRequest, pose_request};
 
-pub use dhm_data::synth::camera_from_calibration;
+use dhm_data::synth::camera_from_calibration;
 
 /// What one render wrote.
 #[derive(Debug, Clone)]

@@ -15,8 +15,11 @@ use dhm_losses::{
     DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossError, LossInputs,
     LossTerms, PoseTarget, smooth_l1_and_derivative,
 };
-use dhm_model::{BackboneTape, DeepHandMesh, HandDecoder, VertexCorrectiveTape};
-use dhm_raster::raster::RasterConfig;
+use dhm_model::{
+    DeepHandMesh,
+    nn::{BackboneTape, HandDecoder, VertexCorrectiveTape},
+};
+use dhm_raster::RasterConfig;
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{Kernels, PosedHand, Rig, RootMode, StagedBackward};
 use serde::{Deserialize, Serialize};
@@ -284,7 +287,7 @@ impl StepBackward {
 
     /// This step's theta came from an encoder whose backbone ran on the
     /// host: its gradients are collected with the encoder's
-    /// ([`dhm_model::BackboneTape::register_grads`]).
+    /// ([`dhm_model::nn::BackboneTape::register_grads`]).
     pub fn with_backbone(self, backbone: BackboneTape) -> Self {
         Self { backbone, ..self }
     }
@@ -444,7 +447,7 @@ mod tests {
     #[test]
     fn each_parameter_group_steps_at_its_own_learning_rate() {
         use crate::run_config::{DataConfig, ModelVariant, TrainPreset};
-        use dhm_model::CorrectiveSwitches;
+        use dhm_model::nn::CorrectiveSwitches;
         const V: usize = 12;
         let j = dhm_skin::NUM_JOINTS;
         let device = Device::flex().autodiff();

@@ -18,7 +18,7 @@ use dhm_data::batch::{BatchPlan, ExampleLoader, PrefetchLoader};
 use dhm_data::layout::SplitPart;
 use dhm_losses::LossValues;
 use dhm_model::atomic::write_atomic;
-use dhm_raster::raster::RasterConfig;
+use dhm_raster::RasterConfig;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde::{Deserialize, Serialize};
 

@@ -347,7 +347,7 @@ mod tests {
         for j in 0..JOINT_COUNT {
             assert_eq!(
                 reference_parent(j),
-                dhm_model::files::REFERENCE_PARENTS[j],
+                dhm_skin::REFERENCE_PARENTS[j],
                 "joint {j}"
             );
         }

@@ -241,7 +241,7 @@ pub fn synthesize(
         if !pf.test && config.train_pose_jitter_deg > 0.0 {
             // Its own stream, so the wrist motion and noise draws stay put.
             let mut jitter = SynthRng::new(config.seed, 0x6a17_0000 + pf.frame as u64);
-            for (j, a) in dhm_skin::skeleton::dof_entries() {
+            for (j, a) in dhm_skin::dof_entries() {
                 euler[j][a] += jitter.symmetric(config.train_pose_jitter_deg).to_radians();
             }
         }

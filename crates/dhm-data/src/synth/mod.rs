@@ -40,9 +40,9 @@ use serde::{Deserialize, Serialize};
 
 use dhm_model::{HandModel, HandModelError};
 use dhm_raster::{Albedo, Camera, Faces, Intrinsics, RasterConfig, ShadeConfig, ShadingNormals};
+use dhm_skin::RigData;
+use dhm_skin::joint;
 use dhm_skin::reference::{RootF64, pose_hand_f64};
-use dhm_skin::rig::RigData;
-use dhm_skin::skeleton::joint;
 
 use crate::error::DataError;
 use crate::keypoints::{JOINT_COUNT, JointAnnotation, THUMB0, write_keypoints};

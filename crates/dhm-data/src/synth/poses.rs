@@ -23,7 +23,7 @@ pub struct FingerPose {
 
 impl FingerPose {
     /// Per-joint Euler angles `[22][3]` (radians, x-y-z as
-    /// [`dhm_skin::euler::rotation_from_euler_f64`]).
+    /// [`dhm_skin::rotation_from_euler_f64`]).
     pub fn euler(&self) -> [[f64; 3]; JOINT_COUNT] {
         let r = f64::to_radians;
         let mut e = [[0.0; 3]; JOINT_COUNT];

@@ -71,8 +71,8 @@ use weights::*;
 // Matrix and hierarchy helpers: the kinematics crate's f64 reference ones.
 use dhm_skin::mat64::IDENTITY4 as IDENTITY;
 use dhm_skin::mat64::mul4 as mat_mul;
-use dhm_skin::skeleton::topological_order as parents_first_order;
 use dhm_skin::synthetic::rigid_inverse;
+use dhm_skin::topological_order as parents_first_order;
 
 /// Reference joint names without prefix, in index order (22).
 pub const JOINT_NAMES: [&str; 22] = [
@@ -109,10 +109,7 @@ pub const JOINT_COUNT: usize = dhm_skin::NUM_JOINTS;
 /// Index of the root joint (`wrist`).
 pub const ROOT_JOINT: usize = dhm_skin::joint::WRIST;
 
-/// Parent of each joint of the reference skeleton (`None` = root): each
-/// finger `tip -> 3 -> 2 -> 1 -> wrist`, the thumb
-/// `thumb_null -> thumb3 -> thumb2 -> thumb1 -> thumb0 -> wrist`.
-pub use dhm_skin::skeleton::REFERENCE_PARENTS;
+use dhm_skin::REFERENCE_PARENTS;
 
 /// File name of the mesh.
 pub const OBJ_FILE: &str = "hand.obj";

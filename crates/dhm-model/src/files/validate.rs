@@ -244,7 +244,7 @@ pub(super) fn validate_mesh(
 
 /// `[Rz(z) Ry(y) Rx(x) | t]`.
 pub(super) fn rigid_from_euler_xyz(euler: [f64; 3], t: [f64; 3]) -> Mat4 {
-    dhm_skin::mat64::rigid4(&dhm_skin::euler::rotation_from_euler_f64(euler), t)
+    dhm_skin::mat64::rigid4(&dhm_skin::rotation_from_euler_f64(euler), t)
 }
 
 /// `global[c] = global[parent] · local[c]`, the root's global = its local.

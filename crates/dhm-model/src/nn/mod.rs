@@ -7,14 +7,14 @@
 //! `load_file`. What they feed (forward kinematics, skinning) is
 //! `dhm-skin`; the losses and the training loop live elsewhere.
 
-pub mod decoder;
-pub mod encoder;
+mod decoder;
+mod encoder;
 mod host_backbone;
 mod host_conv;
-pub mod pretrained;
-pub mod resnet;
+mod pretrained;
+mod resnet;
 mod row_dots;
-pub mod skeleton_form;
+mod skeleton_form;
 pub mod wide_linear;
 
 pub use decoder::{
