@@ -126,11 +126,35 @@ fn train_resume_eval_and_infer() {
     assert_ne!(full_gt.v_err_mm, template.v_err_mm);
     // report.json reads back (serde_json's float parsing may differ in the last bit).
     let back = EvalReport::read(&run.join("report.json")).unwrap();
+    let close = |a: Option<f64>, b: Option<f64>| match (a, b) {
+        (Some(a), Some(b)) => (a - b).abs() < 1e-9,
+        (a, b) => a.is_none() && b.is_none(),
+    };
     for (name, m) in &report.models {
         let b = &back.models[name];
         assert_eq!((b.samples, b.frames), (m.samples, m.frames));
-        assert!((b.p_err_mm.unwrap() - m.p_err_mm.unwrap()).abs() < 1e-9);
-        assert!((b.m_err_mm.unwrap() - m.m_err_mm.unwrap()).abs() < 1e-9);
+        for (x, y) in [
+            (b.p_err_mm, m.p_err_mm),
+            (b.m_err_mm, m.m_err_mm),
+            (b.penetration_depth_mm, m.penetration_depth_mm),
+            (b.penetration_share, m.penetration_share),
+            (b.laplacian_mm, m.laplacian_mm),
+        ] {
+            assert!(close(x, y), "{name}: {x:?} vs {y:?}");
+        }
+    }
+    // Every model row and the ground truth's own carry the mesh-quality
+    // measures; the ground-truth row has no errors.
+    let truth = &report.models[dhm_train::report::GROUND_TRUTH_MODEL];
+    assert_eq!((truth.p_err_mm, truth.v_err_mm), (None, None));
+    for m in [truth, &report.models[FULL_MODEL]] {
+        assert!(m.penetration_depth_mm.is_some_and(|d| d >= 0.0), "{m:?}");
+        assert!(
+            m.penetration_share
+                .is_some_and(|s| (0.0..=1.0).contains(&s)),
+            "{m:?}"
+        );
+        assert!(m.laplacian_mm.is_some_and(|l| l > 0.0), "{m:?}");
     }
     assert!(run.join("report.md").is_file());
     let pngs = std::fs::read_dir(&run)

@@ -31,6 +31,7 @@ pub mod nearest;
 mod ops;
 mod penetration;
 mod pose;
+pub mod self_penetration;
 pub mod skeleton;
 mod total;
 

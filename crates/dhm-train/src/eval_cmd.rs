@@ -14,6 +14,7 @@ use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
+use dhm_losses::self_penetration::{SelfPenetrationProbe, mean_laplacian_magnitude_mm};
 use dhm_model::{
     DeepHandMesh,
     nn::{CorrectiveSwitches, HandDecoder, IdentityCorrectives},
@@ -28,7 +29,8 @@ use crate::mesh_view::{
     write_obj_with_colors,
 };
 use crate::report::{
-    BASELINE_MODEL, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL, ModelAccumulator, REPORT_JSON,
+    BASELINE_MODEL, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL, GROUND_TRUTH_MODEL,
+    ModelAccumulator, REPORT_JSON,
 };
 use crate::run_config::{ModelVariant, RunConfig};
 use crate::run_setup::{Setup, setup, template_weights};
@@ -285,14 +287,39 @@ impl LoadedRun {
     }
 }
 
+/// The self-penetration test of the run's template topology and skin
+/// segmentation.
+fn penetration_probe(loaded: &LoadedRun) -> Result<SelfPenetrationProbe> {
+    let hm = &loaded.setup.hand_model;
+    SelfPenetrationProbe::new(hm.faces(), hm.segmentation(), hm.parents())
+        .map_err(|e| anyhow::anyhow!("self-penetration test: {e}"))
+}
+
+/// Adds one mesh's self-penetration and smoothness to `acc`.
+fn add_mesh_quality(
+    acc: &mut ModelAccumulator,
+    probe: &SelfPenetrationProbe,
+    vertices: &[[f64; 3]],
+    faces: &[[u32; 3]],
+) {
+    let p = probe.measure(vertices);
+    acc.penetration_depth.add_sample(&[p.max_depth_mm]);
+    acc.penetrating_samples += usize::from(p.penetrating_vertices > 0);
+    acc.laplacian
+        .add_sample(&[mean_laplacian_magnitude_mm(vertices, faces)]);
+}
+
 /// Evaluates one run under the model name `name`, accumulating into a
-/// [`ModelAccumulator`], writing renders / OBJs into `out`.
+/// [`ModelAccumulator`], writing renders / OBJs into `out`. The second
+/// accumulator holds the self-penetration and smoothness of the split's
+/// ground-truth meshes where they share the template's topology (the
+/// synthetic captures), one sample per frame.
 fn evaluate_run(
     loaded: &LoadedRun,
     name: &str,
     out: &Path,
     options: &EvalOptions,
-) -> Result<(ModelAccumulator, Vec<String>)> {
+) -> Result<(ModelAccumulator, ModelAccumulator, Vec<String>)> {
     let c = &loaded.config;
     let s = &loaded.setup;
     let index = s.layout.index_subject(c.data.subject)?;
@@ -335,6 +362,8 @@ fn evaluate_run(
         c.examples.input.height as usize,
     );
     let mut acc = ModelAccumulator::default();
+    let mut truth = ModelAccumulator::default();
+    let probe = penetration_probe(loaded)?;
     let mut frames = BTreeSet::new();
     let mut scans: BTreeMap<u32, ScanEntry> = BTreeMap::new();
     let mut missing_scans = 0usize;
@@ -383,6 +412,7 @@ fn evaluate_run(
             let smp = &loader.samples()[i];
             frames.insert(smp.frame);
             acc.samples += 1;
+            add_mesh_quality(&mut acc, &probe, &pv[k], &faces);
             acc.p_err
                 .add_joints(&pj[k], &smp.joints.joints, &smp.joints.valid);
             let scan = match scans.get(&smp.frame) {
@@ -393,6 +423,11 @@ fn evaluate_run(
                         let mesh = read_ply(&path)?;
                         let surface = ReferenceSurface::new(&mesh.positions, &mesh.triangles)
                             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
+                        if mesh.triangles == faces {
+                            add_mesh_quality(&mut truth, &probe, &mesh.positions, &faces);
+                            truth.samples += 1;
+                            truth.frames += 1;
+                        }
                         Some((Arc::new(surface), mesh.positions, mesh.triangles))
                     } else {
                         missing_scans += 1;
@@ -456,7 +491,7 @@ fn evaluate_run(
             options.split.name()
         ));
     }
-    Ok((acc, notes))
+    Ok((acc, truth, notes))
 }
 
 /// Suffix of the models evaluated with the ground-truth pose.
@@ -487,6 +522,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
     let nj = dhm_skin::NUM_JOINTS;
     let dofs = dhm_skin::dof_entries();
     let mut acc = ModelAccumulator::default();
+    let probe = penetration_probe(loaded)?;
     let opts = (&loaded.device, DType::F32);
     for f in &frames {
         let theta: Vec<f32> = dofs.iter().map(|&(j, a)| f.euler[j][a] as f32).collect();
@@ -521,6 +557,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
         let mut valid = vec![true; nj];
         valid[dhm_skin::joint::THUMB0] = false;
         acc.p_err.add_joints(&pj, &gt_joints, &valid);
+        add_mesh_quality(&mut acc, &probe, &pv, &faces);
         let scan_path = loaded.setup.layout.scan_path(c.data.subject, f.frame);
         if scan_path.is_file() {
             let mesh = read_ply(&scan_path)?;
@@ -619,8 +656,20 @@ fn evaluate_rows(
     run: &Path,
     options: &EvalOptions,
 ) -> Result<()> {
-    let (acc, notes) = evaluate_run(loaded, name, run, options)?;
+    let (acc, truth, notes) = evaluate_run(loaded, name, run, options)?;
     report.models.insert(name.to_string(), acc.metrics());
+    if truth.samples > 0 {
+        report
+            .models
+            .insert(GROUND_TRUTH_MODEL.to_string(), truth.metrics());
+        report
+            .notes
+            .retain(|n| !n.starts_with(&format!("{GROUND_TRUTH_MODEL}:")));
+        report.notes.push(format!(
+            "{GROUND_TRUTH_MODEL}: the {} split's ground-truth meshes themselves (self-penetration and smoothness for reference); one sample per frame",
+            options.split.name()
+        ));
+    }
     report.notes.retain(|n| !n.starts_with(&format!("{name}:")));
     report.notes.extend(notes);
     report.notes.extend(note);

@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 pub const FULL_MODEL: &str = "full";
 /// Model key of the comparison baseline (e.g. without the correctives).
 pub const BASELINE_MODEL: &str = "baseline";
+/// Model name of the ground-truth meshes' own row (self-penetration and
+/// smoothness only).
+pub const GROUND_TRUTH_MODEL: &str = "ground_truth";
 /// Row name of the full model trained end to end (the paper's procedure)
 /// beside a staged one: `RUN/end_to_end`.
 pub const FULL_END_TO_END_MODEL: &str = "full_end_to_end";
@@ -43,6 +46,18 @@ pub struct ModelMetrics {
     pub m_err_reverse_mm: Option<f64>,
     /// Mean per-vertex distance to ground-truth meshes of the same topology.
     pub v_err_mm: Option<f64>,
+    /// Mean over samples of the deepest self-penetration of the output
+    /// mesh (one part inside a non-adjacent one,
+    /// [`dhm_losses::self_penetration`]).
+    #[serde(default)]
+    pub penetration_depth_mm: Option<f64>,
+    /// Share of samples (0-1) whose output mesh penetrates itself anywhere.
+    #[serde(default)]
+    pub penetration_share: Option<f64>,
+    /// Mean `|L v|` of the output mesh (uniform Laplacian; smoothness,
+    /// compare with the ground truth's row).
+    #[serde(default)]
+    pub laplacian_mm: Option<f64>,
     /// Number of evaluated samples (images).
     pub samples: usize,
     /// Number of distinct capture frames among them.
@@ -61,6 +76,13 @@ pub struct ModelAccumulator {
     pub m_err_reverse: ErrorAccumulator,
     /// Per-vertex distances to ground-truth meshes.
     pub v_err: ErrorAccumulator,
+    /// The deepest self-penetration of each sample's mesh (one value per
+    /// sample).
+    pub penetration_depth: ErrorAccumulator,
+    /// Samples whose mesh penetrates itself.
+    pub penetrating_samples: usize,
+    /// Each sample's mean `|L v|` (one value per sample).
+    pub laplacian: ErrorAccumulator,
     /// Samples seen.
     pub samples: usize,
     /// Distinct frames seen (counted by the caller).
@@ -74,6 +96,9 @@ impl ModelAccumulator {
         self.m_err.merge(&other.m_err);
         self.m_err_reverse.merge(&other.m_err_reverse);
         self.v_err.merge(&other.v_err);
+        self.penetration_depth.merge(&other.penetration_depth);
+        self.penetrating_samples += other.penetrating_samples;
+        self.laplacian.merge(&other.laplacian);
         self.samples += other.samples;
         self.frames += other.frames;
     }
@@ -85,6 +110,10 @@ impl ModelAccumulator {
             m_err_mm: self.m_err.mean_mm(),
             m_err_reverse_mm: self.m_err_reverse.mean_mm(),
             v_err_mm: self.v_err.mean_mm(),
+            penetration_depth_mm: self.penetration_depth.mean_mm(),
+            penetration_share: (self.penetration_depth.samples() > 0)
+                .then(|| self.penetrating_samples as f64 / self.penetration_depth.samples() as f64),
+            laplacian_mm: self.laplacian.mean_mm(),
             samples: self.samples,
             frames: self.frames,
         }
@@ -200,6 +229,11 @@ fn percent(v: Option<f64>) -> String {
     v.map_or_else(|| "n/a".to_string(), |x| format!("{x:.2}%"))
 }
 
+/// A share in 0-1 as a percentage of samples.
+fn percent_share(v: Option<f64>) -> String {
+    v.map_or_else(|| "n/a".to_string(), |x| format!("{:.0}%", 100.0 * x))
+}
+
 /// Keeps a name from breaking the Markdown table.
 fn table_text(s: &str) -> String {
     s.replace('|', "\\|")
@@ -243,18 +277,21 @@ impl EvalReport {
         );
         let _ = writeln!(s, "Frame: {}\n", self.frame);
         s.push_str(
-            "| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | samples | frames |\n",
+            "| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | samples | frames |\n",
         );
-        s.push_str("|---|---:|---:|---:|---:|---:|---:|\n");
+        s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         for (name, m) in &self.models {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 table_text(name),
                 cell(m.p_err_mm),
                 cell(m.m_err_mm),
                 cell(m.m_err_reverse_mm),
                 cell(m.v_err_mm),
+                cell(m.penetration_depth_mm),
+                percent_share(m.penetration_share),
+                cell(m.laplacian_mm),
                 m.samples,
                 m.frames
             );
@@ -301,6 +338,9 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                 ("m_err_mm", m.m_err_mm),
                 ("m_err_reverse_mm", m.m_err_reverse_mm),
                 ("v_err_mm", m.v_err_mm),
+                ("penetration_depth_mm", m.penetration_depth_mm),
+                ("penetration_share", m.penetration_share),
+                ("laplacian_mm", m.laplacian_mm),
             ] {
                 if let Some(value) = v.filter(|x| !x.is_finite()) {
                     return Err(ReportError::NonFinite {
@@ -388,6 +428,9 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                     m_err_mm: avg(|m| m.m_err_mm),
                     m_err_reverse_mm: avg(|m| m.m_err_reverse_mm),
                     v_err_mm: avg(|m| m.v_err_mm),
+                    penetration_depth_mm: avg(|m| m.penetration_depth_mm),
+                    penetration_share: avg(|m| m.penetration_share),
+                    laplacian_mm: avg(|m| m.laplacian_mm),
                     samples: all.iter().map(|m| m.samples).sum(),
                     frames: all.iter().map(|m| m.frames).max().unwrap_or(0),
                 },
@@ -464,6 +507,9 @@ mod tests {
                 m_err_mm: Some(8.93),
                 m_err_reverse_mm: None,
                 v_err_mm: None,
+                penetration_depth_mm: Some(1.5),
+                penetration_share: Some(0.25),
+                laplacian_mm: Some(0.8),
                 samples: 120,
                 frames: 20,
             },
@@ -475,6 +521,9 @@ mod tests {
                 m_err_mm: Some(6.55),
                 m_err_reverse_mm: Some(7.104),
                 v_err_mm: None,
+                penetration_depth_mm: Some(0.5),
+                penetration_share: Some(0.1),
+                laplacian_mm: Some(0.6),
                 samples: 120,
                 frames: 20,
             },
@@ -555,10 +604,10 @@ mod tests {
 
 Frame: kabsch-aligned world frame (train mode)
 
-| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | samples | frames |
-|---|---:|---:|---:|---:|---:|---:|
-| baseline | 13.81 | 8.93 | n/a | n/a | 120 | 20 |
-| full | 9.86 | 6.55 | 7.10 | n/a | 120 | 20 |
+| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | samples | frames |
+|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|
+| baseline | 13.81 | 8.93 | n/a | n/a | 1.50 | 25% | 0.80 | 120 | 20 |
+| full | 9.86 | 6.55 | 7.10 | n/a | 0.50 | 10% | 0.60 | 120 | 20 |
 
 Margin of `full` over `baseline` ((baseline - model) / baseline): P_err 28.60%, M_err 26.65%, M_err reverse n/a, V_err n/a.
 
