@@ -29,8 +29,8 @@ use crate::mesh_view::{
     write_obj_with_colors,
 };
 use crate::report::{
-    BASELINE_MODEL, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL, GROUND_TRUTH_MODEL,
-    ModelAccumulator, REPORT_JSON,
+    BASELINE_MODEL, CONTACT_RADIUS_MM, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL,
+    GROUND_TRUTH_MODEL, ModelAccumulator, REPORT_JSON,
 };
 use crate::run_config::{ModelVariant, RunConfig};
 use crate::run_setup::{Setup, setup, template_weights};
@@ -494,6 +494,34 @@ fn evaluate_run(
     Ok((acc, truth, notes))
 }
 
+/// The palm vertices (skin of the wrist or of thumb1, the contact model's
+/// palm) within [`CONTACT_RADIUS_MM`] of a fingertip joint of the four
+/// fingers, on the ground-truth mesh `vertices` (world, mm).
+fn contact_palm_vertices(
+    vertices: &[[f64; 3]],
+    segmentation: &[usize],
+    joints: &[[f64; 3]],
+) -> Vec<usize> {
+    use dhm_skin::joint;
+    let tips = [
+        joint::INDEX_NULL,
+        joint::MIDDLE_NULL,
+        joint::RING_NULL,
+        joint::PINKY_NULL,
+    ]
+    .map(|j| joints[j]);
+    let r2 = CONTACT_RADIUS_MM * CONTACT_RADIUS_MM;
+    (0..vertices.len().min(segmentation.len()))
+        .filter(|&v| matches!(segmentation[v], joint::WRIST | joint::THUMB1))
+        .filter(|&v| {
+            tips.iter().any(|t| {
+                let d: f64 = (0..3).map(|k| (vertices[v][k] - t[k]).powi(2)).sum();
+                d <= r2
+            })
+        })
+        .collect()
+}
+
 /// Suffix of the models evaluated with the ground-truth pose.
 pub const GT_POSE_SUFFIX: &str = "_gt_pose";
 
@@ -570,6 +598,15 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
             acc.m_err_reverse.add_sample(&e.per_scan_vertex_mm);
             if let Some(d) = vertex_errors_mm(&pv, &mesh.positions) {
                 acc.v_err.add_sample(&d);
+                if f.contact_vertices > 0 {
+                    let near = contact_palm_vertices(
+                        &mesh.positions,
+                        loaded.setup.hand_model.segmentation(),
+                        &f.joints_world,
+                    );
+                    let errors: Vec<f64> = near.iter().map(|&v| d[v]).collect();
+                    acc.contact_v_err.add_sample(&errors);
+                }
             }
         }
         acc.samples += 1;
@@ -685,4 +722,29 @@ fn evaluate_rows(
         ));
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dhm_skin::joint;
+
+    #[test]
+    fn contact_vertices_are_palm_vertices_near_a_fingertip() {
+        let mut joints = vec![[1000.0; 3]; dhm_skin::NUM_JOINTS];
+        joints[joint::MIDDLE_NULL] = [0.0, 0.0, 0.0];
+        // Vertex 0: palm, 10 mm from the middle fingertip; 1: palm, 30 mm;
+        // 2: thumb1 skin (palm), 19 mm; 3: a finger's skin, 1 mm.
+        let vertices = [
+            [10.0, 0.0, 0.0],
+            [0.0, 30.0, 0.0],
+            [0.0, 0.0, 19.0],
+            [1.0, 0.0, 0.0],
+        ];
+        let segmentation = [joint::WRIST, joint::WRIST, joint::THUMB1, joint::INDEX3];
+        assert_eq!(
+            contact_palm_vertices(&vertices, &segmentation, &joints),
+            vec![0, 2]
+        );
+    }
 }

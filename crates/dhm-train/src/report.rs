@@ -19,6 +19,9 @@ use serde::{Deserialize, Serialize};
 pub const FULL_MODEL: &str = "full";
 /// Model key of the comparison baseline (e.g. without the correctives).
 pub const BASELINE_MODEL: &str = "baseline";
+/// Palm vertices this close to a fingertip joint (mm) count for
+/// [`ModelMetrics::contact_v_err_mm`].
+pub const CONTACT_RADIUS_MM: f64 = 20.0;
 /// Model name of the ground-truth meshes' own row (self-penetration and
 /// smoothness only).
 pub const GROUND_TRUTH_MODEL: &str = "ground_truth";
@@ -58,6 +61,12 @@ pub struct ModelMetrics {
     /// compare with the ground truth's row).
     #[serde(default)]
     pub laplacian_mm: Option<f64>,
+    /// V_err of the palm vertices within [`CONTACT_RADIUS_MM`] of a
+    /// fingertip, on the frames whose ground truth has fingertip-palm
+    /// contact (the pose corrective's job; synthetic captures, ground-truth
+    /// pose only).
+    #[serde(default)]
+    pub contact_v_err_mm: Option<f64>,
     /// Number of evaluated samples (images).
     pub samples: usize,
     /// Number of distinct capture frames among them.
@@ -83,6 +92,9 @@ pub struct ModelAccumulator {
     pub penetrating_samples: usize,
     /// Each sample's mean `|L v|` (one value per sample).
     pub laplacian: ErrorAccumulator,
+    /// Per-vertex errors of the palm vertices near a fingertip, on contact
+    /// frames.
+    pub contact_v_err: ErrorAccumulator,
     /// Samples seen.
     pub samples: usize,
     /// Distinct frames seen (counted by the caller).
@@ -99,6 +111,7 @@ impl ModelAccumulator {
         self.penetration_depth.merge(&other.penetration_depth);
         self.penetrating_samples += other.penetrating_samples;
         self.laplacian.merge(&other.laplacian);
+        self.contact_v_err.merge(&other.contact_v_err);
         self.samples += other.samples;
         self.frames += other.frames;
     }
@@ -114,6 +127,7 @@ impl ModelAccumulator {
             penetration_share: (self.penetration_depth.samples() > 0)
                 .then(|| self.penetrating_samples as f64 / self.penetration_depth.samples() as f64),
             laplacian_mm: self.laplacian.mean_mm(),
+            contact_v_err_mm: self.contact_v_err.mean_mm(),
             samples: self.samples,
             frames: self.frames,
         }
@@ -277,13 +291,13 @@ impl EvalReport {
         );
         let _ = writeln!(s, "Frame: {}\n", self.frame);
         s.push_str(
-            "| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | samples | frames |\n",
+            "| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | contact V_err (mm) | samples | frames |\n",
         );
-        s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+        s.push_str("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
         for (name, m) in &self.models {
             let _ = writeln!(
                 s,
-                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
+                "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
                 table_text(name),
                 cell(m.p_err_mm),
                 cell(m.m_err_mm),
@@ -292,6 +306,7 @@ impl EvalReport {
                 cell(m.penetration_depth_mm),
                 percent_share(m.penetration_share),
                 cell(m.laplacian_mm),
+                cell(m.contact_v_err_mm),
                 m.samples,
                 m.frames
             );
@@ -341,6 +356,7 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                 ("penetration_depth_mm", m.penetration_depth_mm),
                 ("penetration_share", m.penetration_share),
                 ("laplacian_mm", m.laplacian_mm),
+                ("contact_v_err_mm", m.contact_v_err_mm),
             ] {
                 if let Some(value) = v.filter(|x| !x.is_finite()) {
                     return Err(ReportError::NonFinite {
@@ -431,6 +447,7 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
                     penetration_depth_mm: avg(|m| m.penetration_depth_mm),
                     penetration_share: avg(|m| m.penetration_share),
                     laplacian_mm: avg(|m| m.laplacian_mm),
+                    contact_v_err_mm: avg(|m| m.contact_v_err_mm),
                     samples: all.iter().map(|m| m.samples).sum(),
                     frames: all.iter().map(|m| m.frames).max().unwrap_or(0),
                 },
@@ -510,6 +527,7 @@ mod tests {
                 penetration_depth_mm: Some(1.5),
                 penetration_share: Some(0.25),
                 laplacian_mm: Some(0.8),
+                contact_v_err_mm: None,
                 samples: 120,
                 frames: 20,
             },
@@ -524,6 +542,7 @@ mod tests {
                 penetration_depth_mm: Some(0.5),
                 penetration_share: Some(0.1),
                 laplacian_mm: Some(0.6),
+                contact_v_err_mm: None,
                 samples: 120,
                 frames: 20,
             },
@@ -604,10 +623,10 @@ mod tests {
 
 Frame: kabsch-aligned world frame (train mode)
 
-| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | samples | frames |
-|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|
-| baseline | 13.81 | 8.93 | n/a | n/a | 1.50 | 25% | 0.80 | 120 | 20 |
-| full | 9.86 | 6.55 | 7.10 | n/a | 0.50 | 10% | 0.60 | 120 | 20 |
+| model | P_err (mm) | M_err (mm) | M_err reverse (mm) | V_err (mm) | deepest penetration (mm) | penetrating | mean \\|Lv\\| (mm) | contact V_err (mm) | samples | frames |
+|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|
+| baseline | 13.81 | 8.93 | n/a | n/a | 1.50 | 25% | 0.80 | n/a | 120 | 20 |
+| full | 9.86 | 6.55 | 7.10 | n/a | 0.50 | 10% | 0.60 | n/a | 120 | 20 |
 
 Margin of `full` over `baseline` ((baseline - model) / baseline): P_err 28.60%, M_err 26.65%, M_err reverse n/a, V_err n/a.
 
