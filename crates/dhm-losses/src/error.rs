@@ -94,3 +94,20 @@ pub enum LossError {
         term: &'static str,
     },
 }
+
+impl LossError {
+    /// [`LossError::FaceVertexOutOfRange`] for the first face naming a
+    /// vertex outside `num_vertices`.
+    pub(crate) fn check_faces(faces: &[[u32; 3]], num_vertices: usize) -> Result<(), LossError> {
+        for (face, tri) in faces.iter().enumerate() {
+            if let Some(&vertex) = tri.iter().find(|&&v| v as usize >= num_vertices) {
+                return Err(LossError::FaceVertexOutOfRange {
+                    face,
+                    vertex,
+                    num_vertices,
+                });
+            }
+        }
+        Ok(())
+    }
+}

@@ -60,17 +60,9 @@ pub enum LaplacianLayout {
 impl UniformLaplacian {
     /// Builds the neighbour structure from triangle faces.
     pub fn new(num_vertices: usize, faces: &[[u32; 3]]) -> Result<Self, LossError> {
+        LossError::check_faces(faces, num_vertices)?;
         let mut lists: Vec<Vec<u32>> = vec![Vec::new(); num_vertices];
-        for (face, tri) in faces.iter().enumerate() {
-            for &vertex in tri {
-                if vertex as usize >= num_vertices {
-                    return Err(LossError::FaceVertexOutOfRange {
-                        face,
-                        vertex,
-                        num_vertices,
-                    });
-                }
-            }
+        for tri in faces {
             for (a, b) in [(tri[0], tri[1]), (tri[1], tri[2]), (tri[2], tri[0])] {
                 if a != b {
                     lists[a as usize].push(b);
@@ -234,6 +226,25 @@ impl UniformLaplacian {
 
     fn has_isolated(&self) -> bool {
         (0..self.num_vertices).any(|i| self.offsets[i + 1] == self.offsets[i])
+    }
+
+    /// Mean `|L v|` (mm) over the vertices that have neighbours, on host
+    /// data: the smoothness of a mesh (`dhm eval`; compare a mesh with the
+    /// ground truth of the same topology).
+    ///
+    /// # Shapes
+    /// - verts: `[V]`
+    pub fn mean_magnitude_mm(&self, verts: &[[f64; 3]]) -> f64 {
+        let l = self.apply_reference(verts);
+        let with_neighbours: Vec<f64> = (0..self.num_vertices)
+            .filter(|&i| !self.neighbours(i).is_empty())
+            .map(|i| l[i].iter().map(|c| c * c).sum::<f64>().sqrt())
+            .collect();
+        if with_neighbours.is_empty() {
+            0.0
+        } else {
+            with_neighbours.iter().sum::<f64>() / with_neighbours.len() as f64
+        }
     }
 
     /// Slow obvious reference of [`Self::apply`] on host data (tests).
@@ -675,6 +686,52 @@ mod tests {
                 vertex: 7,
                 num_vertices: 3
             })
+        );
+    }
+
+    #[test]
+    fn laplacian_magnitude_is_zero_on_a_plane_and_grows_with_a_bump() {
+        // A 5 x 5 grid: interior vertices of a plane have |L v| = 0 (the
+        // boundary ones do not, so compare with the same grid bumped).
+        let idx = |i: u32, j: u32| i * 5 + j;
+        let mut t = Vec::new();
+        for i in 0..4 {
+            for j in 0..4 {
+                t.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
+                t.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
+            }
+        }
+        let flat: Vec<[f64; 3]> = (0..25)
+            .map(|k| [(k / 5) as f64, (k % 5) as f64, 0.0])
+            .collect();
+        let mut bumped = flat.clone();
+        bumped[12][2] = 2.0;
+        let (a, b) = (
+            UniformLaplacian::new(25, &t)
+                .unwrap()
+                .mean_magnitude_mm(&flat),
+            UniformLaplacian::new(25, &t)
+                .unwrap()
+                .mean_magnitude_mm(&bumped),
+        );
+        assert!(b > a + 0.05, "{a} {b}");
+        // Golden: a regular tetrahedron centred at 0, each vertex's three
+        // neighbours summing to -v, so L v = v + v / 3 and |L v| = 4 sqrt(3) / 3.
+        let tet = [
+            [1.0, 1.0, 1.0],
+            [1.0, -1.0, -1.0],
+            [-1.0, 1.0, -1.0],
+            [-1.0, -1.0, 1.0],
+        ];
+        let faces = [[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]];
+        let want = 4.0 * 3f64.sqrt() / 3.0;
+        assert!(
+            (UniformLaplacian::new(4, &faces)
+                .unwrap()
+                .mean_magnitude_mm(&tet)
+                - want)
+                .abs()
+                < 1e-12
         );
     }
 }

@@ -421,18 +421,7 @@ pub struct TriangleBvh {
 impl TriangleBvh {
     /// Builds the tree over `triangles` (vertex ids into `vertices`, mm).
     pub fn new(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> Result<Self, LossError> {
-        let num_vertices = vertices.len();
-        for (face, tri) in triangles.iter().enumerate() {
-            for &vertex in tri {
-                if vertex as usize >= num_vertices {
-                    return Err(LossError::FaceVertexOutOfRange {
-                        face,
-                        vertex,
-                        num_vertices,
-                    });
-                }
-            }
-        }
+        LossError::check_faces(triangles, vertices.len())?;
         let vertices: Vec<DVec3> = vertices.iter().map(|p| DVec3::from_array(*p)).collect();
         let aabbs: Vec<Aabb> = triangles
             .iter()

@@ -1,7 +1,6 @@
-//! Measures of a posed hand mesh's quality beyond its distance to the
-//! ground truth: how deep its parts penetrate each other, and how smooth
-//! its surface is (the paper's arguments for the penetration and
-//! Laplacian losses, as numbers).
+//! How deep a posed hand mesh's parts penetrate each other (the paper's
+//! argument for the penetration loss, as a number; its smoothness is
+//! [`crate::UniformLaplacian::mean_magnitude_mm`]).
 //!
 //! Self-penetration: the mesh's vertices carry a part label (the skin
 //! segment of a skeleton joint). A vertex of part `A` penetrates when it
@@ -90,17 +89,7 @@ impl SelfPenetrationProbe {
         parents: &[Option<usize>],
     ) -> Result<Self, LossError> {
         let nv = vertex_part.len();
-        for (face, t) in triangles.iter().enumerate() {
-            for &vertex in t {
-                if vertex as usize >= nv {
-                    return Err(LossError::FaceVertexOutOfRange {
-                        face,
-                        vertex,
-                        num_vertices: nv,
-                    });
-                }
-            }
-        }
+        LossError::check_faces(triangles, nv)?;
         let nj = parents.len();
         if let Some((vertex, &joint)) = vertex_part.iter().enumerate().find(|(_, p)| **p >= nj) {
             return Err(LossError::SegmentationOutOfRange {
@@ -233,43 +222,6 @@ fn interpolated_normal(
     wa * na + wb * nb + wc * nc
 }
 
-/// Mean `|L v|` (mm) of the uniform Laplacian over the vertices that have
-/// neighbours: `L v = v - mean of v's neighbours`. A smoother surface has
-/// a smaller value; compare a mesh with the ground truth of the same
-/// topology.
-///
-/// # Panics
-/// If a triangle names a vertex outside `vertices`.
-pub fn mean_laplacian_magnitude_mm(vertices: &[[f64; 3]], triangles: &[[u32; 3]]) -> f64 {
-    let nv = vertices.len();
-    let mut neighbours: Vec<Vec<u32>> = vec![Vec::new(); nv];
-    for t in triangles {
-        for k in 0..3 {
-            let (i, j) = (t[k], t[(k + 1) % 3]);
-            assert!(
-                (i as usize) < nv && (j as usize) < nv,
-                "laplacian: triangle {t:?} outside {nv} vertices"
-            );
-            neighbours[i as usize].push(j);
-            neighbours[j as usize].push(i);
-        }
-    }
-    let (mut sum, mut count) = (0.0, 0usize);
-    for (v, nb) in neighbours.iter_mut().enumerate() {
-        nb.sort_unstable();
-        nb.dedup();
-        if nb.is_empty() {
-            continue;
-        }
-        let mean = nb.iter().fold(DVec3::ZERO, |s, &j| {
-            s + DVec3::from_array(vertices[j as usize])
-        }) / nb.len() as f64;
-        sum += (DVec3::from_array(vertices[v]) - mean).length();
-        count += 1;
-    }
-    if count == 0 { 0.0 } else { sum / count as f64 }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -365,40 +317,5 @@ mod tests {
         let mut bad = part.clone();
         bad[0] = 7;
         assert!(SelfPenetrationProbe::new(&t, &bad, &CHAIN).is_err());
-    }
-
-    #[test]
-    fn laplacian_magnitude_is_zero_on_a_plane_and_grows_with_a_bump() {
-        // A 5 x 5 grid: interior vertices of a plane have |L v| = 0 (the
-        // boundary ones do not, so compare with the same grid bumped).
-        let idx = |i: u32, j: u32| i * 5 + j;
-        let mut t = Vec::new();
-        for i in 0..4 {
-            for j in 0..4 {
-                t.push([idx(i, j), idx(i + 1, j), idx(i + 1, j + 1)]);
-                t.push([idx(i, j), idx(i + 1, j + 1), idx(i, j + 1)]);
-            }
-        }
-        let flat: Vec<[f64; 3]> = (0..25)
-            .map(|k| [(k / 5) as f64, (k % 5) as f64, 0.0])
-            .collect();
-        let mut bumped = flat.clone();
-        bumped[12][2] = 2.0;
-        let (a, b) = (
-            mean_laplacian_magnitude_mm(&flat, &t),
-            mean_laplacian_magnitude_mm(&bumped, &t),
-        );
-        assert!(b > a + 0.05, "{a} {b}");
-        // Golden: a regular tetrahedron centred at 0, each vertex's three
-        // neighbours summing to -v, so L v = v + v / 3 and |L v| = 4 sqrt(3) / 3.
-        let tet = [
-            [1.0, 1.0, 1.0],
-            [1.0, -1.0, -1.0],
-            [-1.0, 1.0, -1.0],
-            [-1.0, -1.0, 1.0],
-        ];
-        let faces = [[0, 1, 2], [0, 3, 1], [0, 2, 3], [1, 3, 2]];
-        let want = 4.0 * 3f64.sqrt() / 3.0;
-        assert!((mean_laplacian_magnitude_mm(&tet, &faces) - want).abs() < 1e-12);
     }
 }

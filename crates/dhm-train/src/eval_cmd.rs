@@ -13,8 +13,9 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::batch::ExampleLoader;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
+use dhm_losses::UniformLaplacian;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
-use dhm_losses::self_penetration::{SelfPenetrationProbe, mean_laplacian_magnitude_mm};
+use dhm_losses::self_penetration::SelfPenetrationProbe;
 use dhm_model::{
     DeepHandMesh,
     nn::{CorrectiveSwitches, HandDecoder, IdentityCorrectives},
@@ -287,26 +288,32 @@ impl LoadedRun {
     }
 }
 
-/// The self-penetration test of the run's template topology and skin
-/// segmentation.
-fn penetration_probe(loaded: &LoadedRun) -> Result<SelfPenetrationProbe> {
-    let hm = &loaded.setup.hand_model;
-    SelfPenetrationProbe::new(hm.faces(), hm.segmentation(), hm.parents())
-        .map_err(|e| anyhow::anyhow!("self-penetration test: {e}"))
+/// The mesh-quality measures of the run's template topology: its
+/// self-penetration test (skin segmentation) and its Laplacian.
+struct MeshQuality {
+    probe: SelfPenetrationProbe,
+    laplacian: UniformLaplacian,
 }
 
-/// Adds one mesh's self-penetration and smoothness to `acc`.
-fn add_mesh_quality(
-    acc: &mut ModelAccumulator,
-    probe: &SelfPenetrationProbe,
-    vertices: &[[f64; 3]],
-    faces: &[[u32; 3]],
-) {
-    let p = probe.measure(vertices);
-    acc.penetration_depth.add_sample(&[p.max_depth_mm]);
-    acc.penetrating_samples += usize::from(p.penetrating_vertices > 0);
-    acc.laplacian
-        .add_sample(&[mean_laplacian_magnitude_mm(vertices, faces)]);
+impl MeshQuality {
+    fn of(loaded: &LoadedRun) -> Result<Self> {
+        let hm = &loaded.setup.hand_model;
+        Ok(Self {
+            probe: SelfPenetrationProbe::new(hm.faces(), hm.segmentation(), hm.parents())
+                .map_err(|e| anyhow::anyhow!("self-penetration test: {e}"))?,
+            laplacian: UniformLaplacian::new(hm.num_vertices(), hm.faces())
+                .map_err(|e| anyhow::anyhow!("mesh Laplacian: {e}"))?,
+        })
+    }
+
+    /// Adds one mesh's self-penetration and smoothness to `acc`.
+    fn add(&self, acc: &mut ModelAccumulator, vertices: &[[f64; 3]]) {
+        let p = self.probe.measure(vertices);
+        acc.penetration_depth.add_sample(&[p.max_depth_mm]);
+        acc.penetrating_samples += usize::from(p.penetrating_vertices > 0);
+        acc.laplacian
+            .add_sample(&[self.laplacian.mean_magnitude_mm(vertices)]);
+    }
 }
 
 /// Evaluates one run under the model name `name`, accumulating into a
@@ -363,7 +370,7 @@ fn evaluate_run(
     );
     let mut acc = ModelAccumulator::default();
     let mut truth = ModelAccumulator::default();
-    let probe = penetration_probe(loaded)?;
+    let quality = MeshQuality::of(loaded)?;
     let mut frames = BTreeSet::new();
     let mut scans: BTreeMap<u32, ScanEntry> = BTreeMap::new();
     let mut missing_scans = 0usize;
@@ -412,7 +419,7 @@ fn evaluate_run(
             let smp = &loader.samples()[i];
             frames.insert(smp.frame);
             acc.samples += 1;
-            add_mesh_quality(&mut acc, &probe, &pv[k], &faces);
+            quality.add(&mut acc, &pv[k]);
             acc.p_err
                 .add_joints(&pj[k], &smp.joints.joints, &smp.joints.valid);
             let scan = match scans.get(&smp.frame) {
@@ -424,7 +431,7 @@ fn evaluate_run(
                         let surface = ReferenceSurface::new(&mesh.positions, &mesh.triangles)
                             .map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))?;
                         if mesh.triangles == faces {
-                            add_mesh_quality(&mut truth, &probe, &mesh.positions, &faces);
+                            quality.add(&mut truth, &mesh.positions);
                             truth.samples += 1;
                             truth.frames += 1;
                         }
@@ -550,7 +557,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
     let nj = dhm_skin::NUM_JOINTS;
     let dofs = dhm_skin::dof_entries();
     let mut acc = ModelAccumulator::default();
-    let probe = penetration_probe(loaded)?;
+    let quality = MeshQuality::of(loaded)?;
     let opts = (&loaded.device, DType::F32);
     for f in &frames {
         let theta: Vec<f32> = dofs.iter().map(|&(j, a)| f.euler[j][a] as f32).collect();
@@ -585,7 +592,7 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
         let mut valid = vec![true; nj];
         valid[dhm_skin::joint::THUMB0] = false;
         acc.p_err.add_joints(&pj, &gt_joints, &valid);
-        add_mesh_quality(&mut acc, &probe, &pv, &faces);
+        quality.add(&mut acc, &pv);
         let scan_path = loaded.setup.layout.scan_path(c.data.subject, f.frame);
         if scan_path.is_file() {
             let mesh = read_ply(&scan_path)?;
