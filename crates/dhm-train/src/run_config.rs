@@ -391,6 +391,12 @@ pub struct Ablations {
     /// Which mesh the Laplacian smooths; default: the preset's.
     #[arg(long, value_enum)]
     pub laplacian_target: Option<LaplacianTargetArg>,
+    /// The corrective networks' layout: the paper's (the presets') or the
+    /// reference code's (skeleton corrective hidden 64, pose corrective from
+    /// the Euler angles).
+    #[arg(long, value_enum)]
+    #[serde(default)]
+    pub decoder_layout: Option<DecoderLayoutArg>,
 }
 
 /// Command-line spelling of [`Kernels`].
@@ -445,6 +451,24 @@ impl From<SkeletonFormArg> for SkeletonCorrectiveForm {
         match a {
             SkeletonFormArg::Free => SkeletonCorrectiveForm::Free,
             SkeletonFormArg::BoneLength => SkeletonCorrectiveForm::BoneLength,
+        }
+    }
+}
+
+/// Command-line spelling of [`DecoderLayout`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+pub enum DecoderLayoutArg {
+    /// [`DecoderLayout::Paper`].
+    Paper,
+    /// [`DecoderLayout::Reference`].
+    Reference,
+}
+
+impl From<DecoderLayoutArg> for DecoderLayout {
+    fn from(a: DecoderLayoutArg) -> Self {
+        match a {
+            DecoderLayoutArg::Paper => DecoderLayout::Paper,
+            DecoderLayoutArg::Reference => DecoderLayout::Reference,
         }
     }
 }
@@ -704,6 +728,9 @@ impl RunConfig {
         self.losses.laplacian.term = term(a.no_laplacian_loss);
         if let Some(t) = a.laplacian_target {
             self.losses.laplacian.target = t.into();
+        }
+        if let Some(l) = a.decoder_layout {
+            self.network.decoder.layout = l.into();
         }
         let c = &mut self.network.decoder.correctives;
         if self.variant == ModelVariant::Full {
@@ -1058,6 +1085,7 @@ mod tests {
         let a = Ablations {
             no_depth_loss: true,
             no_pose_corrective: true,
+            decoder_layout: Some(DecoderLayoutArg::Reference),
             ..Ablations::default()
         };
         let f = RunConfig::preset(
@@ -1070,6 +1098,20 @@ mod tests {
         .with_ablations(&a);
         assert_eq!(f.losses.depth.term, Term::Disabled);
         assert_eq!(f.losses.pose.term, Term::Enabled);
+        assert_eq!(f.network.decoder.layout, DecoderLayout::Reference);
+        assert_eq!(
+            RunConfig::preset(
+                TrainPreset::Default,
+                ModelVariant::Full,
+                data(),
+                "hm".into(),
+                10
+            )
+            .network
+            .decoder
+            .layout,
+            DecoderLayout::Paper
+        );
         assert!(
             f.network.decoder.correctives.skeleton && !f.network.decoder.correctives.pose_vertex
         );
