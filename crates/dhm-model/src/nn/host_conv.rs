@@ -370,9 +370,8 @@ impl ConvGeometry {
 pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
     assert_eq!(x.len(), g.c_in * g.in_pixels(), "patches: input length");
     let cols = g.out_pixels();
-    let mut p = vec![T::ZERO; g.patch_len() * cols];
-    if p.is_empty() {
-        return p;
+    if g.patch_len() * cols == 0 {
+        return Vec::new();
     }
     let taps = g.kernel[0] * g.kernel[1];
     let out_plane = g.out_height * g.out_width;
@@ -398,10 +397,13 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
         (&phased[..], sx * phase_width)
     };
     let plane = g.height * row_len;
-    p.par_chunks_mut(cols)
-        .with_min_len(min_items(cols))
-        .enumerate()
-        .for_each(|(row, dst)| {
+    // Every value is written once (zeros in the padding), no zeroing pass.
+    // SAFETY: the closure writes each of its row's `B Ho Wo` values: every
+    // `(b, oy)` run of `Wo` values is zero-filled where its input row is in
+    // the padding, else zero-filled outside `inside` and copied inside.
+    #[allow(unsafe_code)]
+    let (p, _) = unsafe {
+        per_channel_new(g.patch_len(), cols, |row, dst| {
             let (c, t) = (row / taps, row % taps);
             let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
             let inside = g.inside_columns(kx);
@@ -416,15 +418,26 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
             for b in 0..g.batch {
                 let src = &rows[(c * g.batch + b) * plane..][..plane];
                 for oy in 0..g.out_height {
+                    let out = &mut dst[b * out_plane + oy * g.out_width..][..g.out_width];
                     let Some(iy) = g.input_row(oy, ky) else {
+                        out.iter_mut().for_each(|o| {
+                            o.write(T::ZERO);
+                        });
                         continue;
                     };
-                    let out = &mut dst[b * out_plane + oy * g.out_width..][..g.out_width];
                     let row_in = &src[iy * row_len..(iy + 1) * row_len];
-                    copy(&mut out[inside.clone()], &row_in[offset..offset + n]);
+                    let (before, rest) = out.split_at_mut(inside.start);
+                    let (within, after) = rest.split_at_mut(n);
+                    for o in before.iter_mut().chain(after.iter_mut()) {
+                        o.write(T::ZERO);
+                    }
+                    for (o, &v) in within.iter_mut().zip(&row_in[offset..offset + n]) {
+                        o.write(v);
+                    }
                 }
             }
-        });
+        })
+    };
     p
 }
 
@@ -484,14 +497,6 @@ const ITEM_VALUES: usize = 1 << 14;
 /// The least number of `len`-value items per parallel task.
 fn min_items(len: usize) -> usize {
     ITEM_VALUES.div_ceil(len.max(1))
-}
-
-/// `dst = src` (a loop: the runs are short, a `memcpy` call costs more).
-#[inline(always)]
-fn copy<T: Real>(dst: &mut [T], src: &[T]) {
-    for (d, &s) in dst.iter_mut().zip(src) {
-        *d = s;
-    }
 }
 
 /// `dst += src`.
