@@ -16,6 +16,7 @@ use dhm_data::ply::read_ply;
 use dhm_losses::UniformLaplacian;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
 use dhm_losses::self_penetration::SelfPenetrationProbe;
+use dhm_losses::skeleton::{DHM_FINGERTIP_BONES, DHM_PALM_JOINTS};
 use dhm_model::{
     DeepHandMesh,
     nn::{CorrectiveSwitches, HandDecoder, IdentityCorrectives},
@@ -501,25 +502,19 @@ fn evaluate_run(
     Ok((acc, truth, notes))
 }
 
-/// The palm vertices (skin of the wrist or of thumb1, the contact model's
-/// palm) within [`CONTACT_RADIUS_MM`] of a fingertip joint of the four
-/// fingers, on the ground-truth mesh `vertices` (world, mm).
+/// The palm vertices (the penetration loss's palm skins,
+/// [`DHM_PALM_JOINTS`]) within [`CONTACT_RADIUS_MM`] of a fingertip joint
+/// (the tips of [`DHM_FINGERTIP_BONES`]), on the ground-truth mesh
+/// `vertices` (world, mm).
 fn contact_palm_vertices(
     vertices: &[[f64; 3]],
     segmentation: &[usize],
     joints: &[[f64; 3]],
 ) -> Vec<usize> {
-    use dhm_skin::joint;
-    let tips = [
-        joint::INDEX_NULL,
-        joint::MIDDLE_NULL,
-        joint::RING_NULL,
-        joint::PINKY_NULL,
-    ]
-    .map(|j| joints[j]);
+    let tips = DHM_FINGERTIP_BONES.map(|[_, tip]| joints[tip]);
     let r2 = CONTACT_RADIUS_MM * CONTACT_RADIUS_MM;
     (0..vertices.len().min(segmentation.len()))
-        .filter(|&v| matches!(segmentation[v], joint::WRIST | joint::THUMB1))
+        .filter(|&v| DHM_PALM_JOINTS.contains(&segmentation[v]))
         .filter(|&v| {
             tips.iter().any(|t| {
                 let d: f64 = (0..3).map(|k| (vertices[v][k] - t[k]).powi(2)).sum();

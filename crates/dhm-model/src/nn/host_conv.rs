@@ -403,7 +403,7 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
     // the padding, else zero-filled outside `inside` and copied inside.
     #[allow(unsafe_code)]
     let (p, _) = unsafe {
-        per_channel_new(g.patch_len(), cols, |row, dst| {
+        rows_written_once(g.patch_len(), cols, |row, dst| {
             let (c, t) = (row / taps, row % taps);
             let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
             let inside = g.inside_columns(kx);
@@ -591,13 +591,14 @@ fn per_channel<R: Send>(c: usize, n: usize, f: impl Fn(usize) -> R + Sync + Send
         .collect()
 }
 
-/// A new `[C, N]` matrix whose rows `write(channel, row)` fills, in
-/// parallel over channels, with what each call returns; no zeroing pass.
+/// A new row-major `[R, N]` matrix (channels of a feature map, rows of a
+/// patch matrix) whose rows `write(r, row)` fills, in parallel over rows,
+/// with what each call returns; no zeroing pass.
 ///
 /// # Safety
 /// `write` must initialise every value of the row it is given.
 #[allow(unsafe_code)]
-unsafe fn per_channel_new<T: Real, R: Send>(
+unsafe fn rows_written_once<T: Real, R: Send>(
     c: usize,
     n: usize,
     write: impl Fn(usize, &mut [std::mem::MaybeUninit<T>]) -> R + Sync + Send,
@@ -690,7 +691,7 @@ pub(crate) fn normalize<T: Real>(
     // (one zip over the row and its source, of equal lengths).
     #[allow(unsafe_code)]
     let (y, _) = unsafe {
-        per_channel_new(c, n, |ch, out| {
+        rows_written_once(c, n, |ch, out| {
             let src = &z[ch * n..(ch + 1) * n];
             let scale = T::from_f64(gamma[ch].to_f64() * inv_std[ch]);
             let (m, b) = (T::from_f64(mean[ch]), beta[ch]);
@@ -743,7 +744,7 @@ pub(crate) fn normalize_backward<T: Real>(
     // (one zip over the row and its sources, of equal lengths).
     #[allow(unsafe_code)]
     let (dz, sums) = unsafe {
-        per_channel_new(c, n, |ch, out| {
+        rows_written_once(c, n, |ch, out| {
             let (zr, dr) = (&z[ch * n..(ch + 1) * n], &dy[ch * n..(ch + 1) * n]);
             let m = T::from_f64(mean[ch]);
             let dbeta = row_sum(dr, |i| dr[i]);
