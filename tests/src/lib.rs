@@ -1,7 +1,7 @@
 //! Cross-crate tests live in tests/tests/; this library holds what several
 //! of them share: a tiny synthetic capture and a run config sized for it.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 
 use dhm_data::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 use dhm_data::{crop::ImageSize, krt::KrtReadConfig};
@@ -9,24 +9,6 @@ use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
 use dhm_train::run_config::{
     DataConfig, ModelVariant, RunConfig, Schedule, ScheduleArg, TrainOverrides, TrainPreset,
 };
-
-/// A directory removed on drop.
-pub struct TempDir(pub PathBuf);
-
-impl TempDir {
-    /// A fresh, empty `<temp>/<name>-<pid>`.
-    pub fn new(name: &str) -> Self {
-        let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        Self(dir)
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
 
 /// Synthesises a tiny capture into `root`: subject 1, 3 cameras at
 /// 167 x 256, 9 training samples (`train_mix`) and a 2-gesture test split.

@@ -12,21 +12,6 @@ use dhm_train::inspect_cmd::{DataInspectArgs, data_inspect, run_data_inspect};
 
 const SUBJECT: u32 = 2;
 
-struct TempDir(PathBuf);
-impl TempDir {
-    fn new(tag: &str) -> Self {
-        let p = std::env::temp_dir().join(format!("dhm-data-inspect-{tag}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&p);
-        std::fs::create_dir_all(&p).unwrap();
-        Self(p)
-    }
-}
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 /// 4 cameras at 167 x 256, two training sequences (2 + 1 frames) and one
 /// test sequence (1 frame), low-resolution bundled hand.
 fn synthesize_small(root: &std::path::Path) {
@@ -55,8 +40,8 @@ fn small_args(root: &std::path::Path, samples_in_sheet: usize) -> DataInspectArg
 
 #[test]
 fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
-    let dir = TempDir::new("e2e");
-    let root = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
     synthesize_small(&root);
     // Frame 3 (test_c) loses its keypoints, frame 0 camera 400003 its depth.
     let layout = DatasetLayout::new(&root);
@@ -65,13 +50,13 @@ fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
 
     let mut args = small_args(&root, 5);
     args.json = true;
-    args.summary_out = Some(dir.0.join("summary.json"));
+    args.summary_out = Some(dir.path().join("summary.json"));
     let outcome = data_inspect(&args).unwrap();
 
     // stdout is the JSON: the summary's fields plus the sheet's path.
     let printed: serde_json::Value = serde_json::from_str(&outcome.stdout).unwrap();
     let written: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.0.join("summary.json")).unwrap())
+        serde_json::from_str(&std::fs::read_to_string(dir.path().join("summary.json")).unwrap())
             .unwrap();
     assert_eq!(printed, written);
     let sheet_path = root.join("inspect_subject_2.png");
@@ -155,7 +140,7 @@ fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
     // path is used; the function that prints runs too.
     args.json = false;
     args.summary_out = None;
-    args.contact_sheet = Some(dir.0.join("sheet.png"));
+    args.contact_sheet = Some(dir.path().join("sheet.png"));
     let text = data_inspect(&args).unwrap().stdout;
     for word in ["train_a", "train_b", "test_c", "thumb0 3/3", "sheet.png"] {
         assert!(text.contains(word), "`{word}` missing from:\n{text}");
@@ -166,14 +151,14 @@ fn inspect_command_reports_counts_and_writes_a_contact_sheet() {
         .expect("a train row");
     let numbers: Vec<&str> = row.split_whitespace().collect();
     assert_eq!(numbers, ["train", "2", "12", "11", "0", "0", "1"]);
-    assert!(read_rgb_image(&dir.0.join("sheet.png")).is_ok());
+    assert!(read_rgb_image(&dir.path().join("sheet.png")).is_ok());
     run_data_inspect(&args).unwrap();
 
     // Errors name the file: a garbage calibration, a garbage split.
     std::fs::write(layout.krt_path(), "400001\nnot a matrix\n").unwrap();
     let e = format!("{:#}", data_inspect(&args).unwrap_err());
     assert!(e.contains("KRT_512"), "{e}");
-    args.split = Some(dir.0.join("missing_split.json"));
+    args.split = Some(dir.path().join("missing_split.json"));
     let e = format!("{:#}", data_inspect(&args).unwrap_err());
     assert!(e.contains("missing_split.json"), "{e}");
 }
@@ -300,8 +285,8 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
     use dhm_data::pickle::read_depth_map;
     use dhm_data::ply::read_ply;
     use dhm_data::{keypoints::JointValidityRule, krt::KrtReadConfig, layout::SplitConfig};
-    let tmp = TempDir::new("corpus");
-    let root = tmp.0.join("data");
+    let tmp = tempfile::tempdir().unwrap();
+    let root = tmp.path().join("data");
     synthesize_small(&root);
     let layout = DatasetLayout::new(&root);
     let krt = KrtReadConfig {
@@ -311,7 +296,7 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
     };
     let err = |e: &dyn std::fmt::Display| format!("{e:#}");
     let hm_src = dhm_model::bundled_low_res_hand_model_dir();
-    let hm = tmp.0.join("hand_model");
+    let hm = tmp.path().join("hand_model");
     std::fs::create_dir_all(&hm).unwrap();
     for f in [
         "hand.obj",
@@ -325,10 +310,10 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
     }
     let nv = dhm_model::HandModel::load(&hm).unwrap().num_vertices();
     // A run config and a pose request beside the data.
-    let config_path = tmp.0.join("config.json");
+    let config_path = tmp.path().join("config.json");
     let config = dhm_tests::tiny_config(&root, dhm_train::run_config::ModelVariant::Full, 1);
     std::fs::write(&config_path, serde_json::to_vec_pretty(&config).unwrap()).unwrap();
-    let request = tmp.0.join("request.json");
+    let request = tmp.path().join("request.json");
     let theta: Vec<f64> = (0..28).map(|k| 0.01 * k as f64).collect();
     std::fs::write(&request, serde_json::json!({ "theta": theta }).to_string()).unwrap();
     let image = layout.images_dir(SUBJECT).join("train_a");
@@ -480,8 +465,8 @@ fn inspect_names_what_training_rejects_and_broken_files() {
     use dhm_data::keypoints::{Hand, read_keypoints, write_keypoints};
     use dhm_data::pickle::{PickleProtocol, read_depth_map, write_depth_map};
     use dhm_raster::DepthMap;
-    let dir = TempDir::new("rejects");
-    let root = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
     synthesize_small(&root);
     let layout = DatasetLayout::new(&root);
     // Frame 2 (train_b): every joint collapsed onto the wrist.
@@ -567,7 +552,7 @@ fn inspect_names_what_training_rejects_and_broken_files() {
     c.data.subject = SUBJECT;
     let e = dhm_train::train_cmd::train(
         &c,
-        &dir.0.join("run"),
+        &dir.path().join("run"),
         &dhm_tests::cpu_train_options(false, None),
     )
     .unwrap_err();
@@ -580,8 +565,8 @@ fn inspect_names_what_training_rejects_and_broken_files() {
 
 #[test]
 fn the_authors_layout_without_a_split_file_inspects_and_trains() {
-    let dir = TempDir::new("authors");
-    let root = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path().join("data");
     synthesize_small(&root);
     let layout = DatasetLayout::new(&root);
     // The authors' naming (subjects other than 1: right-hand sequences carry
@@ -638,7 +623,7 @@ fn the_authors_layout_without_a_split_file_inspects_and_trains() {
     c.data.subject = SUBJECT;
     let done = dhm_train::train_cmd::train(
         &c,
-        &dir.0.join("run"),
+        &dir.path().join("run"),
         &dhm_tests::cpu_train_options(false, Some(1)),
     )
     .unwrap();

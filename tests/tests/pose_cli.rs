@@ -1,19 +1,11 @@
 //! `dhm pose` end to end on the bundled template: agreement with the f64
 //! reference pipeline, OBJ output, and clear errors for bad input files.
 
-use std::path::PathBuf;
-
 use burn::tensor::{DType, Device};
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_skin::euler_from_theta_f64;
 use dhm_skin::reference::{RootF64, pose_hand_f64};
 use dhm_train::pose_cmd::{PoseResponse, run_pose};
-
-fn scratch(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("dhm-pose-cli-{}-{name}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
-}
 
 fn theta() -> Vec<f64> {
     (0..28)
@@ -24,7 +16,8 @@ fn theta() -> Vec<f64> {
 #[test]
 fn pose_matches_the_f64_reference_to_a_micrometre() {
     let model = HandModel::load(&bundled_hand_model_dir()).expect("bundled model loads");
-    let dir = scratch("ref");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let rest = model.rig_data().rest_joint_positions();
     // Targets: the rest joints shifted and turned, so the Kabsch root is non-trivial.
     let (s, c) = (0.3f64.sin(), 0.3f64.cos());
@@ -82,7 +75,6 @@ fn pose_matches_the_f64_reference_to_a_micrometre() {
         obj.lines().filter(|l| l.starts_with("f ")).count(),
         model.faces().len()
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 const ZEROS: &str = "[0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0,0]";
@@ -118,7 +110,8 @@ fn valid(joints: &[usize]) -> String {
 
 #[test]
 fn bad_input_files_give_errors_naming_file_and_field() {
-    let dir = scratch("bad");
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let cases: Vec<(String, &str)> = [
         ("{\"theta\": [1, 2", "in.json:1:"),
         ("{\"theta\": [0.0, 1.0]}", "field `theta` has 2 values"),
@@ -201,5 +194,4 @@ fn bad_input_files_give_errors_naming_file_and_field() {
     )
     .unwrap_err();
     assert!(format!("{err:#}").contains("no-such-model"), "{err:#}");
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -3,7 +3,6 @@
 //! the conventions, sharing no code with dhm-losses).
 
 use std::collections::BTreeSet;
-use std::path::PathBuf;
 
 use burn::tensor::{DType, Device};
 use dhm_model::{HandModel, bundled_hand_model_dir};
@@ -149,16 +148,11 @@ fn euler_fist(bend: f64) -> Vec<[f64; 3]> {
     e
 }
 
-fn scratch() -> PathBuf {
-    let d = std::env::temp_dir().join(format!("dhm-pose-losses-{}", std::process::id()));
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 #[test]
 fn losses_match_the_f64_reference_definitions() {
     let model = HandModel::load(&bundled_hand_model_dir()).unwrap();
-    let dir = scratch();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     let rest = model.rig_data().rest_joint_positions();
     let targets: Vec<[f64; 3]> = rest
         .iter()
@@ -223,5 +217,4 @@ fn losses_match_the_f64_reference_definitions() {
             assert!(r.non_rigid > 0.0, "a fist penetrates the palm");
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

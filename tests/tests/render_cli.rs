@@ -34,8 +34,8 @@ fn krt_block(name: &str, r: [[f64; 3]; 3], campos: [f64; 3]) -> String {
 #[test]
 fn render_writes_reference_depth_maps_that_match_the_pose() {
     let model = HandModel::load(&bundled_hand_model_dir()).unwrap();
-    let dir = std::env::temp_dir().join(format!("dhm-render-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path();
     // Place the hand (its joints' centroid) 500 mm in front of camera 400001.
     let rest = model.rig_data().rest_joint_positions();
     let mut c = [0.0; 3];
@@ -136,5 +136,4 @@ fn render_writes_reference_depth_maps_that_match_the_pose() {
             );
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -4,7 +4,7 @@
 //! the personalised model.
 
 use dhm_model::HandModel;
-use dhm_tests::{TempDir, tiny_capture, tiny_staged_config};
+use dhm_tests::{tiny_capture, tiny_staged_config};
 use dhm_train::backend::BackendKind;
 use dhm_train::checkpoint::{latest_checkpoint, load_model, load_module};
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, run_eval};
@@ -24,12 +24,12 @@ fn host(t: burn::tensor::Tensor<3>) -> Vec<f32> {
 
 #[test]
 fn staged_training_builds_the_model_first_and_resumes_exactly() {
-    let dir = TempDir::new("dhm-staged");
-    let data = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
     tiny_capture(&data);
     // 4 IK + 5 model-building steps, then 9 samples / batch 2 = 4 encoder steps.
     let config = tiny_staged_config(&data, 1);
-    let run = dir.0.join("run");
+    let run = dir.path().join("run");
     let s = train(&config, &run, &options(false, None)).unwrap();
     assert_eq!((s.steps_done, s.total_steps), (13, 13));
     let fit = read_metrics(&run.join(FIT_DIR)).unwrap();
@@ -90,7 +90,7 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
 
     // Interrupted during model building, then during the encoder phase:
     // the same losses, bit for bit.
-    let other = dir.0.join("interrupted");
+    let other = dir.path().join("interrupted");
     let s = train(&config, &other, &options(false, Some(6))).unwrap();
     assert_eq!(s.steps_done, 6);
     assert!(!other.join(FIT_DIR).join(FITTED_POSES).exists());
@@ -133,7 +133,7 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
     assert!(report.models.contains_key("full_gt_pose"));
 
     // Export: a hand model in the reference format that loads.
-    let out = dir.0.join("subject");
+    let out = dir.path().join("subject");
     let e = run_export(&run, &out, true, true, true, BackendKind::Cpu).unwrap();
     // An independent glTF reader takes the GLB: one mesh, every vertex.
     let glb = gltf::Gltf::from_slice(&std::fs::read(e.glb.as_ref().unwrap()).unwrap()).unwrap();
@@ -148,9 +148,9 @@ fn staged_training_builds_the_model_first_and_resumes_exactly() {
     // `dhm pose` on the exported model (with its pose corrective) poses it
     // as the run's own decoder does, in the wrist frame.
     let theta: Vec<f64> = (0..28).map(|i| 0.05 * i as f64 - 0.6).collect();
-    let request = dir.0.join("pose.json");
+    let request = dir.path().join("pose.json");
     std::fs::write(&request, serde_json::json!({ "theta": theta }).to_string()).unwrap();
-    let response = dir.0.join("posed.json");
+    let response = dir.path().join("posed.json");
     dhm_train::pose_cmd::run_pose(
         &out,
         &request,

@@ -2,7 +2,7 @@
 //! synthetic capture (low-resolution template, 3 cameras, small crops).
 
 use dhm_model::{HandModel, bundled_low_res_hand_model_dir};
-use dhm_tests::{TempDir, tiny_capture, tiny_config};
+use dhm_tests::{tiny_capture, tiny_config};
 use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, TestTimeAblation, run_eval};
 use dhm_train::infer_cmd::run_infer;
@@ -16,12 +16,12 @@ fn options(resume: bool, stop_after: Option<u64>) -> TrainOptions {
 
 #[test]
 fn train_resume_eval_and_infer() {
-    let dir = TempDir::new("dhm-train-eval");
-    let data = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
     tiny_capture(&data);
 
     // 9 samples, batch 2 -> 4 steps per epoch, 2 epochs = 8 steps.
-    let run = dir.0.join("run");
+    let run = dir.path().join("run");
     // Epoch 0 trains the encoder alone, later epochs everything: the
     // resumed run below crosses that boundary.
     let full = tiny_config(&data, ModelVariant::Full, 2);
@@ -47,7 +47,7 @@ fn train_resume_eval_and_infer() {
     assert!(err.to_string().contains("--resume"), "{err}");
 
     // Interrupted after 5 steps, then resumed: the same losses, bit for bit.
-    let interrupted = dir.0.join("interrupted");
+    let interrupted = dir.path().join("interrupted");
     let s = train(&full, &interrupted, &options(false, Some(5))).unwrap();
     assert_eq!(s.steps_done, 5);
     assert!(!interrupted.join("loss_curves.png").exists());
@@ -63,7 +63,7 @@ fn train_resume_eval_and_infer() {
     // The LBS-only baseline beside it, then the evaluation of both.
     let baseline = tiny_config(&data, ModelVariant::Baseline, 1);
     train(&baseline, &run.join("baseline"), &options(false, None)).unwrap();
-    let obj_dir = dir.0.join("objs");
+    let obj_dir = dir.path().join("objs");
     // One comparison render per model, on the CPU, 4 samples per pass.
     let eval_options = |split, obj_dir, test_time_ablations| EvalOptions {
         backend: BackendKind::Cpu,
@@ -217,7 +217,7 @@ fn train_resume_eval_and_infer() {
         .unwrap()
         .unwrap()
         .path();
-    let out = dir.0.join("infer.obj");
+    let out = dir.path().join("infer.obj");
     let o = run_infer(&run, &image, &out, BackendKind::Cpu).unwrap();
     assert_eq!(o.theta.len(), 28);
     assert!(o.theta.iter().all(|t| t.abs() < std::f64::consts::PI));
@@ -439,11 +439,11 @@ fn run_fingerprint(run: &std::path::Path) -> Vec<(String, Vec<u8>)> {
 
 #[test]
 fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
-    let dir = TempDir::new("dhm-kill");
-    let data = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
     tiny_capture(&data);
     // The uninterrupted run, in a child process like the others.
-    let straight = dir.0.join("straight");
+    let straight = dir.path().join("straight");
     let t0 = std::time::Instant::now();
     let out = fault_child(&straight, &data).output().unwrap();
     assert!(
@@ -479,7 +479,7 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
             .collect();
         assert!(differ.is_empty(), "differ after the kills: {differ:#?}");
     };
-    let mut killed = dir.0.join("killed_0");
+    let mut killed = dir.path().join("killed_0");
     while kills < 20 {
         let delay = full_time.mul_f64(rng.uniform(0.0, 1.0 / 3.0));
         let mut child = fault_child(&killed, &data).spawn().unwrap();
@@ -488,7 +488,7 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
             assert!(status.success());
             compare(&killed);
             runs += 1;
-            killed = dir.0.join(format!("killed_{runs}"));
+            killed = dir.path().join(format!("killed_{runs}"));
             continue;
         }
         child.kill().unwrap();
@@ -527,10 +527,10 @@ fn killed_twenty_times_at_random_moments_then_resumed_is_bit_identical() {
 #[test]
 fn a_full_disk_during_a_checkpoint_stops_clearly_and_keeps_the_last_one() {
     use dhm_train::checkpoint::{find_checkpoint, load_model};
-    let dir = TempDir::new("dhm-full-disk");
-    let data = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
     tiny_capture(&data);
-    let run = dir.0.join("run");
+    let run = dir.path().join("run");
     // Model building, and the first encoder checkpoint.
     let config = fault_config(&data);
     train(&config, &run, &options(false, Some(12))).unwrap();

@@ -520,13 +520,13 @@ fn copy_dir(from: &std::path::Path, to: &std::path::Path) {
 /// resumed losses (same weights, same Adam state, same batches and views).
 #[test]
 fn wgpu_resumes_a_cpu_run_with_its_losses() {
-    use dhm_tests::{TempDir, tiny_capture, tiny_config};
+    use dhm_tests::{tiny_capture, tiny_config};
     use dhm_train::backend::BackendKind;
     use dhm_train::run_config::ModelVariant;
     use dhm_train::train_cmd::{TrainOptions, read_metrics, train};
 
-    let dir = TempDir::new("dhm-wgpu-resume");
-    let data = dir.0.join("data");
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data");
     tiny_capture(&data);
     let mut config = tiny_config(&data, ModelVariant::Full, 1);
     // The decoder trains from the first step, so the checkpoint carries
@@ -539,9 +539,9 @@ fn wgpu_resumes_a_cpu_run_with_its_losses() {
         stop_after: Some(stop_after),
         progress: false,
     };
-    let cpu = dir.0.join("cpu");
+    let cpu = dir.path().join("cpu");
     train(&config, &cpu, &options(BackendKind::Cpu, false, 2)).unwrap();
-    let gpu = dir.0.join("wgpu");
+    let gpu = dir.path().join("wgpu");
     copy_dir(&cpu, &gpu);
     train(&config, &cpu, &options(BackendKind::Cpu, true, 4)).unwrap();
     train(&config, &gpu, &options(BackendKind::Wgpu, true, 4)).unwrap();

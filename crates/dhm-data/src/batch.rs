@@ -636,19 +636,12 @@ mod tests {
     use crate::layout::{SampleRequirements, SplitPart};
     use crate::synth::{PoseLibrary, SequenceSpec, SynthConfig, synthesize};
 
-    struct TempDir(PathBuf);
-    impl Drop for TempDir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-
     /// 4 cameras at 167 x 256, 2 training frames, the low-resolution hand.
-    fn tiny(tag: &str) -> (TempDir, Arc<ExampleLoader>) {
+    fn tiny(tag: &str) -> (tempfile::TempDir, Arc<ExampleLoader>) {
         tiny_with(tag, Augmentation::none())
     }
 
-    fn tiny_with(tag: &str, augmentation: Augmentation) -> (TempDir, Arc<ExampleLoader>) {
+    fn tiny_with(tag: &str, augmentation: Augmentation) -> (tempfile::TempDir, Arc<ExampleLoader>) {
         let lib = PoseLibrary::bundled().unwrap();
         let c = SynthConfig::small(
             1,
@@ -661,11 +654,9 @@ mod tests {
             )],
             vec![],
         );
-        let dir =
-            TempDir(std::env::temp_dir().join(format!("dhm-batch-{tag}-{}", std::process::id())));
-        let _ = std::fs::remove_dir_all(&dir.0);
-        let summary = synthesize(&c, &lib, &dir.0).unwrap();
-        let layout = DatasetLayout::new(&dir.0);
+        let dir = tempfile::Builder::new().prefix(tag).tempdir().unwrap();
+        let summary = synthesize(&c, &lib, dir.path()).unwrap();
+        let layout = DatasetLayout::new(dir.path());
         let krt = read_krt(
             &layout.krt_path(),
             &KrtReadConfig {
@@ -839,7 +830,7 @@ mod tests {
         let (dir, loader) = tiny("missing");
         let s = loader.samples()[0].clone();
         let d = dir
-            .0
+            .path()
             .join("annotations")
             .join("depthmaps")
             .join("subject_1")

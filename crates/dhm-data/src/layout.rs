@@ -501,21 +501,6 @@ mod tests {
     use super::*;
     use crate::keypoints::{JOINT_COUNT, write_keypoints};
 
-    struct TempDir(PathBuf);
-    impl TempDir {
-        fn new(tag: &str) -> Self {
-            let p = std::env::temp_dir().join(format!("dhm-data-{tag}-{}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&p);
-            std::fs::create_dir_all(&p).unwrap();
-            Self(p)
-        }
-    }
-    impl Drop for TempDir {
-        fn drop(&mut self) {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-
     fn touch(p: &Path) {
         std::fs::create_dir_all(p.parent().unwrap()).unwrap();
         std::fs::write(p, b"").unwrap();
@@ -545,8 +530,8 @@ mod tests {
 
     #[test]
     fn index_split_and_skip_report_on_a_tiny_tree() {
-        let tmp = TempDir::new("layout");
-        let l = DatasetLayout::new(&tmp.0);
+        let tmp = tempfile::tempdir().unwrap();
+        let l = DatasetLayout::new(tmp.path());
         for (seq, cam, frame) in [
             ("seqA", "400001", 1),
             ("seqA", "400001", 2),
@@ -728,8 +713,8 @@ mod tests {
         );
         // A dataset root without splits.json reads as that selection; with
         // one, the file wins; a named file must exist.
-        let tmp = TempDir::new("reference-split");
-        let l = DatasetLayout::new(&tmp.0);
+        let tmp = tempfile::tempdir().unwrap();
+        let l = DatasetLayout::new(tmp.path());
         for seq in ["0000_a", "0001_ROM", "0100_b"] {
             touch(&l.image_path(1, seq, "400001", 0));
         }
@@ -744,7 +729,7 @@ mod tests {
         let (split, source) = l.split(1, None).unwrap();
         assert_eq!(source, SplitSource::File(l.default_split_path()));
         assert_eq!(split.test_sequences, ["0000_a"]);
-        let missing = tmp.0.join("nope.json");
+        let missing = tmp.path().join("nope.json");
         let e = l.split(1, Some(&missing)).unwrap_err().to_string();
         assert!(e.contains("nope.json"), "{e}");
     }

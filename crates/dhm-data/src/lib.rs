@@ -47,24 +47,19 @@ pub mod validate;
 
 #[cfg(test)]
 pub(crate) mod test_rng {
-    /// A tiny deterministic xorshift generator for fuzz-style tests.
-    pub struct Rng(u64);
+    use dhm_skin::rng::SplitMix64;
+
+    /// The workspace's seeded generator with the draws the fuzz-style tests
+    /// make.
+    pub struct Rng(SplitMix64);
 
     impl Rng {
         pub fn new(seed: u64) -> Self {
-            Self(seed.wrapping_mul(0x9E37_79B9_7F4A_7C15) | 1)
-        }
-        pub fn next_u64(&mut self) -> u64 {
-            let mut x = self.0;
-            x ^= x << 13;
-            x ^= x >> 7;
-            x ^= x << 17;
-            self.0 = x;
-            x
+            Self(SplitMix64::new(seed))
         }
         /// Uniform in `0..n` (n > 0).
         pub fn below(&mut self, n: usize) -> usize {
-            (self.next_u64() % n as u64) as usize
+            self.0.index(n)
         }
         /// A random string of up to `max_len` chars drawn from `alphabet`.
         pub fn text(&mut self, max_len: usize, alphabet: &[u8]) -> String {

@@ -18,13 +18,6 @@ use dhm_data::{
     layout::SampleRequirements, layout::SplitConfig, layout::SplitPart,
 };
 
-fn temp_dir(tag: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("dhm_synth_{tag}_{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 /// 3 cameras, 1 train frame, 1 test frame, full 334x512 images, low-res model.
 fn tiny_config(seed: u64) -> (SynthConfig, PoseLibrary) {
     let lib = PoseLibrary::bundled().unwrap();
@@ -74,7 +67,8 @@ fn all_files(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn synthetic_dataset_reads_back_consistently_and_deterministically() {
     let (config, lib) = tiny_config(11);
-    let out = temp_dir("a");
+    let scratch_out = tempfile::tempdir().unwrap();
+    let out = scratch_out.path().to_path_buf();
     let summary = synthesize(&config, &lib, &out).unwrap();
     assert_eq!(summary.frames, 2);
     assert_eq!(summary.images, 6);
@@ -205,7 +199,8 @@ fn synthetic_dataset_reads_back_consistently_and_deterministically() {
     assert!(close * 10 >= covered * 8, "close {close} of {covered}");
 
     // Determinism: a second run gives byte-identical files.
-    let out_b = temp_dir("b");
+    let scratch_out_b = tempfile::tempdir().unwrap();
+    let out_b = scratch_out_b.path().to_path_buf();
     synthesize(&config, &lib, &out_b).unwrap();
     let fa = all_files(&out);
     let fb = all_files(&out_b);
@@ -223,13 +218,11 @@ fn synthetic_dataset_reads_back_consistently_and_deterministically() {
     }
     // A different seed gives a different subject.
     let (config_c, _) = tiny_config(12);
-    let out_c = temp_dir("c");
+    let scratch_out_c = tempfile::tempdir().unwrap();
+    let out_c = scratch_out_c.path().to_path_buf();
     synthesize(&config_c, &lib, &out_c).unwrap();
     assert_ne!(
         std::fs::read(subject_path(&out, 3)).unwrap(),
         std::fs::read(subject_path(&out_c, 3)).unwrap()
     );
-    for d in [out, out_b, out_c] {
-        let _ = std::fs::remove_dir_all(d);
-    }
 }

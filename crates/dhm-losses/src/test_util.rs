@@ -2,26 +2,24 @@
 //! device, and central-difference gradient checks.
 
 use burn::tensor::{DType, Device, Tensor, TensorData};
+use dhm_skin::rng::SplitMix64;
 
-/// Small deterministic generator (SplitMix64) so the tests need no crate.
-pub(crate) struct Rng(u64);
+/// The workspace's seeded generator with the points and vectors the tests
+/// draw.
+pub(crate) struct Rng(SplitMix64);
 
 impl Rng {
     pub(crate) fn new(seed: u64) -> Self {
-        Self(seed)
+        Self(SplitMix64::new(seed))
     }
 
     pub(crate) fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.0.next_u64()
     }
 
     /// Uniform in [lo, hi).
     pub(crate) fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * ((self.next_u64() >> 11) as f64 / (1u64 << 53) as f64)
+        self.0.uniform(lo, hi)
     }
 
     pub(crate) fn point(&mut self, lo: f64, hi: f64) -> [f64; 3] {

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{TempDir, line_starting_with, read_text, write_text};
+use common::{line_starting_with, read_text, write_text};
 use dhm_model::files::{
     GLOBAL_POSE_FILE, HandModelFiles, JOINT_COUNT, OBJ_FILE, SKINNING_WEIGHT_FILE,
     ValidationTolerance, read_hand_model_dir, read_hand_model_dir_with, write_hand_model_dir,
@@ -40,7 +40,10 @@ fn assert_close(a: &HandModelFiles, b: &HandModelFiles, tol: f64) {
 
 #[test]
 fn write_then_read_round_trips() {
-    let tmp = TempDir::new("roundtrip");
+    let tmp = tempfile::Builder::new()
+        .prefix("roundtrip")
+        .tempdir()
+        .unwrap();
     let dir = tmp.path().join("hand_model");
     let model = HandModelFiles::tiny_example();
     write_hand_model_dir(&dir, &model).unwrap();
@@ -77,7 +80,7 @@ fn write_then_read_round_trips() {
 
 #[test]
 fn written_files_follow_the_reference_layout() {
-    let tmp = TempDir::new("layout");
+    let tmp = tempfile::Builder::new().prefix("layout").tempdir().unwrap();
     let dir = tmp.path();
     let model = HandModelFiles::tiny_example();
     write_hand_model_dir(dir, &model).unwrap();
@@ -116,7 +119,10 @@ fn written_files_follow_the_reference_layout() {
 
 #[test]
 fn invalid_model_is_not_written() {
-    let tmp = TempDir::new("nowrite");
+    let tmp = tempfile::Builder::new()
+        .prefix("nowrite")
+        .tempdir()
+        .unwrap();
     let dir = tmp.path().join("out");
     let mut model = HandModelFiles::tiny_example();
     model.skinning_weights[0][0].1 = 0.5;
@@ -127,7 +133,7 @@ fn invalid_model_is_not_written() {
 
 #[test]
 fn golden_hand_written_obj_in_centimetres() {
-    let tmp = TempDir::new("golden");
+    let tmp = tempfile::Builder::new().prefix("golden").tempdir().unwrap();
     let dir = tmp.path();
     write_hand_model_dir(dir, &HandModelFiles::tiny_example()).unwrap();
     // Ten vertices (the weight file has ten rows), every face form with
@@ -166,7 +172,7 @@ fn golden_hand_written_obj_in_centimetres() {
 
 #[test]
 fn tolerances_are_configurable() {
-    let tmp = TempDir::new("tol");
+    let tmp = tempfile::Builder::new().prefix("tol").tempdir().unwrap();
     let dir = tmp.path();
     write_hand_model_dir(dir, &HandModelFiles::tiny_example()).unwrap();
     // Shift b_r_middle2's global translation by 0.05 mm: beyond the default
@@ -219,7 +225,10 @@ fn realistic_size_round_trip() {
         .collect();
     model.validate().unwrap();
 
-    let tmp = TempDir::new("realistic");
+    let tmp = tempfile::Builder::new()
+        .prefix("realistic")
+        .tempdir()
+        .unwrap();
     let dir = tmp.path();
     let t0 = std::time::Instant::now();
     write_hand_model_dir(dir, &model).unwrap();
@@ -253,7 +262,10 @@ fn bundled_templates_read_and_round_trip() {
         let dir = root.join(name);
         let model = read_hand_model_dir(&dir).unwrap_or_else(|e| panic!("{name}: {e}"));
         assert_eq!(model.joint_names.len(), JOINT_COUNT);
-        let tmp = TempDir::new("bundled");
+        let tmp = tempfile::Builder::new()
+            .prefix("bundled")
+            .tempdir()
+            .unwrap();
         write_hand_model_dir(tmp.path(), &model).unwrap();
         let back = read_hand_model_dir(tmp.path()).unwrap();
         // 1e-9 mm: the cm scaling of the OBJ may cost one rounding step.

@@ -5,14 +5,13 @@ mod common;
 
 use std::path::Path;
 
-use common::{
-    Rng, TempDir, assert_error, edit_line, line_starting_with, replace_field, write_text,
-};
+use common::{assert_error, edit_line, line_starting_with, replace_field, write_text};
 use dhm_model::HandModelError;
 use dhm_model::files::{
     GLOBAL_POSE_FILE, GLOBAL_POSE_INV_FILE, HandModelFiles, LOCAL_POSE_FILE, OBJ_FILE,
     SKELETON_FILE, SKINNING_WEIGHT_FILE, read_hand_model_dir, write_hand_model_dir,
 };
+use dhm_skin::rng::SplitMix64;
 
 const ALL_FILES: [&str; 6] = [
     OBJ_FILE,
@@ -24,8 +23,8 @@ const ALL_FILES: [&str; 6] = [
 ];
 
 /// A directory holding the valid tiny example.
-fn valid_dir(tag: &str) -> TempDir {
-    let tmp = TempDir::new(tag);
+fn valid_dir(tag: &str) -> tempfile::TempDir {
+    let tmp = tempfile::Builder::new().prefix(tag).tempdir().unwrap();
     write_hand_model_dir(tmp.path(), &HandModelFiles::tiny_example()).unwrap();
     read_hand_model_dir(tmp.path()).expect("the example must be valid");
     tmp
@@ -580,7 +579,7 @@ fn inconsistent_global_pose() {
 
 #[test]
 fn garbage_bytes_never_panic() {
-    let mut rng = Rng(0x2545_F491_4F6C_DD1D);
+    let mut rng = SplitMix64::new(0x2545_F491_4F6C_DD1D);
     let tmp = valid_dir("garbage");
     let dir = tmp.path();
     let originals: Vec<Vec<u8>> = ALL_FILES
@@ -590,13 +589,13 @@ fn garbage_bytes_never_panic() {
     const TEXTY: &[u8] = b"0123456789 ...--//eE\n\n\t#vftnab_r_wristNaNinf";
     for (k, file) in ALL_FILES.iter().enumerate() {
         for round in 0..30 {
-            let len = rng.below(400);
+            let len = rng.index(400);
             let garbage: Vec<u8> = (0..len)
                 .map(|_| {
                     if round % 2 == 0 {
-                        rng.next() as u8
+                        rng.next_u64() as u8
                     } else {
-                        TEXTY[rng.below(TEXTY.len())]
+                        TEXTY[rng.index(TEXTY.len())]
                     }
                 })
                 .collect();
@@ -607,10 +606,10 @@ fn garbage_bytes_never_panic() {
         // Single-byte mutations of the valid file: Ok or Err, never a panic.
         for _ in 0..60 {
             let mut bytes = originals[k].clone();
-            let i = rng.below(bytes.len());
-            bytes[i] = match rng.below(3) {
-                0 => rng.next() as u8,
-                1 => TEXTY[rng.below(TEXTY.len())],
+            let i = rng.index(bytes.len());
+            bytes[i] = match rng.index(3) {
+                0 => rng.next_u64() as u8,
+                1 => TEXTY[rng.index(TEXTY.len())],
                 _ => b'\n',
             };
             std::fs::write(dir.join(file), &bytes).unwrap();

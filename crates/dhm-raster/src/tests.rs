@@ -7,23 +7,7 @@ use crate::grad::{cross3, dot3, sub3};
 use crate::primitives::icosphere;
 use crate::raster::rasterize_naive;
 use crate::*;
-
-/// splitmix64: a tiny seeded generator for reproducible test data.
-struct Rng(u64);
-
-impl Rng {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-    /// Uniform in [lo, hi).
-    fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
-        lo + (hi - lo) * (self.next_u64() >> 11) as f64 / (1u64 << 53) as f64
-    }
-}
+use dhm_skin::rng::SplitMix64 as Rng;
 
 fn identity_camera(f: f64, c: f64, w: u32, h: u32) -> Camera {
     Camera {
@@ -309,7 +293,7 @@ fn random_soup(rng: &mut Rng, n: usize, cam: &Camera) -> (Vec<[f32; 3]>, Faces) 
 
 #[test]
 fn fast_matches_naive_on_random_soups() {
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     for seed in 0..6 {
         let mut cam = identity_camera(60.0, 20.0, 41, 37);
         cam.campos = [10.0, -5.0, 2.0];
@@ -349,7 +333,7 @@ fn bumpy_scene(rng: &mut Rng) -> (Vec<[f32; 3]>, Faces, Vec<Camera>) {
 
 #[test]
 fn analytic_gradient_matches_central_differences() {
-    let mut rng = Rng(11);
+    let mut rng = Rng::new(11);
     let (v, faces, cams) = bumpy_scene(&mut rng);
     let config = RasterConfig::default();
     let npix = 32 * 30;
@@ -409,7 +393,7 @@ fn to_tensor(verts: &[[f32; 3]], batch: usize, device: &Device) -> Tensor<3> {
 
 #[test]
 fn burn_op_forward_and_gradient_equal_host_analytic() {
-    let mut rng = Rng(5);
+    let mut rng = Rng::new(5);
     let (v0, faces, cams) = bumpy_scene(&mut rng);
     // Batch 2: the second mesh shifted and with its own cameras order.
     let v1: Vec<[f32; 3]> = v0
@@ -486,7 +470,7 @@ fn burn_op_chunked_and_whole_indexing_agree_with_host() {
         "more than one gather chunk"
     );
     let n = frags.len() * 160 * 150;
-    let mut rng = Rng(9);
+    let mut rng = Rng::new(9);
     let r: Vec<f32> = (0..n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
     let want = depth_vjp(&verts, &faces, &cameras, &frags, &r);
     let scale = want.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
@@ -663,7 +647,7 @@ fn fit_sphere_through_pixel_objective() {
 /// `depth_vjp` of the weights) and a masked quadratic one (`φ' = D - t`).
 #[test]
 fn pixel_objective_value_and_gradient_equal_host_analytic() {
-    let mut rng = Rng(21);
+    let mut rng = Rng::new(21);
     let (v0, faces, cams) = bumpy_scene(&mut rng);
     let v1: Vec<[f32; 3]> = v0
         .iter()

@@ -735,12 +735,6 @@ pub fn write_ply_with_colors(
 mod tests {
     use super::*;
 
-    fn temp_dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dhm-mesh-view-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
-    }
-
     /// An octahedron of radius `r` around `c` (outward counter-clockwise).
     fn octahedron(c: [f64; 3], r: f64) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
         let v = vec![
@@ -906,7 +900,8 @@ mod tests {
 
     #[test]
     fn comparison_png_is_written_and_bad_input_is_an_error() {
-        let dir = temp_dir("png");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let (v, f) = octahedron([0.0; 3], 30.0);
         let cam = frame_mesh(&v, &FramingConfig::default()).unwrap();
         let path = dir.join("cmp.png");
@@ -940,12 +935,12 @@ mod tests {
         let e = render_comparison(&v, &f, &err, &v, &[[0, 1, 6]], &cam, &Default::default())
             .unwrap_err();
         assert!(e.to_string().starts_with("scan mesh: face 0"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn obj_round_trip_by_hand() {
-        let dir = temp_dir("obj");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let path = dir.join("mesh.obj");
         let (v, f) = octahedron([1.25, -3.5, 1e-3], 7.0 / 3.0);
         let colors: Vec<[u8; 3]> = (0..6u8).map(|k| [k * 40, 255 - k, 7 * k]).collect();
@@ -979,12 +974,12 @@ mod tests {
         assert_eq!(first_v.split_whitespace().count(), 4);
         let e = write_obj_with_colors(&path, &v, &f, Some(&colors[..2])).unwrap_err();
         assert!(e.to_string().contains("mesh.obj") && e.to_string().contains("vertex colours"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn ply_round_trip_through_dhm_data() {
-        let dir = temp_dir("ply");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let path = dir.join("mesh.ply");
         let (v, f) = octahedron([10.0, 20.0, 30.0], 1.0 / 3.0);
         let colors: Vec<[u8; 3]> = (0..6u8).map(|k| [k, 100 + k, 250 - k]).collect();
@@ -1014,6 +1009,5 @@ mod tests {
         assert_eq!(dhm_data::ply::read_ply(&path).unwrap().positions, v32);
         let e = write_ply_with_colors(&path, &v, &[[0, 1, 9]], None).unwrap_err();
         assert!(e.to_string().contains("mesh.ply"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -582,12 +582,6 @@ pub fn plot_loss_curves(
 mod tests {
     use super::*;
 
-    fn temp_dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dhm-plot-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
-    }
-
     fn curve(name: &str, f: impl Fn(f64) -> f64) -> Series {
         Series {
             name: name.into(),
@@ -621,7 +615,8 @@ mod tests {
 
     #[test]
     fn png_is_written_with_the_configured_size() {
-        let dir = temp_dir("size");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let path = dir.join("loss.png");
         let config = PlotConfig {
             width: 640,
@@ -635,7 +630,6 @@ mod tests {
         plot_loss_curves(&path, "training loss", &series, &config).unwrap();
         let img = image::open(&path).unwrap();
         assert_eq!((img.width(), img.height()), (640, 360));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     /// Pixels of `color` in rows `[y0, y1]` and columns `[x0, x1]`.
@@ -717,7 +711,8 @@ mod tests {
             name: "nan".into(),
             points: vec![(0.0, f64::NAN), (1.0, f64::NAN)],
         }];
-        let path = temp_dir("nan").join("loss.png");
+        let scratch = tempfile::tempdir().unwrap();
+        let path = scratch.path().join("loss.png");
         let err = plot_loss_curves(&path, "t", &series, &PlotConfig::default()).unwrap_err();
         let msg = err.to_string();
         assert!(

@@ -508,12 +508,6 @@ P_err {}, M_err {}, M_err reverse {}, V_err {}.",
 mod tests {
     use super::*;
 
-    fn temp_dir(name: &str) -> PathBuf {
-        let d = std::env::temp_dir().join(format!("dhm-report-{}-{name}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&d);
-        d
-    }
-
     /// The paper's numbers (MANO vs DeepHandMesh) as a two-model report.
     fn two_models() -> EvalReport {
         let mut r = EvalReport::new(4, "test");
@@ -654,7 +648,8 @@ Notes:
 
     #[test]
     fn json_round_trip_through_files() {
-        let dir = temp_dir("round-trip");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let r = two_models();
         r.write(&dir).unwrap();
         let back = EvalReport::read(&dir.join(REPORT_JSON)).unwrap();
@@ -663,12 +658,12 @@ Notes:
         assert_eq!(md, r.to_markdown());
         // Only the two files, no temp leftovers.
         assert_eq!(std::fs::read_dir(&dir).unwrap().count(), 2);
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn malformed_file_error_names_file_and_line() {
-        let dir = temp_dir("malformed");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("bad.json");
         std::fs::write(&path, "{\n  \"subject\": 4,\n  \"split\": test\n}\n").unwrap();
@@ -682,12 +677,12 @@ Notes:
         assert!(msg.contains("bad.json") && msg.contains("split"), "{msg}");
         let missing = EvalReport::read(&dir.join("none.json")).unwrap_err();
         assert!(missing.to_string().contains("none.json"));
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
     fn non_finite_metrics_are_not_written() {
-        let dir = temp_dir("nan");
+        let scratch_dir = tempfile::tempdir().unwrap();
+        let dir = scratch_dir.path().to_path_buf();
         let mut r = two_models();
         r.models.get_mut(FULL_MODEL).unwrap().v_err_mm = Some(f64::NAN);
         let err = r.write(&dir).unwrap_err();
