@@ -186,6 +186,40 @@ fn math_crates_do_no_file_io_and_writes_are_atomic() {
     }
 }
 
+/// Tests make their scratch directories with `tempfile` (unique, removed on
+/// drop); the system temp folder is named only where a command needs a
+/// fallback location of its own.
+#[test]
+fn scratch_directories_come_from_tempfile() {
+    let allowed = [
+        "crates/dhm-model/src/bundled.rs",
+        "xtask/src/ci.rs",
+        "xtask/src/device_kit.rs",
+    ];
+    let mut files = Vec::new();
+    for dir in ["crates", "tests", "xtask"] {
+        rust_files(&root().join(dir), &mut files);
+    }
+    let needle = concat!("env::", "temp_dir()");
+    for f in files {
+        let rel = f
+            .strip_prefix(root())
+            .unwrap()
+            .to_string_lossy()
+            .replace('\\', "/");
+        if rel.contains("/target/") {
+            continue;
+        }
+        let src = std::fs::read_to_string(&f).unwrap();
+        let count = src.matches(needle).count();
+        if allowed.contains(&rel.as_str()) {
+            assert!(count <= 1, "{rel}: {count} uses of the system temp folder");
+        } else {
+            assert_eq!(count, 0, "{rel}: use tempfile for scratch directories");
+        }
+    }
+}
+
 /// dhm-losses keeps its own copy of the reference hierarchy (it must not
 /// depend on dhm-skin); the copies must agree.
 #[test]

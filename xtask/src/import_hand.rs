@@ -870,7 +870,8 @@ mod tests {
         // Also checks determinism: the committed files were written by an
         // earlier run, so equal bytes mean a rerun reproduces them.
         let h = hand();
-        let out = std::env::temp_dir().join(format!("dhm-import-hand-test-{}", std::process::id()));
+        let scratch = tempfile::tempdir().unwrap();
+        let out = scratch.path().to_path_buf();
         let assets = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../assets");
         for (name, v) in [(HIGH_RES_DIR, &h.high), (LOW_RES_DIR, &h.low)] {
             let dir = out.join(name);
@@ -903,6 +904,5 @@ mod tests {
                 );
             }
         }
-        std::fs::remove_dir_all(&out).unwrap();
     }
 }

@@ -79,8 +79,8 @@ fn python_loads_our_writer_output() {
     let Some(version) = python_with_numpy() else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("dhm-data-pickle-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let scratch = tempfile::tempdir().unwrap();
+    let dir = scratch.path().to_path_buf();
     let depth = DepthMap {
         width: 300,
         height: 2,
@@ -120,7 +120,6 @@ print('ok')\n";
     let bytes = numpy_pickle_f32(70000, 1, &vec![1.5; 70000], PickleProtocol::V4);
     let a = parse_numpy_pickle(Path::new("big.pkl"), &bytes).unwrap();
     assert_eq!(a.shape, vec![70000, 1]);
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]

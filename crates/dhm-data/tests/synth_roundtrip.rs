@@ -67,8 +67,8 @@ fn all_files(dir: &Path) -> Vec<PathBuf> {
 #[test]
 fn synthetic_dataset_reads_back_consistently_and_deterministically() {
     let (config, lib) = tiny_config(11);
-    let scratch_out = tempfile::tempdir().unwrap();
-    let out = scratch_out.path().to_path_buf();
+    let scratch = tempfile::tempdir().unwrap();
+    let out = scratch.path().to_path_buf();
     let summary = synthesize(&config, &lib, &out).unwrap();
     assert_eq!(summary.frames, 2);
     assert_eq!(summary.images, 6);

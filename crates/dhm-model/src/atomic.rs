@@ -47,13 +47,13 @@ mod tests {
 
     #[test]
     fn writes_and_replaces_without_leaving_temp_files() {
-        let dir = std::env::temp_dir().join(format!("dhm-io-{}", std::process::id()));
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("sub").join("a.txt");
         write_atomic(&path, b"one").unwrap();
         write_atomic(&path, b"two").unwrap();
         assert_eq!(fs::read(&path).unwrap(), b"two");
         let leftovers = fs::read_dir(path.parent().unwrap()).unwrap().count();
         assert_eq!(leftovers, 1, "only the target remains");
-        fs::remove_dir_all(&dir).unwrap();
     }
 }

@@ -180,7 +180,8 @@ mod tests {
 
     #[test]
     fn the_embedded_copy_equals_the_source_and_loads() {
-        let cache = std::env::temp_dir().join(format!("dhm-bundled-{}", std::process::id()));
+        let scratch = tempfile::tempdir().unwrap();
+        let cache = scratch.path().to_path_buf();
         for b in BundledHandModel::ALL {
             let copy = b.cached_copy_in(&cache).unwrap();
             assert_eq!(copy, b.cached_dir_in(&cache));
@@ -216,6 +217,5 @@ mod tests {
             BundledHandModel::of_path(Path::new("/nowhere/my_hand")),
             None
         );
-        let _ = std::fs::remove_dir_all(&cache);
     }
 }

@@ -252,7 +252,8 @@ mod tests {
     #[test]
     fn the_exported_model_poses_like_the_decoder_without_pose_corrective() {
         let template = HandModel::load(&bundled_low_res_hand_model_dir()).unwrap();
-        let tmp = std::env::temp_dir().join(format!("dhm_personalised_{}", std::process::id()));
+        let scratch = tempfile::tempdir().unwrap();
+        let tmp = scratch.path().to_path_buf();
         for (form, weights) in [
             (SkeletonCorrectiveForm::Free, false),
             (SkeletonCorrectiveForm::BoneLength, true),
@@ -302,7 +303,6 @@ mod tests {
                 "{form:?}: the correctives must matter ({moved} mm)"
             );
         }
-        let _ = std::fs::remove_dir_all(&tmp);
     }
 
     #[test]
@@ -310,8 +310,8 @@ mod tests {
         let template = HandModel::load(&bundled_low_res_hand_model_dir()).unwrap();
         let d = decoder(&template, SkeletonCorrectiveForm::Free, false);
         let w = PoseCorrectiveWeights::of(&d).unwrap();
-        let tmp = std::env::temp_dir().join(format!("dhm_pose_corr_{}", std::process::id()));
-        std::fs::create_dir_all(&tmp).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let tmp = scratch.path().to_path_buf();
         let path = tmp.join(POSE_CORRECTIVE_FILE);
         w.write(&path).unwrap();
         let back = PoseCorrectiveWeights::read(&path).unwrap();
@@ -346,13 +346,12 @@ mod tests {
             err.contains(POSE_CORRECTIVE_FILE) && err.contains("fc2.bias"),
             "{err}"
         );
-        let _ = std::fs::remove_dir_all(&tmp);
     }
 
     #[test]
     fn a_malformed_bind_offset_names_its_file_and_line() {
-        let tmp = std::env::temp_dir().join(format!("dhm_bind_offset_{}", std::process::id()));
-        std::fs::create_dir_all(&tmp).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let tmp = scratch.path().to_path_buf();
         for (text, line, needle) in [
             (
                 "# c\ninverse_bind_offset_mm x\n",
@@ -368,7 +367,6 @@ mod tests {
             assert!(e.contains(&format!("{BIND_OFFSET_FILE}:{line}")), "{e}");
             assert!(e.contains(needle), "{e}");
         }
-        let _ = std::fs::remove_dir_all(&tmp);
     }
 }
 

@@ -450,8 +450,8 @@ mod tests {
 
     #[test]
     fn a_corrupt_checkpoint_is_skipped_for_the_newest_intact_one() {
-        let run = std::env::temp_dir().join(format!("dhm-ckpt-verify-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&run);
+        let scratch = tempfile::tempdir().unwrap();
+        let run = scratch.path().to_path_buf();
         assert_eq!(find_checkpoint(&run).unwrap(), CheckpointSearch::default());
         assert!(!has_checkpoints(&run).unwrap());
         let old = fake_checkpoint(&run, 100);
@@ -509,7 +509,6 @@ mod tests {
         // A checkpoint from before the checksums: accepted unverified.
         std::fs::remove_file(new.join(CHECKSUM_FILE)).unwrap();
         assert_eq!(verify_checkpoint(&new), Ok(()));
-        let _ = std::fs::remove_dir_all(&run);
     }
 
     fn steps_left(run: &Path) -> Vec<String> {
@@ -524,8 +523,8 @@ mod tests {
 
     #[test]
     fn pruning_keeps_the_newest_and_the_latest() {
-        let run = std::env::temp_dir().join(format!("dhm-prune-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&run);
+        let scratch = tempfile::tempdir().unwrap();
+        let run = scratch.path().to_path_buf();
         for step in [100, 200, 300, 1000, 40] {
             fake_checkpoint(&run, step);
         }
@@ -542,6 +541,5 @@ mod tests {
             ["step_00000200", "step_00000300", "step_00001000"]
         );
         assert!(checkpoints_dir(&run).join("notes.txt").is_file());
-        let _ = std::fs::remove_dir_all(&run);
     }
 }

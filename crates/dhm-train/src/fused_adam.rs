@@ -257,8 +257,8 @@ mod tests {
             assert!((p - q).abs() <= 1e-6 * (1.0 + q.abs()), "{p} vs {q}");
         }
         // The fused state loads into Burn's Adam and continues identically.
-        let dir = std::env::temp_dir().join(format!("dhm-fused-adam-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("opt.bpk");
         fused_opt.save(&path).unwrap();
         let as_burn = AdamConfig::new().init().load(&path).unwrap();
@@ -267,6 +267,5 @@ mod tests {
         for (p, q) in params(&n1).iter().zip(&params(&n2)) {
             assert!((p - q).abs() <= 1e-6 * (1.0 + q.abs()), "{p} vs {q}");
         }
-        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -900,8 +900,8 @@ mod tests {
 
     #[test]
     fn comparison_png_is_written_and_bad_input_is_an_error() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let (v, f) = octahedron([0.0; 3], 30.0);
         let cam = frame_mesh(&v, &FramingConfig::default()).unwrap();
         let path = dir.join("cmp.png");
@@ -939,8 +939,8 @@ mod tests {
 
     #[test]
     fn obj_round_trip_by_hand() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("mesh.obj");
         let (v, f) = octahedron([1.25, -3.5, 1e-3], 7.0 / 3.0);
         let colors: Vec<[u8; 3]> = (0..6u8).map(|k| [k * 40, 255 - k, 7 * k]).collect();
@@ -978,8 +978,8 @@ mod tests {
 
     #[test]
     fn ply_round_trip_through_dhm_data() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("mesh.ply");
         let (v, f) = octahedron([10.0, 20.0, 30.0], 1.0 / 3.0);
         let colors: Vec<[u8; 3]> = (0..6u8).map(|k| [k, 100 + k, 250 - k]).collect();

@@ -615,8 +615,8 @@ mod tests {
 
     #[test]
     fn png_is_written_with_the_configured_size() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let path = dir.join("loss.png");
         let config = PlotConfig {
             width: 640,

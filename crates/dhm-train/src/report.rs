@@ -648,8 +648,8 @@ Notes:
 
     #[test]
     fn json_round_trip_through_files() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let r = two_models();
         r.write(&dir).unwrap();
         let back = EvalReport::read(&dir.join(REPORT_JSON)).unwrap();
@@ -662,8 +662,8 @@ Notes:
 
     #[test]
     fn malformed_file_error_names_file_and_line() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         std::fs::create_dir_all(&dir).unwrap();
         let path = dir.join("bad.json");
         std::fs::write(&path, "{\n  \"subject\": 4,\n  \"split\": test\n}\n").unwrap();
@@ -681,8 +681,8 @@ Notes:
 
     #[test]
     fn non_finite_metrics_are_not_written() {
-        let scratch_dir = tempfile::tempdir().unwrap();
-        let dir = scratch_dir.path().to_path_buf();
+        let scratch = tempfile::tempdir().unwrap();
+        let dir = scratch.path().to_path_buf();
         let mut r = two_models();
         r.models.get_mut(FULL_MODEL).unwrap().v_err_mm = Some(f64::NAN);
         let err = r.write(&dir).unwrap_err();
