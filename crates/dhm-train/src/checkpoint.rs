@@ -400,9 +400,39 @@ pub fn load_model(dir: &Path, model: DeepHandMesh) -> Result<DeepHandMesh> {
 /// [`crate::staged::FitModel`]).
 pub fn load_module<M: Module>(dir: &Path, module: M) -> Result<M> {
     let path = dir.join("model.bpk");
-    module
-        .try_load_file(&path)
-        .map_err(|e| anyhow::anyhow!("{}: {e:?}", path.display()))
+    module.try_load_file(&path).map_err(|e| {
+        anyhow::anyhow!(
+            "{}: {}",
+            path.display(),
+            describe_load_error(&format!("{e:?}"))
+        )
+    })
+}
+
+/// A load error in a few lines: Burn lists every tensor whose shape does not
+/// match (hundreds for another encoder width); this keeps the count and the
+/// first three and says what usually causes it.
+fn describe_load_error(debug: &str) -> String {
+    const SHOWN: usize = 3;
+    let Some(start) = debug.find("Apply errors: [") else {
+        return debug.to_string();
+    };
+    let list = &debug[start + "Apply errors: [".len()..];
+    let list = list.rsplit_once(']').map_or(list, |(l, _)| l);
+    let items: Vec<String> = list
+        .split("\\\", \\\"")
+        .map(|i| i.trim_matches(|c| c == '\\' || c == '"').to_string())
+        .filter(|i| !i.is_empty())
+        .collect();
+    let mut out = format!(
+        "{} tensors of the checkpoint do not fit this model (was the run's config.json changed?): {}",
+        items.len(),
+        items[..items.len().min(SHOWN)].join("; ")
+    );
+    if items.len() > SHOWN {
+        out.push_str(&format!("; and {} more", items.len() - SHOWN));
+    }
+    out
 }
 
 /// Loads the optimizer state of a checkpoint.
@@ -416,6 +446,18 @@ pub fn load_optimizer(dir: &Path, optimizer: ModuleOptimizer) -> Result<ModuleOp
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_shape_mismatch_is_described_in_a_few_lines() {
+        let debug = r#"Validation("Apply errors: [\"a.weight: shape mismatch, expected [32] but record has [16]\", \"b: x\", \"c: y\", \"d: z\", \"e: w\"]")"#;
+        let d = describe_load_error(debug);
+        assert_eq!(
+            d,
+            "5 tensors of the checkpoint do not fit this model (was the run's config.json changed?): \
+             a.weight: shape mismatch, expected [32] but record has [16]; b: x; c: y; and 2 more"
+        );
+        assert_eq!(describe_load_error("Io(x)"), "Io(x)");
+    }
 
     fn fake_checkpoint(run: &Path, step: u64) -> PathBuf {
         let dir = step_dir(run, step);
