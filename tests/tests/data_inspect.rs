@@ -412,7 +412,7 @@ fn malformed_file_corpus_never_panics_and_names_the_file() {
             request.clone(),
             true,
             Box::new(move |p| {
-                dhm_train::pose_cmd::PoseRequest::read(p, nv)
+                dhm_train::pose_request::PoseRequest::read(p, nv)
                     .map(|_| ())
                     .map_err(|e| err(&e))
             }),

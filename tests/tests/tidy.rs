@@ -186,6 +186,35 @@ fn math_crates_do_no_file_io_and_writes_are_atomic() {
     }
 }
 
+/// The command modules of dhm-train do not import each other
+/// (ARCHITECTURE.md): what two commands share has a module of its own.
+#[test]
+fn command_modules_do_not_import_each_other() {
+    let dir = root().join("crates/dhm-train/src");
+    for entry in std::fs::read_dir(&dir).unwrap() {
+        let path = entry.unwrap().path();
+        let name = path.file_name().unwrap().to_string_lossy().into_owned();
+        if !name.ends_with("_cmd.rs") {
+            continue;
+        }
+        let src = std::fs::read_to_string(&path).unwrap();
+        for (n, line) in src.lines().enumerate() {
+            if let Some(at) = line.find("crate::") {
+                let rest = &line[at + "crate::".len()..];
+                let module: String = rest
+                    .chars()
+                    .take_while(|c| c.is_alphanumeric() || *c == '_')
+                    .collect();
+                assert!(
+                    !module.ends_with("_cmd"),
+                    "{name}:{}: imports the command module {module}",
+                    n + 1
+                );
+            }
+        }
+    }
+}
+
 /// Tests make their scratch directories with `tempfile` (unique, removed on
 /// drop); the system temp folder is named only where a command needs a
 /// fallback location of its own.

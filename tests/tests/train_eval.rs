@@ -156,6 +156,15 @@ fn train_resume_eval_and_infer() {
         );
         assert!(m.laplacian_mm.is_some_and(|l| l > 0.0), "{m:?}");
     }
+    // The pose-coverage row: one sample per test frame, P_err only, and
+    // positive (the test gestures are not training poses).
+    let coverage = &report.models[dhm_train::report::NEAREST_TRAINING_POSE_MODEL];
+    assert!(
+        coverage.p_err_mm.is_some_and(|p| p > 0.0 && p.is_finite()),
+        "{coverage:?}"
+    );
+    assert_eq!((coverage.m_err_mm, coverage.v_err_mm), (None, None));
+    assert_eq!(coverage.samples, report.models["full_gt_pose"].samples);
     assert!(run.join("report.md").is_file());
     let pngs = std::fs::read_dir(&run)
         .unwrap()

@@ -9,36 +9,31 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
-use burn::tensor::{DType, Device, Tensor, TensorData};
+use burn::tensor::{DType, Tensor, TensorData};
 use dhm_data::batch::ExampleLoader;
+use dhm_data::keypoints::JointAnnotation;
 use dhm_data::layout::{SampleRequirements, SplitPart};
 use dhm_data::ply::read_ply;
 use dhm_losses::UniformLaplacian;
 use dhm_losses::metrics::{ReferenceSurface, vertex_errors_mm};
 use dhm_losses::self_penetration::SelfPenetrationProbe;
 use dhm_losses::skeleton::{DHM_FINGERTIP_BONES, DHM_PALM_JOINTS};
-use dhm_model::{
-    DeepHandMesh,
-    nn::{CorrectiveSwitches, HandDecoder, IdentityCorrectives},
-};
+use dhm_model::nn::CorrectiveSwitches;
 use dhm_skin::RootMode;
 use indicatif::{ProgressBar, ProgressStyle};
 
 use crate::backend::BackendKind;
-use crate::checkpoint::{latest_checkpoint, load_model};
+use crate::loaded_run::LoadedRun;
 use crate::mesh_view::{
     ComparisonConfig, FramingConfig, error_colormap, frame_mesh, render_comparison_png,
     write_obj_with_colors,
 };
+use crate::pose_coverage::nearest_training_pose;
 use crate::report::{
     BASELINE_MODEL, CONTACT_RADIUS_MM, EvalReport, FULL_END_TO_END_MODEL, FULL_MODEL,
-    GROUND_TRUTH_MODEL, ModelAccumulator, REPORT_JSON,
+    GROUND_TRUTH_MODEL, ModelAccumulator, NEAREST_TRAINING_POSE_MODEL, REPORT_JSON,
 };
 use crate::run_config::{ModelVariant, RunConfig};
-use crate::run_setup::{Setup, setup, template_weights};
-
-/// Per-sample rows of points (`[B][N]`, mm).
-pub type MeshRows = Vec<Vec<[f64; 3]>>;
 
 /// A frame's scan: its surface BVH, vertices and triangles (`None`: no PLY).
 type ScanEntry = Option<(Arc<ReferenceSurface>, Vec<[f64; 3]>, Vec<[u32; 3]>)>;
@@ -161,131 +156,6 @@ impl TestTimeAblation {
             Self::SkeletonCorrective => "full_without_skeleton_corrective",
             Self::AllCorrectives => crate::report::FULL_WITHOUT_CORRECTIVES_MODEL,
         }
-    }
-}
-
-/// A trained run loaded for inference on a plain (non-autodiff) device.
-pub struct LoadedRun {
-    /// The run's configuration.
-    pub config: RunConfig,
-    /// Shared setup (hand model, rig, faces, data).
-    pub(crate) setup: Setup,
-    /// The networks, BatchNorm in inference mode.
-    pub model: DeepHandMesh,
-    /// The decoder's beta-only correctives, computed once at load.
-    pub identity: IdentityCorrectives,
-    /// The checkpoint loaded.
-    pub checkpoint: PathBuf,
-    /// The device.
-    pub device: Device,
-    /// The LBS implementation for this backend.
-    pub skinning: dhm_skin::Kernels,
-}
-
-impl LoadedRun {
-    /// Loads `run`'s latest checkpoint.
-    pub fn load(
-        run: &Path,
-        backend: BackendKind,
-        data: Option<PathBuf>,
-        subject: Option<u32>,
-    ) -> Result<Self> {
-        let mut config = RunConfig::read(&run.join("config.json"))?;
-        if let Some(d) = data {
-            // The other root's own split (its splits.json, else the
-            // authors' selection) unless the run named a split file.
-            config.data.root = d;
-        }
-        if let Some(s) = subject {
-            config.data.subject = s;
-        }
-        let device = backend.device()?;
-        let setup = setup(&config, &device)?;
-        config
-            .check_hand_model(&config.hand_model_path(), setup.rig.num_vertices())
-            .map_err(|e| anyhow::anyhow!("{}: {e}", run.join("config.json").display()))?;
-        let checkpoint = latest_checkpoint(run)?
-            .with_context(|| format!("{}: no checkpoint (train first)", run.display()))?;
-        let model = config
-            .network
-            .init(&template_weights(&setup.hand_model), &device);
-        let model = load_model(&checkpoint, model)?;
-        let identity = model.decoder.identity_correctives();
-        Ok(Self {
-            config,
-            setup,
-            model,
-            identity,
-            checkpoint,
-            device,
-            skinning: backend.kernels(),
-        })
-    }
-
-    /// Replaces the decoder (e.g. the trained one with correctives removed,
-    /// [`dhm_model::nn::HandDecoder::without_correctives`]) and recomputes its
-    /// beta-only correctives.
-    pub fn set_decoder(&mut self, decoder: HandDecoder) {
-        self.model.decoder = decoder;
-        self.identity = self.model.decoder.identity_correctives();
-    }
-
-    /// Vertex count of the template.
-    pub fn num_vertices(&self) -> usize {
-        self.setup.rig.num_vertices()
-    }
-
-    /// The template's triangles.
-    pub fn faces(&self) -> &[[u32; 3]] {
-        self.setup.hand_model.faces()
-    }
-
-    /// Runs the networks on `[B, 3, H, W]` images; returns per-sample joints
-    /// and vertices (mm) as host f64.
-    ///
-    /// # Shapes
-    /// - images: `[B, 3, H, W]`; target: `[B, J, 3]` + `[B, J]` or `None`
-    ///   (wrist frame, `G_root = I`).
-    pub fn predict(
-        &self,
-        images: Tensor<4>,
-        target: Option<(Tensor<3>, Tensor<2>)>,
-    ) -> (MeshRows, MeshRows, Vec<Vec<f64>>) {
-        let [b, _, _, _] = images.dims();
-        let root = match target {
-            Some((joints, valid)) => RootMode::Aligned {
-                target_joints: joints,
-                joint_weights: Some(valid),
-            },
-            None => RootMode::Identity,
-        };
-        let encoder_kernels = self.config.encoder_kernels_on(self.skinning);
-        let theta = self.model.encoder.forward_with(images, encoder_kernels).0;
-        let pred = self.model.decode(
-            &self.setup.rig,
-            theta,
-            root,
-            self.skinning,
-            Some(&self.identity),
-        );
-        let rows = |t: Tensor<3>| -> Vec<Vec<[f64; 3]>> {
-            let [_, n, _] = t.dims();
-            let v = t.into_data().try_into_vec_as::<f64>().expect("float data");
-            v.chunks_exact(3 * n)
-                .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
-                .collect()
-        };
-        let theta = pred
-            .theta
-            .into_data()
-            .try_into_vec_as::<f64>()
-            .expect("float data");
-        let thetas = theta
-            .chunks_exact(dhm_skin::NUM_DOF)
-            .map(|c| c.to_vec())
-            .collect();
-        assert_eq!(b, theta.len() / dhm_skin::NUM_DOF);
-        (rows(pred.hand.joints), rows(pred.hand.vertices), thetas)
     }
 }
 
@@ -617,6 +487,61 @@ fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<Model
     Ok((!frames.is_empty()).then_some(acc))
 }
 
+/// The [`NEAREST_TRAINING_POSE_MODEL`] row: every test frame's nearest
+/// training frame by the annotated joints, rigidly aligned
+/// ([`crate::pose_coverage`]); P_err only, one sample per test frame.
+/// `None` when either part has no annotated frame.
+fn evaluate_pose_coverage(loaded: &LoadedRun) -> Result<Option<(ModelAccumulator, String)>> {
+    let s = &loaded.setup;
+    let index = s.layout.index_subject(loaded.config.data.subject)?;
+    let requirements = SampleRequirements {
+        depth: dhm_data::layout::DepthRequirement::NotRequired,
+        ..s.sample_requirements()
+    };
+    // One annotation per frame (the samples repeat it per camera).
+    let frames = |part| -> Result<Vec<JointAnnotation>> {
+        let (samples, _) = s
+            .layout
+            .build_samples(&index, &s.split, part, &requirements)?;
+        let mut seen = BTreeSet::new();
+        Ok(samples
+            .into_iter()
+            .filter(|smp| seen.insert((smp.sequence.clone(), smp.frame)))
+            .map(|smp| smp.joints)
+            .collect())
+    };
+    let train = frames(SplitPart::Train)?;
+    let test = frames(SplitPart::Test)?;
+    let mut acc = ModelAccumulator::default();
+    let mut unmatched = 0;
+    for frame in &test {
+        match nearest_training_pose(&train, frame) {
+            Some(n) => {
+                acc.p_err.add_joints(&n.aligned, &frame.joints, &n.common);
+                acc.samples += 1;
+            }
+            None => unmatched += 1,
+        }
+    }
+    acc.frames = acc.samples;
+    if acc.samples == 0 {
+        return Ok(None);
+    }
+    let note = format!(
+        "{NEAREST_TRAINING_POSE_MODEL}: for each of {} test frames the training frame (of {}) closest in its annotated joints after a rigid alignment: the P_err of a perfect retrieval of the nearest training pose{}",
+        acc.samples,
+        train.len(),
+        if unmatched > 0 {
+            format!(
+                "; {unmatched} test frames share too few annotated joints with every training frame"
+            )
+        } else {
+            String::new()
+        }
+    );
+    Ok(Some((acc, note)))
+}
+
 /// `RUN/end_to_end`: a full model trained end to end beside a staged run
 /// (`cargo xtask train` puts it there), evaluated as
 /// [`FULL_END_TO_END_MODEL`].
@@ -659,11 +584,24 @@ pub fn run_eval(run: &Path, options: &EvalOptions) -> Result<EvalReport> {
     } else {
         EvalReport::new(subject, options.split.name())
     };
+    let mut coverage_done = false;
     for (dir, name, ablations) in runs {
         // One load (weights, hand model, data index) serves every row of a run.
         let mut loaded =
             LoadedRun::load(&dir, options.backend, options.data.clone(), options.subject)?;
         evaluate_rows(&mut report, &loaded, name, None, run, options)?;
+        if options.split == EvalSplit::Test && !coverage_done {
+            coverage_done = true;
+            if let Some((acc, note)) = evaluate_pose_coverage(&loaded)? {
+                report
+                    .models
+                    .insert(NEAREST_TRAINING_POSE_MODEL.to_string(), acc.metrics());
+                report
+                    .notes
+                    .retain(|n| !n.starts_with(&format!("{NEAREST_TRAINING_POSE_MODEL}:")));
+                report.notes.push(note);
+            }
+        }
         let trained = loaded.model.decoder.clone();
         for a in ablations {
             loaded.set_decoder(trained.clone().without_correctives(a.removed()));

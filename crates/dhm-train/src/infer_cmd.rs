@@ -14,7 +14,7 @@ use dhm_skin::{HostRoot, Kernels};
 use serde::Serialize;
 
 use crate::backend::BackendKind;
-use crate::eval_cmd::LoadedRun;
+use crate::loaded_run::LoadedRun;
 use crate::mesh_view::write_obj_with_colors;
 
 /// What `dhm infer` writes beside the mesh (`MESH.json`).

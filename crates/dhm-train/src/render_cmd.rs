@@ -10,7 +10,7 @@ use dhm_data::pickle::{PickleProtocol, write_depth_map};
 use dhm_model::HandModel;
 use dhm_raster::{Camera, Faces, RasterConfig, depth_png, render_depth_maps};
 
-use crate::pose_cmd::{PoseRequest, pose_request};
+use crate::pose_request::{PoseRequest, pose_request};
 
 use dhm_data::synth::camera_from_calibration;
 

@@ -25,6 +25,9 @@ pub const CONTACT_RADIUS_MM: f64 = 20.0;
 /// Model name of the ground-truth meshes' own row (self-penetration and
 /// smoothness only).
 pub const GROUND_TRUTH_MODEL: &str = "ground_truth";
+/// Row name of the pose-coverage reference: every test frame's nearest
+/// training pose, rigidly aligned ([`crate::pose_coverage`]); P_err only.
+pub const NEAREST_TRAINING_POSE_MODEL: &str = "nearest_training_pose";
 /// Row name of the full model trained end to end (the paper's procedure)
 /// beside a staged one: `RUN/end_to_end`.
 pub const FULL_END_TO_END_MODEL: &str = "full_end_to_end";
