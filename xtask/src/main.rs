@@ -1,5 +1,6 @@
 //! `cargo xtask`: developer and user workflows of the DeepHandMesh workspace.
 
+mod ablations;
 mod ci;
 mod device_kit;
 mod import_hand;
@@ -32,6 +33,11 @@ enum Command {
     /// the full model and the LBS-only baseline, evaluate both on the
     /// held-out test gestures, write `OUT/report.json` and print the table.
     Train(train::TrainArgs),
+    /// The paper's ablations, trained: the default preset's full model with
+    /// one loss or corrective changed per row, over training seeds; writes
+    /// `OUT/ablations.md` and `OUT/ablations.json` (rows already done are
+    /// skipped, so it resumes).
+    Ablations(ablations::AblationArgs),
     /// Build what `xtask/device/check.sh` needs on a GPU machine without
     /// network or toolchain: the `dhm` binary with wgpu (stripped, xz) and
     /// the Vulkan/GL loader packages, in `.device-kit/`.
@@ -44,6 +50,7 @@ fn main() -> Result<()> {
         Command::ImportHand(args) => import_hand::run(&args),
         Command::Ci(args) => ci::run(&args),
         Command::Train(args) => train::run(&args),
+        Command::Ablations(args) => ablations::run(&args),
         Command::DeviceKit(args) => device_kit::run(&args),
     }
 }

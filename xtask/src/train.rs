@@ -89,7 +89,7 @@ fn finished(run: &Path) -> Result<bool> {
     Ok(s.steps_done >= s.total_steps)
 }
 
-fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
+pub(crate) fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
     if finished(run)? {
         eprintln!(
             "xtask train: {} is already trained; skipping",
@@ -214,7 +214,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
 
 /// Each training seed at most once (a repeat would be counted twice in the
 /// mean).
-fn check_seeds(seeds: &[u64]) -> Result<()> {
+pub(crate) fn check_seeds(seeds: &[u64]) -> Result<()> {
     for (i, s) in seeds.iter().enumerate() {
         if seeds[..i].contains(s) {
             bail!("--train-seeds: seed {s} is given twice");
