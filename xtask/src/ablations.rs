@@ -304,14 +304,14 @@ pub fn mean_spread(values: &[Option<f64>], digits: usize) -> String {
 /// The table: one line per row, every number a mean ± spread over its seeds.
 pub fn to_markdown(table: &AblationTable) -> String {
     let mut s = format!(
-        "# Ablations\n\nThe default preset's full model with one change per row; training seeds {:?}{}; test gestures (P / M / V_err), the decoder alone on their ground-truth poses (GT pose), and the test outputs' self-penetration (deepest, share of samples) and smoothness (mean |Lv|). Millimetres; mean ± spread over the seeds.\n\n",
+        "# Ablations\n\nThe default preset's full model with one change per row; training seeds {:?}{}. Test: the held-out gestures through the encoder; GT pose: the decoder alone on their ground-truth poses (the subject model itself), with its outputs' self-penetration (deepest, share of frames) and smoothness (mean |Lv|). Millimetres; mean ± spread over the seeds.\n\n",
         table.train_seeds,
         table
             .epochs
             .map_or(String::new(), |e| format!(", epochs: {e}"))
     );
-    s.push_str("| row | what | test P_err | test M_err | test V_err | GT-pose P_err | GT-pose M_err | penetration (mm) | penetrating | mean \\|Lv\\| |\n");
-    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|\n");
+    s.push_str("| row | what | test P_err | test M_err | test V_err | GT-pose P_err | GT-pose M_err | GT-pose V_err | GT-pose penetration (mm) | GT-pose penetrating | GT-pose mean \\|Lv\\| |\n");
+    s.push_str("|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|\n");
     for r in &table.rows {
         let test = |f: fn(&ModelMetrics) -> Option<f64>| -> Vec<Option<f64>> {
             r.seeds.iter().map(|x| f(&x.test)).collect()
@@ -322,12 +322,8 @@ pub fn to_markdown(table: &AblationTable) -> String {
                 .map(|x| x.gt_pose.as_ref().and_then(f))
                 .collect()
         };
-        let share: Vec<Option<f64>> = test(|m| m.penetration_share)
-            .into_iter()
-            .map(|v| v.map(|x| 100.0 * x))
-            .collect();
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} % | {} |\n",
+            "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
             r.name,
             r.what,
             mean_spread(&test(|m| m.p_err_mm), 2),
@@ -335,20 +331,30 @@ pub fn to_markdown(table: &AblationTable) -> String {
             mean_spread(&test(|m| m.v_err_mm), 2),
             mean_spread(&gt(|m| m.p_err_mm), 2),
             mean_spread(&gt(|m| m.m_err_mm), 2),
-            mean_spread(&test(|m| m.penetration_depth_mm), 2),
-            mean_spread(&share, 0),
-            mean_spread(&test(|m| m.laplacian_mm), 3),
+            mean_spread(&gt(|m| m.v_err_mm), 2),
+            mean_spread(&gt(|m| m.penetration_depth_mm), 2),
+            percent(&gt(|m| m.penetration_share)),
+            mean_spread(&gt(|m| m.laplacian_mm), 3),
         ));
     }
     if let Some(g) = &table.ground_truth {
         s.push_str(&format!(
-            "| ground truth | the test frames' true meshes | | | | | | {} | {} % | {} |\n",
+            "| ground truth | the test frames' true meshes | | | | | | | {} | {} | {} |\n",
             mean_spread(&[g.penetration_depth_mm], 2),
-            mean_spread(&[g.penetration_share.map(|x| 100.0 * x)], 0),
+            percent(&[g.penetration_share]),
             mean_spread(&[g.laplacian_mm], 3),
         ));
     }
     s
+}
+
+/// Shares (0-1) as a percentage `mean ± spread %`.
+fn percent(shares: &[Option<f64>]) -> String {
+    let p: Vec<Option<f64>> = shares.iter().map(|v| v.map(|x| 100.0 * x)).collect();
+    match mean_spread(&p, 0).as_str() {
+        "–" => "–".to_string(),
+        v => format!("{v} %"),
+    }
 }
 
 #[cfg(test)]
