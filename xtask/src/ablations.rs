@@ -16,11 +16,11 @@ use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, GT_POSE_SUFFIX, run_eval};
 use dhm_train::report::{EvalReport, FULL_MODEL, GROUND_TRUTH_MODEL, ModelMetrics, REPORT_JSON};
 use dhm_train::run_config::{
-    Ablations, DataConfig, DecoderLayoutArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
+    Ablations, DecoderLayoutArg, ModelVariant, TrainOverrides, TrainPreset,
 };
 use serde::{Deserialize, Serialize};
 
-use crate::train::{check_seeds, train_or_resume};
+use crate::train::{check_seeds, preset_config, train_or_resume};
 
 /// Options of `cargo xtask ablations`.
 #[derive(Debug, clap::Args)]
@@ -234,23 +234,13 @@ fn train_and_evaluate(args: &AblationArgs, row: &Row, seed: u64, run: &Path) -> 
     } else {
         dhm_model::bundled_hand_model_dir()
     };
-    let nv = dhm_model::HandModel::load(&hand_model)?
-        .rig_data()
-        .template_vertices
-        .len();
-    let data = DataConfig {
-        root: args.data.clone(),
-        subject: 1,
-        split_file: None,
-        krt: dhm_data::krt::KrtReadConfig::default(),
-    };
-    let config = RunConfig::preset(
+    let config = preset_config(
         TrainPreset::Default,
         ModelVariant::Full,
-        data,
+        &args.data,
+        1,
         hand_model,
-        nv,
-    )
+    )?
     .with_overrides(&TrainOverrides {
         seed: Some(seed),
         epochs: args.epochs,
@@ -360,6 +350,7 @@ fn percent(shares: &[Option<f64>]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use dhm_train::run_config::{DataConfig, RunConfig};
 
     #[test]
     fn every_row_changes_something_else() {

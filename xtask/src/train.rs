@@ -89,6 +89,28 @@ fn finished(run: &Path) -> Result<bool> {
     Ok(s.steps_done >= s.total_steps)
 }
 
+/// The config of `preset` for `variant` on the capture at `data`
+/// (`subject`), with the hand model in `hand_model`.
+pub(crate) fn preset_config(
+    preset: TrainPreset,
+    variant: ModelVariant,
+    data: &Path,
+    subject: u32,
+    hand_model: PathBuf,
+) -> Result<RunConfig> {
+    let nv = dhm_model::HandModel::load(&hand_model)?
+        .rig_data()
+        .template_vertices
+        .len();
+    let data = DataConfig {
+        root: data.to_path_buf(),
+        subject,
+        split_file: None,
+        krt: dhm_data::krt::KrtReadConfig::default(),
+    };
+    Ok(RunConfig::preset(preset, variant, data, hand_model, nv))
+}
+
 pub(crate) fn train_or_resume(config: &RunConfig, run: &Path) -> Result<()> {
     if finished(run)? {
         eprintln!(
@@ -339,26 +361,21 @@ fn train_and_evaluate(args: &TrainArgs, out: &Path, train_seed: Option<u64>) -> 
         dhm_gpu(args.backend, &["eval".into(), "--run".into(), s(out)])?;
         return Ok(EvalReport::read(&out.join(REPORT_JSON))?);
     }
-    let hand_model = dhm_model::bundled_hand_model_dir();
-    let nv = dhm_model::HandModel::load(&hand_model)?
-        .rig_data()
-        .template_vertices
-        .len();
     for (variant, run, schedule) in &variants {
-        let data = DataConfig {
-            root: args.data.clone(),
-            subject: args.subject,
-            split_file: None,
-            krt: dhm_data::krt::KrtReadConfig::default(),
-        };
-        let mut config = RunConfig::preset(args.preset, *variant, data, hand_model.clone(), nv)
-            .with_overrides(&TrainOverrides {
-                seed: train_seed,
-                decoder_lr_factor: args.decoder_lr_factor,
-                skeleton_lr_factor: args.skeleton_lr_factor,
-                schedule: *schedule,
-                ..TrainOverrides::default()
-            });
+        let mut config = preset_config(
+            args.preset,
+            *variant,
+            &args.data,
+            args.subject,
+            dhm_model::bundled_hand_model_dir(),
+        )?
+        .with_overrides(&TrainOverrides {
+            seed: train_seed,
+            decoder_lr_factor: args.decoder_lr_factor,
+            skeleton_lr_factor: args.skeleton_lr_factor,
+            schedule: *schedule,
+            ..TrainOverrides::default()
+        });
         if let Some(t) = args.laplacian_target {
             config.losses.laplacian.target = t.into();
         }

@@ -7,7 +7,8 @@
 //! defined on real captures as well as synthetic ones.
 
 use dhm_data::keypoints::JointAnnotation;
-use dhm_skin::mat64::mat3_vec;
+use dhm_losses::metrics::joint_position_error_mm;
+use dhm_skin::mat64::{rigid4, transform_point};
 use dhm_skin::reference::kabsch_svd_f64;
 
 /// Fewest joints annotated in both frames for an alignment (a rigid motion
@@ -51,16 +52,13 @@ pub fn nearest_training_pose(
         let a: Vec<[f64; 3]> = joints.iter().map(|&j| frame.joints[j]).collect();
         let b: Vec<[f64; 3]> = joints.iter().map(|&j| test.joints[j]).collect();
         let (r, t) = kabsch_svd_f64(&a, &b);
+        let motion = rigid4(&r, t);
         let mut aligned = vec![[0.0; 3]; common.len()];
-        let mut sum = 0.0;
         for &j in &joints {
-            let p = mat3_vec(&r, frame.joints[j]);
-            let p = [p[0] + t[0], p[1] + t[1], p[2] + t[2]];
-            let q = test.joints[j];
-            sum += ((p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2) + (p[2] - q[2]).powi(2)).sqrt();
-            aligned[j] = p;
+            aligned[j] = transform_point(&motion, frame.joints[j]);
         }
-        let mean_error_mm = sum / joints.len() as f64;
+        let mean_error_mm = joint_position_error_mm(&aligned, &test.joints, &common)
+            .expect("at least MIN_COMMON_JOINTS joints are compared");
         if best
             .as_ref()
             .is_none_or(|b| mean_error_mm < b.mean_error_mm)
