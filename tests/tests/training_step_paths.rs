@@ -9,7 +9,7 @@
 use burn::module::{ModuleVisitor, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Tensor, TensorData};
-use dhm_losses::{DeepHandMeshLoss, LossInputs, PoseTarget};
+use dhm_losses::{CorrectiveInputs, DeepHandMeshLoss, LossInputs, PoseTarget};
 use dhm_model::{HandModel, bundled_hand_model_dir};
 use dhm_raster::RasterConfig;
 use dhm_raster::{Camera, Faces};
@@ -69,10 +69,25 @@ impl ModuleVisitor for Compare<'_> {
 
 #[test]
 fn fast_training_step_gradients_equal_the_plain_backward() {
+    fast_and_plain_paths_agree(None);
+}
+
+#[test]
+fn with_the_correctives_l2_regulariser_too() {
+    fast_and_plain_paths_agree(Some(0.05));
+}
+
+/// The comparison, with the correctives' L2 regulariser at weight
+/// `corrective_l2` when given.
+fn fast_and_plain_paths_agree(corrective_l2: Option<f64>) {
     let hm = HandModel::load(&bundled_hand_model_dir()).unwrap();
     let nv = hm.num_vertices();
     let device = Device::flex().autodiff();
-    let config = RunConfig::preset_without_data(TrainPreset::Default, ModelVariant::Full, nv);
+    let mut config = RunConfig::preset_without_data(TrainPreset::Default, ModelVariant::Full, nv);
+    if let Some(w) = corrective_l2 {
+        config.losses.corrective_l2.term = dhm_losses::Term::Enabled;
+        config.losses.corrective_l2.weight = w;
+    }
     let rig = hm.rig(&device, DType::F32);
     let faces = Faces::new(hm.faces().to_vec(), nv).unwrap();
     let losses =
@@ -149,6 +164,11 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
             }),
             depth: Some(depth),
             vertex_corrective: None,
+            correctives: Some(CorrectiveInputs {
+                skeleton: pred.correctives.skeleton.clone(),
+                identity_vertex: pred.correctives.identity_vertex.clone(),
+                pose_vertex: pred.correctives.pose_vertex.clone(),
+            }),
         })
         .unwrap();
     let plain_values = plain.values();
@@ -210,6 +230,11 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
             fast_values.penetration,
         ),
         ("laplacian", plain_values.laplacian, fast_values.laplacian),
+        (
+            "corrective_l2",
+            plain_values.corrective_l2.or(Some(0.0)),
+            fast_values.corrective_l2.or(Some(0.0)),
+        ),
     ] {
         let (a, b) = (a.expect(name), b.expect(name));
         assert!(
@@ -218,6 +243,10 @@ fn fast_training_step_gradients_equal_the_plain_backward() {
         );
     }
     assert!(plain_values.depth.unwrap() > 0.0 && plain_values.laplacian.unwrap() > 0.0);
+    assert_eq!(fast_values.corrective_l2.is_some(), corrective_l2.is_some());
+    if let Some(l2) = fast_values.corrective_l2 {
+        assert!(l2 > 0.0, "the correctives are not zero: {l2}");
+    }
     let mut compare = Compare {
         want: &want,
         got: &got,

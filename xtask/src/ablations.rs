@@ -19,7 +19,7 @@ use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, GT_POSE_SUFFIX, run_eval};
 use dhm_train::report::{EvalReport, FULL_MODEL, GROUND_TRUTH_MODEL, ModelMetrics, REPORT_JSON};
 use dhm_train::run_config::{
-    Ablations, DecoderLayoutArg, ModelVariant, TrainOverrides, TrainPreset,
+    Ablations, DecoderLayoutArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
 };
 use serde::{Deserialize, Serialize};
 
@@ -49,6 +49,10 @@ pub struct AblationArgs {
     pub reuse: Option<PathBuf>,
 }
 
+/// The weight (per mm^2) of the correctives' L2 regulariser in the
+/// low-resolution row that has it (the supplement gives none).
+pub const LOW_RES_CORRECTIVE_L2: f64 = 0.01;
+
 /// One row of the table: a name and what it changes.
 #[derive(Clone, Debug)]
 pub struct Row {
@@ -60,6 +64,8 @@ pub struct Row {
     pub ablations: Ablations,
     /// Train on the low-resolution bundled template instead.
     pub low_res_template: bool,
+    /// The L2 regulariser of the correctives, with this weight (per mm^2).
+    pub corrective_l2: Option<f64>,
 }
 
 /// The rows, in the table's order: the full model first.
@@ -73,6 +79,7 @@ pub fn rows() -> Vec<Row> {
             what,
             ablations: a,
             low_res_template: false,
+            corrective_l2: None,
         }
     };
     let mut rows = vec![
@@ -119,9 +126,17 @@ pub fn rows() -> Vec<Row> {
     ];
     rows.push(Row {
         name: "low_res_template",
-        what: "the low-resolution template (the source mesh, no subdivision), without the supplement's L2 regularisers of the correctives (not implemented)",
+        what: "the low-resolution template (the source mesh, no subdivision), without L2 regularisers of the correctives",
         ablations: none,
         low_res_template: true,
+        corrective_l2: None,
+    });
+    rows.push(Row {
+        name: "low_res_template_l2",
+        what: "the low-resolution template with the supplement's L2 regularisers of dS, dM_beta, dM_theta (weight 0.01 / mm^2)",
+        ablations: none,
+        low_res_template: true,
+        corrective_l2: Some(LOW_RES_CORRECTIVE_L2),
     });
     rows
 }
@@ -275,6 +290,30 @@ fn recorded_result(
         .cloned()
 }
 
+/// The run config of `row` and `seed`: the default preset's full model on
+/// the row's template, with the row's changes.
+fn row_config(row: &Row, data: &Path, seed: u64, epochs: Option<u64>) -> Result<RunConfig> {
+    let hand_model = if row.low_res_template {
+        dhm_model::bundled_low_res_hand_model_dir()
+    } else {
+        dhm_model::bundled_hand_model_dir()
+    };
+    Ok(preset_config(
+        TrainPreset::Default,
+        ModelVariant::Full,
+        data,
+        1,
+        hand_model,
+    )?
+    .with_overrides(&TrainOverrides {
+        seed: Some(seed),
+        epochs,
+        corrective_l2: row.corrective_l2,
+        ..TrainOverrides::default()
+    })
+    .with_ablations(&row.ablations))
+}
+
 /// Trains (or resumes, or skips when finished) one row's run and evaluates
 /// it once; returns its report.
 fn train_and_evaluate(args: &AblationArgs, row: &Row, seed: u64, run: &Path) -> Result<EvalReport> {
@@ -282,24 +321,7 @@ fn train_and_evaluate(args: &AblationArgs, row: &Row, seed: u64, run: &Path) -> 
     if report_path.is_file() {
         return Ok(EvalReport::read(&report_path)?);
     }
-    let hand_model = if row.low_res_template {
-        dhm_model::bundled_low_res_hand_model_dir()
-    } else {
-        dhm_model::bundled_hand_model_dir()
-    };
-    let config = preset_config(
-        TrainPreset::Default,
-        ModelVariant::Full,
-        &args.data,
-        1,
-        hand_model,
-    )?
-    .with_overrides(&TrainOverrides {
-        seed: Some(seed),
-        epochs: args.epochs,
-        ..TrainOverrides::default()
-    })
-    .with_ablations(&row.ablations);
+    let config = row_config(row, &args.data, seed, args.epochs)?;
     train_or_resume(&config, run)?;
     Ok(run_eval(
         run,
@@ -325,6 +347,9 @@ fn write_table(out: &Path, table: &AblationTable) -> Result<()> {
     let md = out.join("ablations.md");
     write_atomic(&md, to_markdown(table).as_bytes())
         .with_context(|| format!("{}", md.display()))?;
+    let short = out.join("ablations_short.md");
+    write_atomic(&short, to_short_markdown(table).as_bytes())
+        .with_context(|| format!("{}", short.display()))?;
     Ok(())
 }
 
@@ -396,6 +421,41 @@ pub fn to_markdown(table: &AblationTable) -> String {
     s
 }
 
+/// The README's short table: per row the seed count, test P_err and the
+/// ground-truth-pose P_err, M_err, penetration depth and smoothness.
+pub fn to_short_markdown(table: &AblationTable) -> String {
+    let mut s = String::from(
+        "| row | seeds | test P_err | GT-pose P_err | GT-pose M_err | GT-pose penetration (mm) | GT-pose mean \\|Lv\\| |\n|---|---|---:|---:|---:|---:|---:|\n",
+    );
+    for r in &table.rows {
+        let test: Vec<Option<f64>> = r.seeds.iter().map(|x| x.test.p_err_mm).collect();
+        let gt = |f: fn(&ModelMetrics) -> Option<f64>| -> Vec<Option<f64>> {
+            r.seeds
+                .iter()
+                .map(|x| x.gt_pose.as_ref().and_then(f))
+                .collect()
+        };
+        s.push_str(&format!(
+            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            r.name,
+            r.seeds.len(),
+            mean_spread(&test, 2),
+            mean_spread(&gt(|m| m.p_err_mm), 2),
+            mean_spread(&gt(|m| m.m_err_mm), 2),
+            mean_spread(&gt(|m| m.penetration_depth_mm), 2),
+            mean_spread(&gt(|m| m.laplacian_mm), 3),
+        ));
+    }
+    if let Some(g) = &table.ground_truth {
+        s.push_str(&format!(
+            "| ground truth | | | | | {} | {} |\n",
+            mean_spread(&[g.penetration_depth_mm], 2),
+            mean_spread(&[g.laplacian_mm], 3),
+        ));
+    }
+    s
+}
+
 /// Shares (0-1) as a percentage `mean ± spread %`.
 fn percent(shares: &[Option<f64>]) -> String {
     let p: Vec<Option<f64>> = shares.iter().map(|v| v.map(|x| 100.0 * x)).collect();
@@ -408,7 +468,6 @@ fn percent(shares: &[Option<f64>]) -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dhm_train::run_config::{DataConfig, RunConfig};
 
     #[test]
     fn every_row_changes_something_else() {
@@ -417,22 +476,8 @@ mod tests {
         let configs: Vec<String> = rows
             .iter()
             .map(|r| {
-                let data = DataConfig {
-                    root: "data".into(),
-                    subject: 1,
-                    split_file: None,
-                    krt: dhm_data::krt::KrtReadConfig::default(),
-                };
-                let hm = if r.low_res_template { "low" } else { "high" };
-                let c = RunConfig::preset(
-                    TrainPreset::Default,
-                    ModelVariant::Full,
-                    data,
-                    hm.into(),
-                    100,
-                )
-                .with_ablations(&r.ablations);
-                format!("{hm} {}", serde_json::to_string(&c).unwrap())
+                let c = row_config(r, Path::new("data"), 7, None).unwrap();
+                serde_json::to_string(&c).unwrap()
             })
             .collect();
         for i in 0..configs.len() {
@@ -473,6 +518,8 @@ mod tests {
         assert!(recorded_result(&tables, Some(1), "no_pose_loss", 1).is_none());
         let md = to_markdown(&tables[0]);
         assert!(md.contains("| full | 1 |"), "{md}");
+        let short = to_short_markdown(&tables[0]);
+        assert!(short.contains("| full | 1 | – |"), "{short}");
     }
 
     #[test]

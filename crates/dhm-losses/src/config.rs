@@ -268,8 +268,29 @@ impl Default for LaplacianLossConfig {
     }
 }
 
+/// The L2 regulariser of the correctives ([`crate::corrective_l2`]): the
+/// supplement's low-resolution model. Off by default.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct CorrectiveL2Config {
+    /// On/off. Default: disabled.
+    pub term: Term,
+    /// Weight (per mm^2). Default: 0.01.
+    pub weight: f64,
+}
+
+impl Default for CorrectiveL2Config {
+    fn default() -> Self {
+        Self {
+            term: Term::Disabled,
+            weight: 0.01,
+        }
+    }
+}
+
 /// All DeepHandMesh training losses:
-/// `L = w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap`.
+/// `L = w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap`
+/// (`+ w_l2 L_l2` when the correctives' L2 regulariser is on).
 /// The default is the reference code (weights 1, 1, 1, 5; `lambda_nr = 5`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
 #[serde(default, deny_unknown_fields)]
@@ -282,6 +303,8 @@ pub struct LossConfig {
     pub penetration: PenetrationLossConfig,
     /// Laplacian regulariser.
     pub laplacian: LaplacianLossConfig,
+    /// L2 regulariser of the correctives (off unless asked for).
+    pub corrective_l2: CorrectiveL2Config,
 }
 
 impl LossConfig {
@@ -298,6 +321,7 @@ impl LossConfig {
                 norm: LaplacianNorm::L2,
                 ..Default::default()
             },
+            corrective_l2: CorrectiveL2Config::default(),
         }
     }
 
@@ -314,6 +338,7 @@ impl LossConfig {
         }
         self.penetration.validate()?;
         check_weight("laplacian.weight", self.laplacian.weight)?;
+        check_weight("corrective_l2.weight", self.corrective_l2.weight)?;
         Ok(())
     }
 }

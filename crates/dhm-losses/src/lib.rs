@@ -15,6 +15,10 @@
 //! - [`PenetrationLoss`]: spheres along bones, radii from BVH queries
 //!   (detached), rigid sphere-overlap and non-rigid fingertip-palm terms.
 //! - [`UniformLaplacian`], [`laplacian_loss`]: sparse umbrella operator.
+//! - [`texture`]: the supplement's texture consistency loss on UV textures
+//!   (blur, per-patch normalisation, masked L1), value and texel gradient.
+//! - [`corrective_l2`]: the supplement's L2 regulariser of the correctives
+//!   (its low-resolution model), off by default.
 //! - [`DeepHandMeshLoss`]: the weighted total and a host summary of the
 //!   non-image terms.
 //! - [`nearest`]: point and triangle BVHs (over `obvhs`) with exact
@@ -23,6 +27,7 @@
 //!   per-vertex error) and their accumulation over a test set.
 
 mod config;
+mod corrective_l2;
 mod depth;
 mod error;
 mod laplacian;
@@ -33,16 +38,18 @@ mod penetration;
 mod pose;
 pub mod self_penetration;
 pub mod skeleton;
+pub mod texture;
 mod total;
 
 #[cfg(test)]
 mod test_util;
 
 pub use config::{
-    DepthLossConfig, DepthReduction, LaplacianLossConfig, LaplacianNorm, LaplacianTarget,
-    LossConfig, NonRigidReduction, PalmSkin, PenetrationLossConfig, PoseLossConfig, PoseReduction,
-    SpherePlacement, Term,
+    CorrectiveL2Config, DepthLossConfig, DepthReduction, LaplacianLossConfig, LaplacianNorm,
+    LaplacianTarget, LossConfig, NonRigidReduction, PalmSkin, PenetrationLossConfig,
+    PoseLossConfig, PoseReduction, SpherePlacement, Term,
 };
+pub use corrective_l2::{CorrectiveInputs, corrective_l2, mean_squared_norm};
 pub use depth::{depth_loss, depth_loss_from_pixel_sum, smooth_l1_and_derivative};
 pub use error::LossError;
 pub use laplacian::{HostFloat, LaplacianLayout, UniformLaplacian, laplacian_loss};

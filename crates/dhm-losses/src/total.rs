@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::LossError;
 use crate::config::{LaplacianTarget, LossConfig};
+use crate::corrective_l2::{CorrectiveInputs, corrective_l2};
 use crate::depth::{depth_loss, depth_loss_from_pixel_sum};
 use crate::laplacian::{UniformLaplacian, laplacian_loss};
 use crate::ops::host_f64;
@@ -63,6 +64,8 @@ pub struct LossInputs {
     /// `[B, V, 3]` per-vertex correctives `dM = M* - M` (rest pose); needed
     /// when the Laplacian smooths [`LaplacianTarget::VertexCorrective`].
     pub vertex_corrective: Option<Tensor<3>>,
+    /// The decoder's correctives; needed when their L2 regulariser is on.
+    pub correctives: Option<CorrectiveInputs>,
 }
 
 /// Each term of one batch (unweighted, `[1]`), `None` when disabled, and the
@@ -77,7 +80,10 @@ pub struct LossTerms {
     pub penetration: Option<PenetrationTerms>,
     /// `L_lap` (before `lambda_lap`).
     pub laplacian: Option<Tensor<1>>,
-    /// `w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap`.
+    /// `L_l2` of the correctives (before its weight).
+    pub corrective_l2: Option<Tensor<1>>,
+    /// `w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap
+    /// + w_l2 L_l2`.
     pub total: Tensor<1>,
 }
 
@@ -96,6 +102,9 @@ pub struct LossValues {
     pub penetration: Option<f64>,
     /// `L_lap` (before `lambda_lap`).
     pub laplacian: Option<f64>,
+    /// `L_l2` of the correctives (before its weight).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub corrective_l2: Option<f64>,
     /// Weighted total.
     pub total: f64,
 }
@@ -114,6 +123,7 @@ impl LossTerms {
             penetration_non_rigid: self.penetration.as_ref().map(|p| value(&p.non_rigid)),
             penetration: self.penetration.as_ref().map(|p| value(&p.total)),
             laplacian: self.laplacian.as_ref().map(value),
+            corrective_l2: self.corrective_l2.as_ref().map(value),
             total: value(&self.total),
         }
     }
@@ -242,6 +252,15 @@ impl DeepHandMeshLoss {
                 Some(d) => Some(laplacian_loss(&self.laplacian, d, c.laplacian.norm)),
             },
         };
+        let l2 = match (c.corrective_l2.term.is_enabled(), &inputs.correctives) {
+            (false, _) => None,
+            (true, None) => {
+                return Err(LossError::MissingInput {
+                    term: "corrective_l2",
+                });
+            }
+            (true, Some(d)) => corrective_l2(d),
+        };
 
         // Zero connected to the graph, so `total` is valid with every term off.
         let mut total = inputs.joints.sum().mul_scalar(0.0) + inputs.verts.sum().mul_scalar(0.0);
@@ -257,11 +276,15 @@ impl DeepHandMeshLoss {
         if let Some(l) = &laplacian {
             total = total + l.clone().mul_scalar(c.laplacian.weight);
         }
+        if let Some(l) = &l2 {
+            total = total + l.clone().mul_scalar(c.corrective_l2.weight);
+        }
         Ok(LossTerms {
             pose,
             depth,
             penetration,
             laplacian,
+            corrective_l2: l2,
             total,
         })
     }
@@ -383,6 +406,7 @@ mod tests {
             pose,
             depth,
             vertex_corrective: None,
+            correctives: None,
         }
     }
 
@@ -492,6 +516,48 @@ mod tests {
     }
 
     #[test]
+    fn corrective_l2_adds_with_its_weight_and_needs_the_correctives() {
+        let mut config = LossConfig::default();
+        config.pose.term = Term::Disabled;
+        config.depth.term = Term::Disabled;
+        let without = {
+            let t = toy(config.clone());
+            t.loss
+                .forward(inputs(&t, tensor(&t.posed_joints, [1, 3, 3]), false))
+                .unwrap()
+                .values()
+        };
+        assert!(without.corrective_l2.is_none());
+        config.corrective_l2.term = Term::Enabled;
+        config.corrective_l2.weight = 0.5;
+        let t = toy(config);
+        let joints = tensor(&t.posed_joints, [1, 3, 3]);
+        assert_eq!(
+            t.loss.forward(inputs(&t, joints.clone(), false)).err(),
+            Some(LossError::MissingInput {
+                term: "corrective_l2"
+            })
+        );
+        // dS of 3 joints with lengths^2 4, 0, 0 (mean 4/3) and dM of every
+        // vertex (1, 1, 1) (mean 3).
+        let mut with = inputs(&t, joints, false);
+        let mut skeleton = vec![0.0; 9];
+        skeleton[1] = 2.0;
+        with.correctives = Some(CorrectiveInputs {
+            skeleton: Some(tensor(&skeleton, [1, 3, 3])),
+            identity_vertex: Some(tensor(&vec![1.0; 3 * t.v], [1, t.v, 3])),
+            pose_vertex: None,
+        });
+        let v = t.loss.forward(with).unwrap().values();
+        let l2 = v.corrective_l2.unwrap();
+        assert!((l2 - (4.0 / 3.0 + 3.0)).abs() < 1e-12, "{l2}");
+        assert!(
+            (v.total - (without.total + 0.5 * l2)).abs() < 1e-12,
+            "{v:?}"
+        );
+    }
+
+    #[test]
     fn f32_inputs_follow_the_f64_values() {
         use burn::tensor::DType;
         let t = toy(LossConfig::default());
@@ -514,6 +580,7 @@ mod tests {
                 DepthTarget::PixelSum { .. } => unreachable!("the toy uses maps"),
             }),
             vertex_corrective: None,
+            correctives: None,
         };
         let a = t.loss.forward(f64_inputs).unwrap();
         let b = t.loss.forward(f32_inputs).unwrap();

@@ -31,6 +31,14 @@ pub enum RasterError {
         /// Actual number of values.
         got: usize,
     },
+    /// A texture-map input is out of range.
+    #[error("invalid texture map: `{field}`: {reason}")]
+    InvalidTexture {
+        /// The offending input.
+        field: &'static str,
+        /// Why it is rejected.
+        reason: String,
+    },
     /// Encoding an image failed.
     #[error("encoding a PNG: {source}")]
     Encode {

@@ -14,11 +14,14 @@
 //!   gradient from one host pass: no per-pixel tensor ops.
 //! - [`shade`](mod@shade): Lambert head-light previews and PNG encoding
 //!   (the bytes; callers write them).
+//! - [`texture`]: UV texel maps of a mesh and camera images unwrapped into
+//!   them, with the vertex gradient of a host texture objective (the
+//!   texture consistency loss).
 //! - [`draw`]: the one pixel-drawing kit of the preview images (pixels,
 //!   rectangles, discs, lines, a bitmap font).
 //!
 //! It is not a general renderer: no clipping at the near plane (faces
-//! crossing it are dropped), no anti-aliasing, no textures. It knows nothing
+//! crossing it are dropped), no anti-aliasing, no textured shading. It knows nothing
 //! of hand models, losses or datasets.
 
 mod camera;
@@ -31,6 +34,7 @@ mod objective;
 pub mod primitives;
 mod raster;
 mod shade;
+pub mod texture;
 
 #[cfg(test)]
 mod tests;

@@ -227,6 +227,9 @@ pub struct TrainOverrides {
     pub encoder_losses: Option<EncoderStageLosses>,
     /// [`StagedSchedule::theta_weight`] (staged runs only).
     pub theta_weight: Option<f64>,
+    /// Turns on the L2 regulariser of the correctives with this weight
+    /// (per mm^2; [`dhm_losses::CorrectiveL2Config`]).
+    pub corrective_l2: Option<f64>,
 }
 
 /// Optimiser and schedule.
@@ -713,6 +716,10 @@ impl RunConfig {
         }
         if let Some(w) = o.encoder_width {
             self.network.encoder.backbone.base_width = w;
+        }
+        if let Some(w) = o.corrective_l2 {
+            self.losses.corrective_l2.term = dhm_losses::Term::Enabled;
+            self.losses.corrective_l2.weight = w;
         }
         if let Some(seed) = o.seed {
             self.seed = seed;

@@ -153,6 +153,7 @@ pub fn pose_only(config: &LossConfig) -> LossConfig {
     c.depth.term = Term::Disabled;
     c.penetration.term = Term::Disabled;
     c.laplacian.term = Term::Disabled;
+    c.corrective_l2.term = Term::Disabled;
     c
 }
 

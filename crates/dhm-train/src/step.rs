@@ -13,8 +13,8 @@ use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::batch::Batch;
 use dhm_data::crop::ImageSize;
 use dhm_losses::{
-    DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget, LossError, LossInputs,
-    LossTerms, PoseTarget, smooth_l1_and_derivative,
+    CorrectiveInputs, DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget,
+    LossError, LossInputs, LossTerms, PoseTarget, smooth_l1_and_derivative,
 };
 use dhm_model::{
     DeepHandMesh,
@@ -169,6 +169,21 @@ pub fn step_losses(
     let vertex_corrective =
         vertex_corrective_input(&pred.hand, inputs.rig, &inputs.losses.config().laplacian)
             .map(|t| stage.cut(t));
+    let correctives = inputs
+        .losses
+        .config()
+        .corrective_l2
+        .term
+        .is_enabled()
+        .then(|| {
+            let c = &pred.correctives;
+            let mut cut = |t: &Option<Tensor<3>>| t.clone().map(|t| stage.cut(t));
+            CorrectiveInputs {
+                skeleton: cut(&c.skeleton),
+                identity_vertex: cut(&c.identity_vertex),
+                pose_vertex: cut(&c.pose_vertex),
+            }
+        });
     times.decoder_ms = ms(t);
     let t = Instant::now();
     let depth = inputs.depth.as_ref().map(|d| {
@@ -195,6 +210,7 @@ pub fn step_losses(
         }),
         depth,
         vertex_corrective,
+        correctives,
     })?;
     times.losses_ms = ms(t);
     Ok((

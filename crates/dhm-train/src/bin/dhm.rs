@@ -293,6 +293,11 @@ enum Command {
         /// (radians; 0 = off) [default: 30].
         #[arg(long)]
         theta_weight: Option<f64>,
+        /// Turn on the supplement's L2 regulariser of the correctives (dS,
+        /// dM_beta, dM_theta; its low-resolution model) with this weight
+        /// per mm^2 [default: off].
+        #[arg(long)]
+        corrective_l2: Option<f64>,
         /// Split file (default DATA/splits.json).
         #[arg(long)]
         splits: Option<PathBuf>,
@@ -566,6 +571,7 @@ fn main() -> Result<()> {
             schedule,
             encoder_losses,
             theta_weight,
+            corrective_l2,
             splits,
             pretrained,
             hand_model,
@@ -609,6 +615,7 @@ fn main() -> Result<()> {
                 schedule,
                 encoder_losses,
                 theta_weight,
+                corrective_l2,
             });
             let summary = dhm_train::train_cmd::train(
                 &config,

@@ -1,0 +1,584 @@
+//! UV textures of a mesh: where each texel lies on the surface
+//! ([`TexelMap`]), and camera images unwrapped into that texture, with the
+//! gradient of any texture objective w.r.t. the vertices
+//! ([`unwrap_texture_objective`]): the supplement's texture consistency
+//! loss reads its textures this way.
+//!
+//! Texel `(x, y)` of an `S x S` texture has its centre at
+//! `uv = ((x + 0.5) / S, 1 - (y + 0.5) / S)` (row 0 at the top, `v` up as
+//! in OBJ). A texel covered by face `f` with barycentrics `b` is the surface
+//! point `X = Σ_k b_k v_{f,k}`; unwrapping a view samples the image
+//! bilinearly at `π(X)` where `X` is visible: in front of the camera, on a
+//! face turned towards it, inside the image, and within a depth tolerance
+//! of the view's z-buffer at the nearest pixel. Texel ownership and
+//! visibility are held fixed in the backward (as the depth renderer holds
+//! pixel ownership): the gradient is that of the bilinear sample through
+//! the projection,
+//!
+//! `∂T_t/∂v_{f,k} = b_k (∂I/∂u ∂u/∂X + ∂I/∂v ∂v/∂X)`.
+
+use burn::tensor::{Tensor, TensorData};
+use rayon::prelude::*;
+
+use crate::RasterError;
+use crate::camera::Camera;
+use crate::depth_op::{check_cameras, host_f32};
+use crate::mesh::Faces;
+use crate::raster::{RasterConfig, SCRATCH, zbuffer_view};
+
+/// An RGB image in linear `[0, 1]` floats, row-major `[H][W]`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ColorImage {
+    /// Width `W`.
+    pub width: u32,
+    /// Height `H`.
+    pub height: u32,
+    /// `[H * W]` colours.
+    pub rgb: Vec<[f32; 3]>,
+}
+
+impl ColorImage {
+    /// An 8-bit image as `[0, 1]` floats.
+    pub fn from_rgb8(image: &image::RgbImage) -> Self {
+        Self {
+            width: image.width(),
+            height: image.height(),
+            rgb: image
+                .pixels()
+                .map(|p| p.0.map(|c| c as f32 / 255.0))
+                .collect(),
+        }
+    }
+
+    /// The colour at column `x`, row `y`.
+    pub fn at(&self, x: usize, y: usize) -> [f32; 3] {
+        self.rgb[y * self.width as usize + x]
+    }
+
+    /// Bilinear sample at image point `(u, v)` (pixel centres at integer
+    /// coordinates) and its derivatives `∂/∂u`, `∂/∂v`, or `None` when the
+    /// four pixels around it are not all inside the image.
+    pub fn bilinear(&self, u: f64, v: f64) -> Option<Bilinear> {
+        let (x0, y0) = (u.floor(), v.floor());
+        if !(x0 >= 0.0
+            && y0 >= 0.0
+            && x0 + 1.0 <= (self.width - 1) as f64
+            && y0 + 1.0 <= (self.height - 1) as f64)
+        {
+            return None;
+        }
+        let (fx, fy) = (u - x0, v - y0);
+        let (x, y) = (x0 as usize, y0 as usize);
+        let [p00, p10, p01, p11] = [
+            self.at(x, y),
+            self.at(x + 1, y),
+            self.at(x, y + 1),
+            self.at(x + 1, y + 1),
+        ]
+        .map(|p| p.map(f64::from));
+        let mut out = Bilinear::default();
+        for c in 0..3 {
+            let top = p00[c] + fx * (p10[c] - p00[c]);
+            let bottom = p01[c] + fx * (p11[c] - p01[c]);
+            out.value[c] = top + fy * (bottom - top);
+            out.d_du[c] = (1.0 - fy) * (p10[c] - p00[c]) + fy * (p11[c] - p01[c]);
+            out.d_dv[c] = bottom - top;
+        }
+        Some(out)
+    }
+}
+
+/// A bilinear sample and its image-space derivatives (per channel).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Bilinear {
+    /// The sampled colour.
+    pub value: [f64; 3],
+    /// `∂/∂u` of each channel.
+    pub d_du: [f64; 3],
+    /// `∂/∂v` of each channel.
+    pub d_dv: [f64; 3],
+}
+
+/// Marks a texel no face covers.
+pub const NO_TEXEL_FACE: u32 = u32::MAX;
+
+/// Where each texel of an `S x S` UV texture lies on the mesh: its face
+/// and barycentrics (the last face drawn wins where UV triangles overlap).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TexelMap {
+    /// Texture size `S`.
+    pub size: u32,
+    /// `[S * S]` face of each texel, [`NO_TEXEL_FACE`] where none.
+    pub face: Vec<u32>,
+    /// `[S * S]` barycentrics of the texel centre in its face.
+    pub bary: Vec<[f32; 3]>,
+}
+
+impl TexelMap {
+    /// Rasterizes the UV triangles of a mesh into an `size x size` map.
+    ///
+    /// - `uvs`: texture coordinates; `face_uvs`: per face of the mesh, its
+    ///   corners' indices into `uvs` (one entry per face).
+    pub fn new(uvs: &[[f32; 2]], face_uvs: &[[u32; 3]], size: u32) -> Result<Self, RasterError> {
+        if size == 0 {
+            return Err(RasterError::InvalidTexture {
+                field: "texture size",
+                reason: "must be > 0".into(),
+            });
+        }
+        for (f, t) in face_uvs.iter().enumerate() {
+            if let Some(&k) = t.iter().find(|&&k| k as usize >= uvs.len()) {
+                return Err(RasterError::InvalidTexture {
+                    field: "face_uvs",
+                    reason: format!(
+                        "face {f} refers to texture coordinate {k}, but there are {}",
+                        uvs.len()
+                    ),
+                });
+            }
+        }
+        let s = size as usize;
+        let mut face = vec![NO_TEXEL_FACE; s * s];
+        let mut bary = vec![[0.0f32; 3]; s * s];
+        let sf = size as f64;
+        for (f, t) in face_uvs.iter().enumerate() {
+            // Texel-space corners: x = u S - 0.5, y = (1 - v) S - 0.5.
+            let p = t.map(|k| {
+                let [u, v] = uvs[k as usize];
+                [u as f64 * sf - 0.5, (1.0 - v as f64) * sf - 0.5]
+            });
+            let area = (p[1][0] - p[0][0]) * (p[2][1] - p[0][1])
+                - (p[2][0] - p[0][0]) * (p[1][1] - p[0][1]);
+            if area == 0.0 || !area.is_finite() {
+                continue;
+            }
+            let lo = |a: usize| p.iter().map(|q| q[a]).fold(f64::INFINITY, f64::min);
+            let hi = |a: usize| p.iter().map(|q| q[a]).fold(f64::NEG_INFINITY, f64::max);
+            let x0 = lo(0).ceil().max(0.0) as usize;
+            let y0 = lo(1).ceil().max(0.0) as usize;
+            let x1 = (hi(0).floor().min(sf - 1.0)).max(-1.0);
+            let y1 = (hi(1).floor().min(sf - 1.0)).max(-1.0);
+            if x1 < 0.0 || y1 < 0.0 {
+                continue;
+            }
+            for y in y0..=y1 as usize {
+                for x in x0..=x1 as usize {
+                    let q = [x as f64, y as f64];
+                    let edge = |a: [f64; 2], b: [f64; 2]| {
+                        (b[0] - a[0]) * (q[1] - a[1]) - (q[0] - a[0]) * (b[1] - a[1])
+                    };
+                    let l = [
+                        edge(p[1], p[2]) / area,
+                        edge(p[2], p[0]) / area,
+                        edge(p[0], p[1]) / area,
+                    ];
+                    if l.iter().all(|&w| w >= 0.0) {
+                        face[y * s + x] = f as u32;
+                        bary[y * s + x] = l.map(|w| w as f32);
+                    }
+                }
+            }
+        }
+        Ok(Self { size, face, bary })
+    }
+
+    /// Number of texels some face covers.
+    pub fn covered(&self) -> usize {
+        self.face.iter().filter(|&&f| f != NO_TEXEL_FACE).count()
+    }
+
+    /// The surface point of every covered texel for one mesh (world, mm),
+    /// `None` elsewhere.
+    ///
+    /// # Shapes
+    /// - verts: `[V]`; returns `[S * S]`
+    pub fn surface_points(&self, verts: &[[f32; 3]], faces: &Faces) -> Vec<Option<[f64; 3]>> {
+        assert_eq!(verts.len(), faces.num_verts(), "verts: expected [V]");
+        self.face
+            .iter()
+            .zip(&self.bary)
+            .map(|(&f, b)| (f != NO_TEXEL_FACE).then(|| surface_point(verts, faces, f, b)))
+            .collect()
+    }
+}
+
+fn surface_point(verts: &[[f32; 3]], faces: &Faces, f: u32, b: &[f32; 3]) -> [f64; 3] {
+    let tri = faces.indices()[f as usize];
+    let mut x = [0.0f64; 3];
+    for k in 0..3 {
+        let v = verts[tri[k] as usize];
+        for d in 0..3 {
+            x[d] += b[k] as f64 * v[d] as f64;
+        }
+    }
+    x
+}
+
+/// Unwrapping settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnwrapConfig {
+    /// The z-buffer pass that decides visibility (near/far, culling).
+    pub raster: RasterConfig,
+    /// A texel is visible when its camera depth is within this of the
+    /// z-buffer at its nearest pixel (mm). Default 1.5.
+    pub depth_tolerance_mm: f64,
+    /// A texel's face must turn towards the camera by at least this cosine
+    /// (grazing views smear the texture). Default 0.2.
+    pub min_facing_cos: f64,
+}
+
+impl Default for UnwrapConfig {
+    fn default() -> Self {
+        Self {
+            raster: RasterConfig::default(),
+            depth_tolerance_mm: 1.5,
+            min_facing_cos: 0.2,
+        }
+    }
+}
+
+/// One view's unwrapped texture.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UnwrappedTexture {
+    /// Texture size `S`.
+    pub size: u32,
+    /// `[S * S]` sampled colours (0 where not visible).
+    pub rgb: Vec<[f32; 3]>,
+    /// `[S * S]` whether the texel was seen.
+    pub visible: Vec<bool>,
+}
+
+/// A camera and the image it took.
+#[derive(Clone, Copy, Debug)]
+pub struct ImageView<'a> {
+    /// The camera (its image size is the image's).
+    pub camera: &'a Camera,
+    /// The image.
+    pub image: &'a ColorImage,
+}
+
+/// Per visible texel, what the backward needs: its face, barycentrics and
+/// `∂T/∂X` (3 channels x 3 coordinates).
+struct TexelJacobian {
+    texel: u32,
+    face: u32,
+    bary: [f32; 3],
+    d_dx: [[f64; 3]; 3],
+}
+
+/// Unwraps one view; with `with_jacobian` also each visible texel's
+/// `∂T/∂X`. `zbuffer` is the view's depth (0 = background).
+fn unwrap_view(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    map: &TexelMap,
+    view: ImageView,
+    zbuffer: &[f32],
+    config: &UnwrapConfig,
+    with_jacobian: bool,
+) -> (UnwrappedTexture, Vec<TexelJacobian>) {
+    let cam = view.camera;
+    let (w, h) = (cam.width as usize, cam.height as usize);
+    let n = map.face.len();
+    let mut out = UnwrappedTexture {
+        size: map.size,
+        rgb: vec![[0.0; 3]; n],
+        visible: vec![false; n],
+    };
+    let mut jac = Vec::new();
+    let m = cam.image_from_normalized();
+    for t in 0..n {
+        let f = map.face[t];
+        if f == NO_TEXEL_FACE {
+            continue;
+        }
+        let b = &map.bary[t];
+        let x = surface_point(verts, faces, f, b);
+        let p = cam.camera_from_world(x);
+        if p[2] <= config.raster.near as f64 {
+            continue;
+        }
+        // Facing: the face normal against the direction to the camera.
+        let tri = faces.indices()[f as usize];
+        let q = tri.map(|k| verts[k as usize].map(f64::from));
+        let e1 = [q[1][0] - q[0][0], q[1][1] - q[0][1], q[1][2] - q[0][2]];
+        let e2 = [q[2][0] - q[0][0], q[2][1] - q[0][1], q[2][2] - q[0][2]];
+        let nrm = [
+            e1[1] * e2[2] - e1[2] * e2[1],
+            e1[2] * e2[0] - e1[0] * e2[2],
+            e1[0] * e2[1] - e1[1] * e2[0],
+        ];
+        let to_cam = [
+            cam.campos[0] - x[0],
+            cam.campos[1] - x[1],
+            cam.campos[2] - x[2],
+        ];
+        let dot = nrm[0] * to_cam[0] + nrm[1] * to_cam[1] + nrm[2] * to_cam[2];
+        let norms = (nrm.iter().map(|a| a * a).sum::<f64>()
+            * to_cam.iter().map(|a| a * a).sum::<f64>())
+        .sqrt();
+        if !(norms > 0.0 && dot >= config.min_facing_cos * norms) {
+            continue;
+        }
+        let (xn, yn) = (p[0] / p[2], p[1] / p[2]);
+        let u = m[0][0] * xn + m[0][1] * yn + m[0][2];
+        let v = m[1][0] * xn + m[1][1] * yn + m[1][2];
+        let (pi, pj) = (u.round(), v.round());
+        if !(pi >= 0.0 && pj >= 0.0 && pi < w as f64 && pj < h as f64) {
+            continue;
+        }
+        let z = zbuffer[pj as usize * w + pi as usize] as f64;
+        if !(z > 0.0 && (z - p[2]).abs() <= config.depth_tolerance_mm) {
+            continue;
+        }
+        let Some(s) = view.image.bilinear(u, v) else {
+            continue;
+        };
+        out.visible[t] = true;
+        out.rgb[t] = s.value.map(|c| c as f32);
+        if with_jacobian {
+            // ∂(xn, yn)/∂p, then ∂(u, v)/∂p, then through R to world.
+            let iz = 1.0 / p[2];
+            let dxn = [iz, 0.0, -xn * iz];
+            let dyn_ = [0.0, iz, -yn * iz];
+            let du_dp: [f64; 3] = std::array::from_fn(|d| m[0][0] * dxn[d] + m[0][1] * dyn_[d]);
+            let dv_dp: [f64; 3] = std::array::from_fn(|d| m[1][0] * dxn[d] + m[1][1] * dyn_[d]);
+            let r = &cam.rotation;
+            let du_dx: [f64; 3] = std::array::from_fn(|d| (0..3).map(|e| du_dp[e] * r[e][d]).sum());
+            let dv_dx: [f64; 3] = std::array::from_fn(|d| (0..3).map(|e| dv_dp[e] * r[e][d]).sum());
+            let d_dx = std::array::from_fn(|c| {
+                std::array::from_fn(|d| s.d_du[c] * du_dx[d] + s.d_dv[c] * dv_dx[d])
+            });
+            jac.push(TexelJacobian {
+                texel: t as u32,
+                face: f,
+                bary: *b,
+                d_dx,
+            });
+        }
+    }
+    (out, jac)
+}
+
+/// Unwraps one view of one mesh into the texture of `map` (no gradient).
+///
+/// # Shapes
+/// - verts: `[V]` world (mm); the image is the camera's size.
+pub fn unwrap_texture(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    map: &TexelMap,
+    view: ImageView,
+    config: &UnwrapConfig,
+) -> UnwrappedTexture {
+    assert_eq!(verts.len(), faces.num_verts(), "verts: expected [V]");
+    check_image(view);
+    SCRATCH.with_borrow_mut(|scratch| {
+        let mut depth = std::mem::take(&mut scratch.depth);
+        depth.resize(
+            view.camera.width as usize * view.camera.height as usize,
+            0.0,
+        );
+        zbuffer_view(
+            verts,
+            faces,
+            view.camera,
+            &config.raster,
+            &mut depth,
+            scratch,
+        );
+        let (t, _) = unwrap_view(verts, faces, map, view, &depth, config, false);
+        scratch.depth = depth;
+        t
+    })
+}
+
+fn check_image(view: ImageView) {
+    assert!(
+        view.image.width == view.camera.width
+            && view.image.height == view.camera.height
+            && view.image.rgb.len() == (view.image.width * view.image.height) as usize,
+        "image: expected the camera's {}x{} pixels",
+        view.camera.width,
+        view.camera.height
+    );
+}
+
+/// An objective of unwrapped textures, evaluated on the host: for the
+/// texture of view `view` of sample `sample`, `Some((value, ∂value/∂T))`
+/// (`[S * S]`, only visible texels are read), or `None` when the view does
+/// not count. Closures `Fn(usize, usize, &UnwrappedTexture) -> Option<(f64,
+/// Vec<[f64; 3]>)> + Sync` implement it.
+pub trait TextureObjective: Sync {
+    /// Value and texel gradient of one view's texture.
+    fn value_and_gradient(
+        &self,
+        sample: usize,
+        view: usize,
+        texture: &UnwrappedTexture,
+    ) -> Option<(f64, Vec<[f64; 3]>)>;
+}
+
+impl<F> TextureObjective for F
+where
+    F: Fn(usize, usize, &UnwrappedTexture) -> Option<(f64, Vec<[f64; 3]>)> + Sync + ?Sized,
+{
+    fn value_and_gradient(
+        &self,
+        sample: usize,
+        view: usize,
+        texture: &UnwrappedTexture,
+    ) -> Option<(f64, Vec<[f64; 3]>)> {
+        self(sample, view, texture)
+    }
+}
+
+/// Result of [`unwrap_texture_objective`].
+#[derive(Debug, Clone)]
+pub struct TextureObjectiveSum {
+    /// The summed objective, accumulated in f64.
+    pub value: f64,
+    /// `[1]`: `value` on the vertices' device, differentiable w.r.t. them
+    /// when they are tracked.
+    pub sum: Tensor<1>,
+    /// Views the objective counted.
+    pub counted: usize,
+}
+
+/// Host part of [`unwrap_texture_objective`]: value, count and (with
+/// `with_grad`) the `[B * V]` vertex gradient.
+pub(crate) fn texture_objective_host(
+    verts: &[[f32; 3]],
+    faces: &Faces,
+    map: &TexelMap,
+    views: &[Vec<ImageView>],
+    config: &UnwrapConfig,
+    objective: &(impl TextureObjective + ?Sized),
+    with_grad: bool,
+) -> (f64, usize, Vec<[f64; 3]>) {
+    let nv = faces.num_verts();
+    let batch = views.len();
+    assert_eq!(verts.len(), batch * nv, "verts: expected [B * V]");
+    let flat: Vec<(usize, usize)> = views
+        .iter()
+        .enumerate()
+        .flat_map(|(b, row)| (0..row.len()).map(move |c| (b, c)))
+        .collect();
+    // Per view: value and the vertex-gradient contributions.
+    let per_view: Vec<Option<(f64, Vec<(u32, [f64; 3])>)>> = flat
+        .par_iter()
+        .map(|&(b, c)| {
+            let view = views[b][c];
+            check_image(view);
+            let vb = &verts[b * nv..(b + 1) * nv];
+            let (texture, jac) = SCRATCH.with_borrow_mut(|scratch| {
+                let mut depth = std::mem::take(&mut scratch.depth);
+                depth.resize(
+                    view.camera.width as usize * view.camera.height as usize,
+                    0.0,
+                );
+                zbuffer_view(vb, faces, view.camera, &config.raster, &mut depth, scratch);
+                let r = unwrap_view(vb, faces, map, view, &depth, config, with_grad);
+                scratch.depth = depth;
+                r
+            });
+            let (value, g_tex) = objective.value_and_gradient(b, c, &texture)?;
+            assert_eq!(
+                g_tex.len(),
+                texture.rgb.len(),
+                "texel gradient: expected [S * S]"
+            );
+            let mut contrib = Vec::new();
+            if with_grad {
+                for j in &jac {
+                    let g = g_tex[j.texel as usize];
+                    if g == [0.0; 3] {
+                        continue;
+                    }
+                    let gx: [f64; 3] =
+                        std::array::from_fn(|d| (0..3).map(|ch| g[ch] * j.d_dx[ch][d]).sum());
+                    let tri = faces.indices()[j.face as usize];
+                    for k in 0..3 {
+                        let bk = j.bary[k] as f64;
+                        contrib.push((tri[k], gx.map(|x| bk * x)));
+                    }
+                }
+            }
+            Some((value, contrib))
+        })
+        .collect();
+    let mut value = 0.0;
+    let mut counted = 0;
+    let mut grad = if with_grad {
+        vec![[0.0f64; 3]; batch * nv]
+    } else {
+        Vec::new()
+    };
+    for (&(b, _), r) in flat.iter().zip(&per_view) {
+        let Some((v, contrib)) = r else { continue };
+        value += v;
+        counted += 1;
+        for (k, g) in contrib {
+            let dst = &mut grad[b * nv + *k as usize];
+            for d in 0..3 {
+                dst[d] += g[d];
+            }
+        }
+    }
+    (value, counted, grad)
+}
+
+/// Unwraps `[B][C]` views of a batch of meshes into the texture of `map`
+/// and reduces them with a host objective, differentiably: the value of
+/// `Σ_views objective(texture)` and, through each visible texel's bilinear
+/// sample and projection, its gradient w.r.t. the vertices. Texel
+/// visibility and ownership are held fixed in the backward.
+///
+/// # Shapes
+/// - verts: `[B, V, 3]` world (mm), `V = faces.num_verts()`;
+/// - views: `[B][C]`, each image its camera's size; returns `sum: [1]`.
+pub fn unwrap_texture_objective(
+    verts: Tensor<3>,
+    faces: &Faces,
+    map: &TexelMap,
+    views: &[Vec<ImageView>],
+    config: &UnwrapConfig,
+    objective: &(impl TextureObjective + ?Sized),
+) -> TextureObjectiveSum {
+    let [b, v, three] = verts.dims();
+    assert!(
+        three == 3 && v == faces.num_verts(),
+        "verts: expected [B, V = {}, 3], got {:?}",
+        faces.num_verts(),
+        verts.dims()
+    );
+    let cameras: Vec<Vec<Camera>> = views
+        .iter()
+        .map(|row| row.iter().map(|iv| iv.camera.clone()).collect())
+        .collect();
+    if views.iter().any(|row| !row.is_empty()) {
+        check_cameras(&cameras, b);
+    } else {
+        assert_eq!(views.len(), b, "views: expected [B][C]");
+    }
+    let device = verts.device();
+    let tracked = verts.is_tracked();
+    let host = host_f32(verts.clone().detach());
+    let host_verts: Vec<[f32; 3]> = host.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+    let (value, counted, grad) =
+        texture_objective_host(&host_verts, faces, map, views, config, objective, tracked);
+    let mut sum = Tensor::<1>::from_data(TensorData::new(vec![value as f32], [1]), &device);
+    if tracked {
+        let g: Vec<f32> = grad.iter().flatten().map(|&x| x as f32).collect();
+        let g = Tensor::<3>::from_data(TensorData::new(g, [b, v, 3]), &device);
+        sum = sum + ((verts.clone() - verts.detach()) * g).sum();
+    }
+    TextureObjectiveSum {
+        value,
+        sum,
+        counted,
+    }
+}
+
+#[cfg(test)]
+mod tests;
