@@ -32,6 +32,28 @@ pub fn tiny_capture(root: &Path) {
     synthesize(&c, &lib, root).expect("the tiny capture synthesises");
 }
 
+/// [`tiny_capture`] with the textured skin and per-camera responses.
+pub fn tiny_textured_capture(root: &Path) {
+    let lib = PoseLibrary::bundled().expect("the bundled pose library loads");
+    let mut c = SynthConfig::small(
+        1,
+        21,
+        3,
+        vec![SequenceSpec::new(
+            "train_mix",
+            &["neutral_relaxed", "fist"],
+            3,
+        )],
+        vec![SequenceSpec::new(
+            "test_wave",
+            &["five_spread", "wave_index"],
+            2,
+        )],
+    );
+    c.skin = dhm_data::synth::SkinLook::Textured;
+    synthesize(&c, &lib, root).expect("the tiny textured capture synthesises");
+}
+
 /// The default preset shrunk for [`tiny_capture`]: the low-resolution
 /// template, 64 x 64 crops, 2 views of 48 x 48, batch 2, `epochs` epochs,
 /// the first of them encoder-only, a checkpoint every 3 steps.

@@ -19,7 +19,8 @@ use dhm_train::backend::BackendKind;
 use dhm_train::eval_cmd::{EvalOptions, EvalSplit, GT_POSE_SUFFIX, run_eval};
 use dhm_train::report::{EvalReport, FULL_MODEL, GROUND_TRUTH_MODEL, ModelMetrics, REPORT_JSON};
 use dhm_train::run_config::{
-    Ablations, DecoderLayoutArg, ModelVariant, RunConfig, TrainOverrides, TrainPreset,
+    Ablations, DecoderLayoutArg, LaplacianTargetArg, ModelVariant, RunConfig, TrainOverrides,
+    TrainPreset,
 };
 use serde::{Deserialize, Serialize};
 
@@ -97,6 +98,11 @@ pub fn rows() -> Vec<Row> {
             "no_laplacian_loss",
             "without the Laplacian regulariser",
             |a| a.no_laplacian_loss = true,
+        ),
+        row(
+            "laplacian_on_correctives",
+            "the Laplacian on the vertex correctives dM instead of the output mesh",
+            |a| a.laplacian_target = Some(LaplacianTargetArg::VertexCorrective),
         ),
         row(
             "no_skeleton_corrective",

@@ -190,9 +190,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             &args.data,
             args.subject,
             args.seed,
-            preset,
-            None,
-            dhm_train::synth_cmd::TrainPosesArg::Preset,
+            &dhm_train::synth_cmd::CaptureOptions {
+                preset,
+                ..Default::default()
+            },
         )?;
         eprintln!(
             "xtask train: {} frames x {} cameras ({} images)",

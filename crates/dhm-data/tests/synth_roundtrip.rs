@@ -226,3 +226,45 @@ fn synthetic_dataset_reads_back_consistently_and_deterministically() {
         std::fs::read(subject_path(&out_c, 3)).unwrap()
     );
 }
+
+#[test]
+fn a_textured_capture_writes_its_texture_and_camera_responses() {
+    let (mut config, lib) = tiny_config(4);
+    let flat_dir = tempfile::tempdir().unwrap();
+    dhm_data::synth::synthesize(&config, &lib, flat_dir.path()).unwrap();
+    config.skin = dhm_data::synth::SkinLook::Textured;
+    let dir = tempfile::tempdir().unwrap();
+    dhm_data::synth::synthesize(&config, &lib, dir.path()).unwrap();
+    let texture = image::open(dhm_data::synth::texture_path(dir.path(), 3))
+        .unwrap()
+        .to_rgb8();
+    assert_eq!(texture.dimensions(), (1024, 1024));
+    let responses: Vec<dhm_data::synth::CameraResponse> = serde_json::from_str(
+        &std::fs::read_to_string(dhm_data::synth::camera_responses_path(dir.path(), 3)).unwrap(),
+    )
+    .unwrap();
+    assert_eq!(responses.len(), 3);
+    assert!(responses.iter().all(|r| (0.85..=1.15).contains(&r.gain)));
+    // Same subject, poses and depth; the images differ only on the hand
+    // and through the camera response.
+    let flat_files = all_files(flat_dir.path());
+    for f in &flat_files {
+        let rel = f.strip_prefix(flat_dir.path()).unwrap();
+        let other = dir.path().join(rel);
+        let name = rel.to_string_lossy();
+        if name.ends_with(".pkl") || name.ends_with(".ply") || name.ends_with(".pts") {
+            assert_eq!(
+                std::fs::read(f).unwrap(),
+                std::fs::read(&other).unwrap(),
+                "{name}"
+            );
+        }
+        if name.ends_with(".jpg") {
+            assert_ne!(
+                std::fs::read(f).unwrap(),
+                std::fs::read(&other).unwrap(),
+                "{name}"
+            );
+        }
+    }
+}

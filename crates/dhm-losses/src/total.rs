@@ -82,6 +82,10 @@ pub struct LossTerms {
     pub laplacian: Option<Tensor<1>>,
     /// `L_l2` of the correctives (before its weight).
     pub corrective_l2: Option<Tensor<1>>,
+    /// `L_tex`, the texture consistency term (before its weight): formed
+    /// by the caller from unwrapped textures ([`crate::texture`]) and added
+    /// to `total` there; `None` from [`DeepHandMeshLoss::forward`].
+    pub texture: Option<Tensor<1>>,
     /// `w_pose L_pose + w_depth L_depth + w_penet L_penet + lambda_lap L_lap
     /// + w_l2 L_l2`.
     pub total: Tensor<1>,
@@ -105,6 +109,9 @@ pub struct LossValues {
     /// `L_l2` of the correctives (before its weight).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub corrective_l2: Option<f64>,
+    /// `L_tex` (before its weight).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub texture: Option<f64>,
     /// Weighted total.
     pub total: f64,
 }
@@ -124,6 +131,7 @@ impl LossTerms {
             penetration: self.penetration.as_ref().map(|p| value(&p.total)),
             laplacian: self.laplacian.as_ref().map(value),
             corrective_l2: self.corrective_l2.as_ref().map(value),
+            texture: self.texture.as_ref().map(value),
             total: value(&self.total),
         }
     }
@@ -285,6 +293,7 @@ impl DeepHandMeshLoss {
             penetration,
             laplacian,
             corrective_l2: l2,
+            texture: None,
             total,
         })
     }

@@ -50,5 +50,6 @@ pub use raster::{
     rasterize_batch, render_depth_maps,
 };
 pub use shade::{
-    Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, depth_png, depth_to_gray, rgb_png, shade,
+    Albedo, SKIN_COLOR, ShadeConfig, ShadingNormals, UvTexture, depth_png, depth_to_gray, rgb_png,
+    shade,
 };

@@ -11,6 +11,7 @@ use crate::camera::Camera;
 use crate::grad::{cross3, dot3, sub3};
 use crate::mesh::Faces;
 use crate::raster::{DepthMap, Fragments, NO_FACE};
+use crate::texture::ColorImage;
 
 /// Surface colour.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -19,6 +20,46 @@ pub enum Albedo {
     Flat([u8; 3]),
     /// Per-vertex RGB in `[0, 1]`, `[V]`, interpolated with the barycentrics.
     PerVertex(Vec<[f32; 3]>),
+    /// A UV texture, sampled bilinearly at the interpolated texture
+    /// coordinate (not serialised).
+    #[serde(skip)]
+    Texture(std::sync::Arc<UvTexture>),
+}
+
+/// A texture image with the mesh's texture coordinates.
+#[derive(Clone, Debug, PartialEq)]
+pub struct UvTexture {
+    /// `[T]` texture coordinates (`v` up, as in OBJ).
+    pub uvs: Vec<[f32; 2]>,
+    /// `[F]` per face of the mesh, its corners' indices into `uvs`.
+    pub face_uvs: Vec<[u32; 3]>,
+    /// The texture (`[0, 1]` RGB; row 0 at `v = 1`).
+    pub image: ColorImage,
+}
+
+impl UvTexture {
+    /// The colour at texture coordinate `uv`: bilinear between texel
+    /// centres (texel `(x, y)` at `((x + 0.5) / W, 1 - (y + 0.5) / H)`),
+    /// clamped at the borders.
+    pub fn sample(&self, uv: [f64; 2]) -> [f64; 3] {
+        let img = &self.image;
+        let (w, h) = (img.width as f64, img.height as f64);
+        let x = (uv[0] * w - 0.5).clamp(0.0, w - 1.0);
+        let y = ((1.0 - uv[1]) * h - 0.5).clamp(0.0, h - 1.0);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = (
+            (x0 + 1).min(img.width as usize - 1),
+            (y0 + 1).min(img.height as usize - 1),
+        );
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let p = |x, y| img.at(x, y).map(f64::from);
+        let (p00, p10, p01, p11) = (p(x0, y0), p(x1, y0), p(x0, y1), p(x1, y1));
+        std::array::from_fn(|c| {
+            let top = p00[c] + fx * (p10[c] - p00[c]);
+            let bottom = p01[c] + fx * (p11[c] - p01[c]);
+            top + fy * (bottom - top)
+        })
+    }
 }
 
 /// Which normal the light sees.
@@ -95,6 +136,39 @@ pub fn shade(
             got: c.len(),
         });
     }
+    if let Albedo::Texture(t) = &config.albedo {
+        if t.face_uvs.len() != faces.len() {
+            return Err(RasterError::BufferSize {
+                what: "albedo texture face uvs",
+                expected: faces.len(),
+                got: t.face_uvs.len(),
+            });
+        }
+        if let Some(k) = t
+            .face_uvs
+            .iter()
+            .flatten()
+            .find(|&&k| k as usize >= t.uvs.len())
+        {
+            return Err(RasterError::InvalidTexture {
+                field: "face_uvs",
+                reason: format!(
+                    "index {k}, but there are {} texture coordinates",
+                    t.uvs.len()
+                ),
+            });
+        }
+        if t.image.width == 0
+            || t.image.height == 0
+            || t.image.rgb.len() != (t.image.width * t.image.height) as usize
+        {
+            return Err(RasterError::BufferSize {
+                what: "albedo texture pixels",
+                expected: (t.image.width * t.image.height) as usize,
+                got: t.image.rgb.len(),
+            });
+        }
+    }
     let mut img = match background {
         Some(bg) => {
             if bg.width() != w || bg.height() != h {
@@ -168,6 +242,16 @@ pub fn shade(
                         }
                     }
                     a
+                }
+                Albedo::Texture(t) => {
+                    let corners = t.face_uvs[f as usize];
+                    let mut uv = [0.0; 2];
+                    for k in 0..3 {
+                        let c = t.uvs[corners[k] as usize];
+                        uv[0] += bary[k] * c[0] as f64;
+                        uv[1] += bary[k] * c[1] as f64;
+                    }
+                    t.sample(uv)
                 }
             };
             let rgb = albedo.map(|a| (a * intensity * 255.0).round().clamp(0.0, 255.0) as u8);

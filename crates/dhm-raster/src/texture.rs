@@ -404,6 +404,85 @@ fn check_image(view: ImageView) {
     );
 }
 
+/// The visibility-weighted mean of several unwrapped textures (the
+/// reference texture `T*` from all views of one frame) and where any of
+/// them saw the texel.
+///
+/// # Shapes
+/// - every texture of one size `S`; returns `[S * S]` colours and flags
+pub fn mean_texture(textures: &[UnwrappedTexture]) -> UnwrappedTexture {
+    let first = textures.first().expect("textures: expected at least one");
+    let n = first.rgb.len();
+    assert!(
+        textures
+            .iter()
+            .all(|t| t.size == first.size && t.rgb.len() == n),
+        "textures: expected one size"
+    );
+    let mut sum = vec![[0.0f64; 3]; n];
+    let mut count = vec![0u32; n];
+    for t in textures {
+        for k in 0..n {
+            if t.visible[k] {
+                count[k] += 1;
+                for c in 0..3 {
+                    sum[k][c] += t.rgb[k][c] as f64;
+                }
+            }
+        }
+    }
+    UnwrappedTexture {
+        size: first.size,
+        rgb: sum
+            .iter()
+            .zip(&count)
+            .map(|(s, &m)| {
+                if m == 0 {
+                    [0.0; 3]
+                } else {
+                    s.map(|x| (x / m as f64) as f32)
+                }
+            })
+            .collect(),
+        visible: count.iter().map(|&m| m > 0).collect(),
+    }
+}
+
+/// The per-texel standard deviation over textures (one per frame, say),
+/// averaged over the three channels, where at least `min_seen` of them saw
+/// the texel (`None` elsewhere): the supplement's measure of how much the
+/// surface slides between frames.
+///
+/// # Shapes
+/// - every texture of one size `S`; returns `[S * S]`
+pub fn texel_spread(textures: &[UnwrappedTexture], min_seen: usize) -> Vec<Option<f64>> {
+    let mean = mean_texture(textures);
+    let n = mean.rgb.len();
+    let mut var = vec![[0.0f64; 3]; n];
+    let mut count = vec![0usize; n];
+    for t in textures {
+        for k in 0..n {
+            if t.visible[k] {
+                count[k] += 1;
+                for c in 0..3 {
+                    var[k][c] += (t.rgb[k][c] as f64 - mean.rgb[k][c] as f64).powi(2);
+                }
+            }
+        }
+    }
+    (0..n)
+        .map(|k| {
+            (count[k] >= min_seen.max(1)).then(|| {
+                var[k]
+                    .iter()
+                    .map(|v| (v / count[k] as f64).sqrt())
+                    .sum::<f64>()
+                    / 3.0
+            })
+        })
+        .collect()
+}
+
 /// An objective of unwrapped textures, evaluated on the host: for the
 /// texture of view `view` of sample `sample`, `Some((value, ∂value/∂T))`
 /// (`[S * S]`, only visible texels are read), or `None` when the view does

@@ -25,4 +25,5 @@ pub mod run_setup;
 pub mod staged;
 pub mod step;
 pub mod synth_cmd;
+pub mod texture_stage;
 pub mod train_cmd;

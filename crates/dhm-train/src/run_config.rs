@@ -965,6 +965,7 @@ mod tests {
             schedule: None,
             encoder_losses: Some(EncoderStageLosses::All),
             theta_weight: Some(3.0),
+            corrective_l2: Some(0.02),
         };
         let c = preset().with_overrides(&o);
         let mut expected = preset();
@@ -982,6 +983,8 @@ mod tests {
         expected.network.encoder.backbone.base_width = 32;
         expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::Free);
         expected.seed = 2;
+        expected.losses.corrective_l2.term = dhm_losses::Term::Enabled;
+        expected.losses.corrective_l2.weight = 0.02;
         if let Schedule::Staged(st) = &mut expected.schedule {
             st.encoder_losses = EncoderStageLosses::All;
             st.theta_weight = 3.0;

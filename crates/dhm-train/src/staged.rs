@@ -126,13 +126,13 @@ impl FittedPoses {
 
 /// The training frames of a sample list: frame keys in order of first
 /// appearance and, per frame, its first sample.
-struct Frames {
-    keys: Vec<(String, u32)>,
-    first_sample: Vec<usize>,
+pub(crate) struct Frames {
+    pub keys: Vec<(String, u32)>,
+    pub first_sample: Vec<usize>,
 }
 
 impl Frames {
-    fn new(samples: &[Sample]) -> Self {
+    pub fn new(samples: &[Sample]) -> Self {
         let mut index = HashMap::new();
         let (mut keys, mut first_sample) = (Vec::new(), Vec::new());
         for (i, s) in samples.iter().enumerate() {
@@ -185,7 +185,7 @@ pub(crate) fn optimizer_for(backend: BackendKind) -> ModuleOptimizer {
     }
 }
 
-fn progress(total: u64, position: u64, prefix: &str, enabled: bool) -> ProgressBar {
+pub(crate) fn progress(total: u64, position: u64, prefix: &str, enabled: bool) -> ProgressBar {
     if !enabled {
         return ProgressBar::hidden();
     }

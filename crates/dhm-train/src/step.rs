@@ -12,6 +12,7 @@ use burn::optim::{GradientsParams, ModuleOptimizer};
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::batch::Batch;
 use dhm_data::crop::ImageSize;
+use dhm_losses::texture::{TextureLossConfig, texture_consistency_loss};
 use dhm_losses::{
     CorrectiveInputs, DeepHandMeshLoss, DepthTarget, LaplacianLossConfig, LaplacianTarget,
     LossError, LossInputs, LossTerms, PoseTarget, smooth_l1_and_derivative,
@@ -21,6 +22,9 @@ use dhm_model::{
     nn::{BackboneTape, HandDecoder, VertexCorrectiveTape},
 };
 use dhm_raster::RasterConfig;
+use dhm_raster::texture::{
+    ImageView, TexelMap, UnwrapConfig, UnwrappedTexture, unwrap_texture_objective,
+};
 use dhm_raster::{Camera, Faces, render_depth_pixel_objective};
 use dhm_skin::{Kernels, PosedHand, Rig, RootMode, StagedBackward};
 use serde::{Deserialize, Serialize};
@@ -140,6 +144,43 @@ impl<'a> StepInputs<'a> {
     }
 }
 
+/// The texture consistency term's inputs of one batch: per sample its
+/// `C_out` views and images, and the reference texture.
+pub struct TextureInputs<'a> {
+    /// Mesh triangles.
+    pub faces: &'a Faces,
+    /// Where each texel lies on the mesh.
+    pub map: &'a TexelMap,
+    /// `[B][C_out]` cameras and their images.
+    pub views: &'a [Vec<ImageView<'a>>],
+    /// `[S * S]` the reference texture `T*` and where it is known.
+    pub target: &'a [[f64; 3]],
+    /// `[S * S]`.
+    pub target_valid: &'a [bool],
+    /// Blur, patch and normalisation settings.
+    pub loss: &'a TextureLossConfig,
+    /// Visibility settings of the unwrapping.
+    pub unwrap: &'a UnwrapConfig,
+    /// `w_tex`.
+    pub weight: f64,
+}
+
+/// `L_tex` of one batch: the mean over the counted views of the texture
+/// consistency loss of each view's unwrapped texture against `T*`,
+/// differentiable w.r.t. the vertices (`None` when no view counted).
+///
+/// # Shapes
+/// - verts: `[B, V, 3]` world (mm); returns `[1]`
+pub fn texture_term(verts: Tensor<3>, t: &TextureInputs) -> Option<Tensor<1>> {
+    let size = t.map.size as usize;
+    let objective = |_: usize, _: usize, tex: &UnwrappedTexture| {
+        let rgb: Vec<[f64; 3]> = tex.rgb.iter().map(|c| c.map(f64::from)).collect();
+        texture_consistency_loss(&rgb, &tex.visible, t.target, t.target_valid, size, t.loss)
+    };
+    let out = unwrap_texture_objective(verts, t.faces, t.map, t.views, t.unwrap, &objective);
+    (out.counted > 0).then(|| out.sum.div_scalar(out.counted as f64))
+}
+
 /// The forward half of a training step after the encoder: decoder, Kabsch
 /// root, FK and LBS, then all losses on the hand behind a graph cut
 /// ([`StagedBackward`]: host LBS in the middle). Backpropagate with
@@ -151,6 +192,22 @@ pub fn step_losses(
     model: &DeepHandMesh,
     theta: Tensor<2>,
     inputs: &StepInputs,
+    times: &mut StepTimes,
+) -> Result<(LossTerms, StepBackward), LossError> {
+    step_losses_with(model, theta, inputs, None, times)
+}
+
+/// [`step_losses`] plus, when `texture` is given, the texture consistency
+/// term `w_tex L_tex` ([`texture_term`]) on the same posed vertices.
+///
+/// # Shapes
+/// - theta: `[B, 28]`; inputs as documented on [`StepInputs`] and
+///   [`TextureInputs`]
+pub fn step_losses_with(
+    model: &DeepHandMesh,
+    theta: Tensor<2>,
+    inputs: &StepInputs,
+    texture: Option<&TextureInputs>,
     times: &mut StepTimes,
 ) -> Result<(LossTerms, StepBackward), LossError> {
     let t = Instant::now();
@@ -196,10 +253,12 @@ pub fn step_losses(
             d.beta_mm,
         )
     });
+    // The texture term unwraps images: counted with the rendering.
+    let texture = texture.and_then(|tex| texture_term(verts.clone(), tex).map(|l| (l, tex.weight)));
     times.render_ms = ms(t);
     let t = Instant::now();
     // The sphere radii only read the rest quantities (detached).
-    let terms = inputs.losses.forward(LossInputs {
+    let mut terms = inputs.losses.forward(LossInputs {
         joints,
         verts,
         rest_joints: pred.hand.rest_joints().detach(),
@@ -212,6 +271,10 @@ pub fn step_losses(
         vertex_corrective,
         correctives,
     })?;
+    if let Some((l, w)) = texture {
+        terms.total = terms.total + l.clone().mul_scalar(w);
+        terms.texture = Some(l);
+    }
     times.losses_ms = ms(t);
     Ok((
         terms,

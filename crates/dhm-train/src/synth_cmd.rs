@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use dhm_data::synth::{
-    PoseLibrary, SequenceSpec, SynthConfig, SynthPreset, SynthSummary, synthesize,
+    PoseLibrary, SequenceSpec, SkinLook, SynthConfig, SynthPreset, SynthSummary, synthesize,
 };
 
 /// Preset names of the command line.
@@ -53,24 +53,63 @@ pub enum TrainPosesArg {
 /// Frames of each sequence of [`TrainPosesArg::All`].
 pub const ALL_POSES_FRAMES: usize = 6;
 
-/// Runs the studio with the bundled pose asset; `train_frames` replaces
-/// the preset's frame count of every training sequence (more frames: more
-/// pose-jittered in-between poses of the same keyframes).
+/// The skin the studio renders (command-line spelling of
+/// [`dhm_data::synth::SkinLook`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum SkinArg {
+    /// One flat colour per subject.
+    #[default]
+    Flat,
+    /// A procedural skin texture (pigment, creases, nails) and a gain and
+    /// colour bias per camera, for the texture consistency loss.
+    Textured,
+}
+
+impl From<SkinArg> for SkinLook {
+    fn from(a: SkinArg) -> Self {
+        match a {
+            SkinArg::Flat => SkinLook::Flat,
+            SkinArg::Textured => SkinLook::Textured,
+        }
+    }
+}
+
+/// What a capture holds beyond its subject and seed.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct CaptureOptions {
+    /// Size preset.
+    pub preset: SynthPresetArg,
+    /// Replaces the preset's frame count of every training sequence (more
+    /// frames: more pose-jittered in-between poses of the same keyframes).
+    pub train_frames: Option<usize>,
+    /// Which training poses.
+    pub train_poses: TrainPosesArg,
+    /// Which skin.
+    pub skin: SkinArg,
+}
+
+/// Runs the studio with the bundled pose asset.
 pub fn run_synth(
     hand_model: &Path,
     out: &Path,
     subject: u32,
     seed: u64,
-    preset: SynthPresetArg,
-    train_frames: Option<usize>,
-    train_poses: TrainPosesArg,
+    options: &CaptureOptions,
 ) -> Result<SynthSummary> {
     let library = PoseLibrary::bundled().context("bundled pose asset")?;
-    let mut config = synth_config(hand_model, subject, seed, preset, train_frames, &library)?;
-    if train_poses == TrainPosesArg::All {
+    let mut config = synth_config(
+        hand_model,
+        subject,
+        seed,
+        options.preset,
+        options.train_frames,
+        &library,
+    )?;
+    if options.train_poses == TrainPosesArg::All {
         config.train_sequences =
-            all_pose_sequences(&library, train_frames.unwrap_or(ALL_POSES_FRAMES));
+            all_pose_sequences(&library, options.train_frames.unwrap_or(ALL_POSES_FRAMES));
     }
+    config.skin = options.skin.into();
     synthesize(&config, &library, out).with_context(|| format!("synthesise into {}", out.display()))
 }
 

@@ -70,6 +70,39 @@ pub fn ground_truth_path(out: &Path, subject: u32) -> PathBuf {
     out.join(format!("synth_ground_truth_{subject}.json"))
 }
 
+/// Path of `synth_texture_N.png` (the textured skin's albedo).
+pub fn texture_path(out: &Path, subject: u32) -> PathBuf {
+    out.join(format!("synth_texture_{subject}.png"))
+}
+
+/// Path of `synth_cameras_N.json` (each camera's [`CameraResponse`]).
+pub fn camera_responses_path(out: &Path, subject: u32) -> PathBuf {
+    out.join(format!("synth_cameras_{subject}.json"))
+}
+
+/// The ambient share of the textured skin's shading.
+const TEXTURED_AMBIENT: f32 = 0.6;
+
+/// The random stream of the skin texture and the camera responses (apart
+/// from the subject's, so a flat-skinned capture draws the same subject).
+const SKIN_TEXTURE_STREAM: u64 = 0x7e57_0000_0000;
+
+fn write_texture_png(
+    path: &Path,
+    image: &dhm_raster::texture::ColorImage,
+) -> Result<(), SynthError> {
+    let rgb: Vec<u8> = image
+        .rgb
+        .iter()
+        .flat_map(|c| c.map(|x| (x * 255.0).round().clamp(0.0, 255.0) as u8))
+        .collect();
+    let img = image::RgbImage::from_raw(image.width, image.height, rgb)
+        .expect("a texture's pixel count matches its size");
+    let bytes = dhm_raster::rgb_png(&img)?;
+    dhm_model::atomic::write_atomic(path, &bytes)
+        .map_err(|e| SynthError::Data(DataError::io(path, e)))
+}
+
 /// Path of `splits.json`.
 pub fn splits_path(out: &Path) -> PathBuf {
     out.join("splits.json")
@@ -207,9 +240,54 @@ pub fn synthesize(
         config.cameras.height,
         shape.background_rgb,
     );
+    let (albedo, responses) = match config.skin {
+        SkinLook::Flat => (Albedo::Flat(shape.skin_rgb), None),
+        SkinLook::Textured => {
+            let files = model.files();
+            let uvs: Vec<[f32; 2]> = files.uvs.iter().map(|p| p.map(|x| x as f32)).collect();
+            if files.face_uvs.len() != faces_idx.len() {
+                return Err(config_error(
+                    "skin",
+                    format!(
+                        "`textured` needs texture coordinates on every face of {}",
+                        config.hand_model_dir.join("hand.obj").display()
+                    ),
+                ));
+            }
+            let image = skin_texture(
+                rig,
+                &faces_idx,
+                &uvs,
+                &files.face_uvs,
+                shape.skin_rgb,
+                SKIN_TEXTURE_SIZE,
+                &mut SynthRng::new(config.seed, SKIN_TEXTURE_STREAM),
+            )?;
+            write_texture_png(&texture_path(out, subject), &image)?;
+            let mut rng = SynthRng::new(config.seed, SKIN_TEXTURE_STREAM + 1);
+            let responses: Vec<CameraResponse> = (0..calibrations.len())
+                .map(|_| CameraResponse::sample(&mut rng))
+                .collect();
+            write_json(&camera_responses_path(out, subject), &responses)?;
+            let texture = UvTexture {
+                uvs,
+                face_uvs: files.face_uvs.clone(),
+                image,
+            };
+            (
+                Albedo::Texture(std::sync::Arc::new(texture)),
+                Some(responses),
+            )
+        }
+    };
     let shade_config = ShadeConfig {
-        albedo: Albedo::Flat(shape.skin_rgb),
-        ambient: 0.25,
+        albedo,
+        // The textured skin is lit like a capture studio's diffuse light,
+        // so that the skin's own pattern, not the shading, fills the image.
+        ambient: match config.skin {
+            SkinLook::Flat => 0.25,
+            SkinLook::Textured => TEXTURED_AMBIENT,
+        },
         normals: ShadingNormals::Smooth,
     };
     let raster_config = RasterConfig::default();
@@ -313,10 +391,13 @@ pub fn synthesize(
         )?;
 
         let verts_f32: Vec<[f32; 3]> = verts_world.iter().map(|p| p.map(|x| x as f32)).collect();
-        cameras.par_iter().zip(&calibrations).try_for_each(
-            |(cam, calib)| -> Result<(), SynthError> {
+        cameras
+            .par_iter()
+            .zip(&calibrations)
+            .enumerate()
+            .try_for_each(|(ci, (cam, calib))| -> Result<(), SynthError> {
                 let frags = dhm_raster::rasterize(&verts_f32, &faces, cam, &raster_config);
-                let img = dhm_raster::shade(
+                let mut img = dhm_raster::shade(
                     &verts_f32,
                     &faces,
                     cam,
@@ -324,6 +405,11 @@ pub fn synthesize(
                     &shade_config,
                     Some(&background),
                 )?;
+                if let Some(r) = &responses {
+                    for p in img.pixels_mut() {
+                        p.0 = r[ci].apply(p.0);
+                    }
+                }
                 let depth = DepthMap {
                     width: frags.width,
                     height: frags.height,
@@ -345,8 +431,7 @@ pub fn synthesize(
                 dhm_model::atomic::write_atomic(&path, &jpeg)
                     .map_err(|e| SynthError::Data(DataError::io(&path, e)))?;
                 Ok(())
-            },
-        )?;
+            })?;
 
         truths.push(FrameTruth {
             frame: pf.frame,

@@ -158,6 +158,9 @@ pub struct SynthConfig {
     pub train_pose_jitter_deg: f64,
     /// JPEG quality (1-100).
     pub jpeg_quality: u8,
+    /// The skin: a flat colour, or a texture with per-camera responses.
+    #[serde(default)]
+    pub skin: SkinLook,
     /// Progress bar.
     pub progress: ProgressDisplay,
 }
@@ -193,6 +196,7 @@ impl SynthConfig {
             annotation_noise_mm: 0.0,
             train_pose_jitter_deg: 0.0,
             jpeg_quality: 90,
+            skin: SkinLook::Flat,
             progress: ProgressDisplay::Bar,
         };
         match preset {

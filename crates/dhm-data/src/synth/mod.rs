@@ -13,12 +13,16 @@
 //!   mm, 0 = background), `annotations/3D_scans_decimated/subject_N/<f:06>.ply`
 //!   (the exact posed ground-truth mesh, world mm) and
 //!   `images/subject_N/<sequence>/cam<cam>/image<f:04>.jpg` (Lambert
-//!   head-light shading of a flat per-subject skin colour over a vertical
-//!   gradient background);
+//!   head-light shading of a flat per-subject skin colour, or with
+//!   [`SkinLook::Textured`] of a procedural skin texture seen through a
+//!   per-camera gain and colour bias, over a vertical gradient background);
 //! - `synth_subject_N.json`: the ground-truth subject ([`SubjectShape`]);
 //! - `synth_ground_truth_N.json`: per frame the exact Euler angles, world
 //!   transform and noise-free joints ([`GroundTruth`]);
-//! - `splits.json`: a [`SplitConfig`] naming the train and test sequences.
+//! - `splits.json`: a [`SplitConfig`] naming the train and test sequences;
+//! - with [`SkinLook::Textured`]: `synth_texture_N.png`, the skin's albedo
+//!   in the hand model's UV space, and `synth_cameras_N.json`, each
+//!   camera's [`CameraResponse`].
 //!
 //! The subject differs from the template by per-bone length scales, a
 //! per-joint skin thickness change along the vertex normals (blended with the
@@ -39,7 +43,9 @@ use rayon::prelude::*;
 use serde::{Deserialize, Serialize};
 
 use dhm_model::{HandModel, HandModelError};
-use dhm_raster::{Albedo, Camera, Faces, Intrinsics, RasterConfig, ShadeConfig, ShadingNormals};
+use dhm_raster::{
+    Albedo, Camera, Faces, Intrinsics, RasterConfig, ShadeConfig, ShadingNormals, UvTexture,
+};
 use dhm_skin::RigData;
 use dhm_skin::joint;
 use dhm_skin::reference::{RootF64, pose_hand_f64};
@@ -60,6 +66,7 @@ mod contact;
 mod poses;
 mod rhd;
 mod rng;
+mod skin_texture;
 mod subject;
 
 pub use cameras::*;
@@ -69,6 +76,7 @@ use contact::*;
 pub use poses::*;
 pub use rhd::*;
 pub use rng::*;
+pub use skin_texture::*;
 pub use subject::*;
 
 /// The bundled pose asset (`crates/dhm-data/data/poses.json`).

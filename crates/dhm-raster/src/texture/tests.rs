@@ -581,3 +581,133 @@ fn burn_op_value_and_gradient_equal_the_host_pass() {
         );
     }
 }
+
+#[test]
+fn uv_texture_sample_golden() {
+    // 2 x 2 texture: texel centres at u, v in {0.25, 0.75}; row 0 at v = 1.
+    let t = crate::UvTexture {
+        uvs: Vec::new(),
+        face_uvs: Vec::new(),
+        image: ColorImage {
+            width: 2,
+            height: 2,
+            rgb: vec![[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [1.0, 1.0, 1.0]],
+        },
+    };
+    assert_eq!(t.sample([0.25, 0.75]), [0.0; 3]);
+    assert_eq!(t.sample([0.75, 0.25]), [1.0; 3]);
+    assert_eq!(t.sample([0.5, 0.75]), [0.5, 0.0, 0.0]);
+    // Clamped past the border.
+    assert_eq!(t.sample([-1.0, 2.0]), [0.0; 3]);
+}
+
+#[test]
+fn a_textured_render_unwraps_back_to_its_texture() {
+    // Shade the grid with a smooth texture and no lighting term (ambient 1),
+    // then unwrap the image: every seen texel is the texture, up to 8-bit
+    // rounding and the image's resampling.
+    let (verts, faces, uvs, face_uvs) = grid(8, 20.0, 200.0, 3.0);
+    let size = 64u32;
+    let texture = ColorImage {
+        width: size,
+        height: size,
+        rgb: (0..size * size)
+            .map(|t| {
+                let (x, y) = ((t % size) as f32, (t / size) as f32);
+                [
+                    0.5 + 0.3 * (0.15 * x).sin(),
+                    0.5 + 0.3 * (0.1 * y).cos(),
+                    0.4,
+                ]
+            })
+            .collect(),
+    };
+    let uv_texture = std::sync::Arc::new(crate::UvTexture {
+        uvs: uvs.clone(),
+        face_uvs: face_uvs.clone(),
+        image: texture.clone(),
+    });
+    let (w, h) = (160, 150);
+    let cam = Camera::look_at(
+        Intrinsics {
+            fx: 400.0,
+            fy: 400.0,
+            cx: 80.0,
+            cy: 75.0,
+        },
+        [0.0, 0.0, 0.0],
+        [0.0, 0.0, 200.0],
+        [0.0, 1.0, 0.0],
+        w,
+        h,
+    )
+    .unwrap();
+    let frag = crate::rasterize(&verts, &faces, &cam, &RasterConfig::default());
+    let shaded = crate::shade(
+        &verts,
+        &faces,
+        &cam,
+        &frag,
+        &crate::ShadeConfig {
+            albedo: crate::Albedo::Texture(uv_texture),
+            ambient: 1.0,
+            ..Default::default()
+        },
+        None,
+    )
+    .unwrap();
+    let image = ColorImage::from_rgb8(&shaded);
+    let map = TexelMap::new(&uvs, &face_uvs, size).unwrap();
+    let got = unwrap_texture(
+        &verts,
+        &faces,
+        &map,
+        ImageView {
+            camera: &cam,
+            image: &image,
+        },
+        &UnwrapConfig::default(),
+    );
+    let seen: Vec<usize> = (0..got.visible.len()).filter(|&t| got.visible[t]).collect();
+    assert!(
+        seen.len() as f64 > 0.8 * map.covered() as f64,
+        "{} of {}",
+        seen.len(),
+        map.covered()
+    );
+    let (got, texture) = (&got, &texture);
+    let worst = seen
+        .iter()
+        .flat_map(|&t| (0..3).map(move |c| (got.rgb[t][c], texture.rgb[t][c])))
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst < 0.03, "largest texel difference {worst}");
+}
+
+#[test]
+fn mean_texture_and_texel_spread_golden() {
+    let tex = |rgb: [[f32; 3]; 4], visible: [bool; 4]| UnwrappedTexture {
+        size: 2,
+        rgb: rgb.to_vec(),
+        visible: visible.to_vec(),
+    };
+    let a = tex(
+        [[0.2; 3], [0.4; 3], [0.0; 3], [1.0, 0.0, 0.5]],
+        [true, true, false, true],
+    );
+    let b = tex(
+        [[0.4; 3], [0.0; 3], [0.0; 3], [1.0, 0.0, 0.5]],
+        [true, false, false, true],
+    );
+    let m = mean_texture(&[a.clone(), b.clone()]);
+    assert_eq!(m.visible, vec![true, true, false, true]);
+    assert!((m.rgb[0][0] - 0.3).abs() < 1e-7);
+    assert_eq!(m.rgb[1], [0.4; 3]);
+    let s = texel_spread(&[a, b], 2);
+    // Texel 0: values 0.2 and 0.4 in every channel, deviation 0.1; texel 1
+    // seen once (fewer than 2); texel 3 the same in both.
+    assert!((s[0].unwrap() - 0.1).abs() < 1e-7, "{s:?}");
+    assert_eq!(s[1], None);
+    assert_eq!(s[2], None);
+    assert!(s[3].unwrap().abs() < 1e-12);
+}

@@ -102,6 +102,11 @@ enum Command {
         /// (chained four to a sequence, 6 frames each by default).
         #[arg(long, value_enum, default_value = "preset")]
         train_poses: dhm_train::synth_cmd::TrainPosesArg,
+        /// The skin: one flat colour, or a procedural texture seen through a
+        /// gain and colour bias per camera (writes `synth_texture_N.png` and
+        /// `synth_cameras_N.json` too).
+        #[arg(long, value_enum, default_value = "flat")]
+        skin: dhm_train::synth_cmd::SkinArg,
         /// Output layout: a capture in the reference layout, or general
         /// images (single views of several people's hands) in the RHD
         /// layout.
@@ -118,6 +123,37 @@ enum Command {
         /// RHD layout: distinct people.
         #[arg(long, default_value_t = 6)]
         rhd_subjects: usize,
+    },
+    /// The supplement's texture stage: fine-tune a staged run's subject
+    /// model (decoder and per-frame poses) with the texture consistency loss
+    /// added (views unwrapped into the hand model's UV space against the
+    /// texture of the first training frame), on a capture with texture
+    /// (`dhm synth --skin textured`). Writes a run in OUT (the source's
+    /// encoder, the new decoder; `dhm eval --run OUT` works) and
+    /// `OUT/texture_report.{json,md}`: texel spread over the frames and
+    /// tangential vertex drift, before and after.
+    TrainTexture {
+        /// The staged run to fine-tune.
+        #[arg(long)]
+        from: PathBuf,
+        /// Output run directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Size preset: CPU-sized, or the supplement's schedule.
+        #[arg(long, value_enum, default_value = "default")]
+        preset: dhm_train::texture_stage::TextureStagePreset,
+        /// Steps [default: the preset's].
+        #[arg(long)]
+        steps: Option<u64>,
+        /// `w_tex` [default: 1].
+        #[arg(long)]
+        texture_weight: Option<f64>,
+        /// Continue an interrupted stage in OUT.
+        #[arg(long)]
+        resume: bool,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
     },
     /// Train a new encoder on general images (the paper's RHD experiment):
     /// the decoder of a trained run frozen (or the bare template, for the
@@ -497,6 +533,7 @@ fn main() -> Result<()> {
             preset,
             train_frames,
             train_poses,
+            skin,
             format,
             rhd_samples,
             rhd_subjects,
@@ -531,9 +568,12 @@ fn main() -> Result<()> {
                 &out,
                 subject,
                 seed,
-                preset,
-                train_frames,
-                train_poses,
+                &dhm_train::synth_cmd::CaptureOptions {
+                    preset,
+                    train_frames,
+                    train_poses,
+                    skin,
+                },
             )?;
             println!(
                 "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
@@ -680,6 +720,46 @@ fn main() -> Result<()> {
                 },
             )?;
             print_summary(&summary);
+            Ok(())
+        }
+        Command::TrainTexture {
+            from,
+            out,
+            preset,
+            steps,
+            texture_weight,
+            resume,
+            quiet,
+        } => {
+            use dhm_train::texture_stage::{TextureStageConfig, TextureStageOptions};
+            let fitted = dhm_train::staged::FittedPoses::read(
+                &from
+                    .join(dhm_train::staged::FIT_DIR)
+                    .join(dhm_train::staged::FITTED_POSES),
+            )?;
+            let mut config = TextureStageConfig::preset(preset, fitted.frames.len());
+            if let Some(n) = steps {
+                // Milestones keep their share of the schedule.
+                let scale = n as f64 / config.steps as f64;
+                config.lr_milestones = config
+                    .lr_milestones
+                    .iter()
+                    .map(|&m| (m as f64 * scale).round() as u64)
+                    .collect();
+                config.steps = n;
+            }
+            if let Some(w) = texture_weight {
+                config.texture_weight = w;
+            }
+            let report = dhm_train::texture_stage::train_texture(&TextureStageOptions {
+                from,
+                out,
+                config,
+                backend: cli.backend,
+                resume,
+                progress: !quiet,
+            })?;
+            println!("{}", dhm_train::texture_stage::report_markdown(&report));
             Ok(())
         }
         Command::EvalGeneral {
