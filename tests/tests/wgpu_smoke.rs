@@ -239,6 +239,7 @@ fn training_losses_probe(device: &Device, model: &HandModel) -> Vec<(String, Vec
                 1.0,
             )),
             vertex_corrective: None,
+            correctives: None,
         })
         .unwrap();
     let v = terms.values();

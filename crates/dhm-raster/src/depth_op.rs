@@ -248,6 +248,40 @@ pub(crate) fn host_f32(t: Tensor<3>) -> Vec<f32> {
         .expect("verts: float data convertible to f32")
 }
 
+/// The batch size `B` of `[B, V, 3]` vertices, `V = faces.num_verts()`
+/// (panics otherwise), and their host copy `[B * V]`.
+pub(crate) fn host_vertices(verts: &Tensor<3>, faces: &Faces) -> (usize, Vec<[f32; 3]>) {
+    let [b, v, three] = verts.dims();
+    assert!(
+        three == 3 && v == faces.num_verts(),
+        "verts: expected [B, V = {}, 3], got {:?}",
+        faces.num_verts(),
+        verts.dims()
+    );
+    let host = host_f32(verts.clone().detach());
+    (
+        b,
+        host.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect(),
+    )
+}
+
+/// A host pass's result joined to the graph: `[1]` holding `value` on
+/// `verts`' device whose gradient w.r.t. `verts` is exactly `grad` (`[B *
+/// V]`), as `value + Σ (v - detach(v)) · g`; no gradient when `verts` is
+/// not tracked.
+pub(crate) fn join_host_gradient(verts: &Tensor<3>, value: f64, grad: &[[f64; 3]]) -> Tensor<1> {
+    let device = verts.device();
+    let sum = Tensor::<1>::from_data(TensorData::new(vec![value as f32], [1]), &device);
+    if !verts.is_tracked() {
+        return sum;
+    }
+    let [b, v, _] = verts.dims();
+    assert_eq!(grad.len(), b * v, "grad: expected [B * V]");
+    let g: Vec<f32> = grad.iter().flatten().map(|&x| x as f32).collect();
+    let g = Tensor::<3>::from_data(TensorData::new(g, [b, v, 3]), &device);
+    sum + ((verts.clone() - verts.clone().detach()) * g).sum()
+}
+
 /// Renders depth maps of a batch of meshes, differentiably.
 ///
 /// Forward: hard z-buffer, camera z (mm), 0 = background (see

@@ -15,11 +15,13 @@
 //! `value`, gradient exactly `g`). No per-pixel tensor op is left, so the
 //! backward costs one elementwise product of `[B, V, 3]`, on any backend.
 
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use crate::camera::Camera;
-use crate::depth_op::{HostBatch, check_cameras, face_unit_normals, host_f32};
+use crate::depth_op::{
+    HostBatch, check_cameras, face_unit_normals, host_vertices, join_host_gradient,
+};
 use crate::grad::jacobian_scales_screen;
 use crate::mesh::Faces;
 use crate::raster::{NO_FACE, RasterConfig, SCRATCH, zbuffer_view};
@@ -216,25 +218,11 @@ pub fn render_depth_pixel_objective(
     config: &RasterConfig,
     objective: &(impl PixelObjective + ?Sized),
 ) -> PixelObjectiveSum {
-    let [b, v, three] = verts.dims();
-    assert!(
-        three == 3 && v == faces.num_verts(),
-        "verts: expected [B, V = {}, 3], got {:?}",
-        faces.num_verts(),
-        verts.dims()
-    );
+    let (b, host_verts) = host_vertices(&verts, faces);
     check_cameras(cameras, b);
-    let device = verts.device();
     let tracked = verts.is_tracked();
-    let host = host_f32(verts.clone().detach());
-    let host_verts: Vec<[f32; 3]> = host.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
     let r = pixel_objective_host(&host_verts, faces, cameras, config, objective, tracked);
-    let mut sum = Tensor::<1>::from_data(TensorData::new(vec![r.value as f32], [1]), &device);
-    if tracked {
-        let g: Vec<f32> = r.grad.iter().flatten().map(|&x| x as f32).collect();
-        let g = Tensor::<3>::from_data(TensorData::new(g, [b, v, 3]), &device);
-        sum = sum + ((verts.clone() - verts.detach()) * g).sum();
-    }
+    let sum = join_host_gradient(&verts, r.value, &r.grad);
     PixelObjectiveSum {
         value: r.value,
         sum,

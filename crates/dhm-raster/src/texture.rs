@@ -17,12 +17,12 @@
 //!
 //! `∂T_t/∂v_{f,k} = b_k (∂I/∂u ∂u/∂X + ∂I/∂v ∂v/∂X)`.
 
-use burn::tensor::{Tensor, TensorData};
+use burn::tensor::Tensor;
 use rayon::prelude::*;
 
 use crate::RasterError;
 use crate::camera::Camera;
-use crate::depth_op::{check_cameras, host_f32};
+use crate::depth_op::{check_cameras, host_vertices, join_host_gradient};
 use crate::mesh::Faces;
 use crate::raster::{RasterConfig, SCRATCH, zbuffer_view};
 
@@ -624,13 +624,7 @@ pub fn unwrap_texture_objective(
     config: &UnwrapConfig,
     objective: &(impl TextureObjective + ?Sized),
 ) -> TextureObjectiveSum {
-    let [b, v, three] = verts.dims();
-    assert!(
-        three == 3 && v == faces.num_verts(),
-        "verts: expected [B, V = {}, 3], got {:?}",
-        faces.num_verts(),
-        verts.dims()
-    );
+    let (b, host_verts) = host_vertices(&verts, faces);
     let cameras: Vec<Vec<Camera>> = views
         .iter()
         .map(|row| row.iter().map(|iv| iv.camera.clone()).collect())
@@ -640,18 +634,10 @@ pub fn unwrap_texture_objective(
     } else {
         assert_eq!(views.len(), b, "views: expected [B][C]");
     }
-    let device = verts.device();
     let tracked = verts.is_tracked();
-    let host = host_f32(verts.clone().detach());
-    let host_verts: Vec<[f32; 3]> = host.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
     let (value, counted, grad) =
         texture_objective_host(&host_verts, faces, map, views, config, objective, tracked);
-    let mut sum = Tensor::<1>::from_data(TensorData::new(vec![value as f32], [1]), &device);
-    if tracked {
-        let g: Vec<f32> = grad.iter().flatten().map(|&x| x as f32).collect();
-        let g = Tensor::<3>::from_data(TensorData::new(g, [b, v, 3]), &device);
-        sum = sum + ((verts.clone() - verts.detach()) * g).sum();
-    }
+    let sum = join_host_gradient(&verts, value, &grad);
     TextureObjectiveSum {
         value,
         sum,

@@ -29,6 +29,24 @@ pub(crate) struct Capture {
 }
 
 impl Capture {
+    /// The training samples of `subject` (every colour camera of every
+    /// training frame with its depth maps) and what was skipped.
+    pub fn training_samples(
+        &self,
+        subject: u32,
+    ) -> Result<(
+        Vec<dhm_data::layout::Sample>,
+        dhm_data::layout::DatasetReport,
+    )> {
+        let index = self.layout.index_subject(subject)?;
+        Ok(self.layout.build_samples(
+            &index,
+            &self.split,
+            dhm_data::layout::SplitPart::Train,
+            &self.sample_requirements(),
+        )?)
+    }
+
     /// What a sample needs: [`SampleRequirements::default`], with the
     /// input cameras limited to the colour cameras of `KRT_512`.
     pub fn sample_requirements(&self) -> SampleRequirements {

@@ -56,6 +56,37 @@ pub struct FitModel {
     pub poses: Param<Tensor<2>>,
 }
 
+impl FitModel {
+    /// The pose vectors as `fitted_poses.json` holds them, one per frame of
+    /// `frames` (the order of the rows).
+    pub(crate) fn fitted_poses(
+        &self,
+        frames: &Frames,
+        ik_pose_loss: f64,
+        fit_losses: Option<LossValues>,
+    ) -> Result<FittedPoses> {
+        let thetas = self
+            .poses
+            .val()
+            .try_into_vec_as::<f64>()
+            .map_err(|e| anyhow::anyhow!("pose vectors: {e:?}"))?;
+        Ok(FittedPoses {
+            frames: frames
+                .keys
+                .iter()
+                .enumerate()
+                .map(|(i, (sequence, frame))| FittedFrame {
+                    sequence: sequence.clone(),
+                    frame: *frame,
+                    theta: thetas[i * NUM_DOF..(i + 1) * NUM_DOF].to_vec(),
+                })
+                .collect(),
+            ik_pose_loss,
+            fit_losses,
+        })
+    }
+}
+
 /// One frame's fitted pose vector.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct FittedFrame {
@@ -132,6 +163,33 @@ pub(crate) struct Frames {
 }
 
 impl Frames {
+    /// `[F, J, 3]` annotated joints (world mm) and `[F, J]` validity of
+    /// every frame, from its first sample.
+    pub fn joint_targets(&self, samples: &[Sample], device: &Device) -> (Tensor<3>, Tensor<2>) {
+        let (nf, nj) = (self.keys.len(), dhm_skin::NUM_JOINTS);
+        let joints: Vec<f32> = self
+            .first_sample
+            .iter()
+            .flat_map(|&i| samples[i].joints.joints.iter().flatten().map(|&x| x as f32))
+            .collect();
+        let valid: Vec<f32> = self
+            .first_sample
+            .iter()
+            .flat_map(|&i| {
+                samples[i]
+                    .joints
+                    .valid
+                    .iter()
+                    .map(|&v| f32::from(u8::from(v)))
+            })
+            .collect();
+        let opts = (device, DType::F32);
+        (
+            Tensor::from_data(TensorData::new(joints, [nf, nj, 3]), opts),
+            Tensor::from_data(TensorData::new(valid, [nf, nj]), opts),
+        )
+    }
+
     pub fn new(samples: &[Sample]) -> Self {
         let mut index = HashMap::new();
         let (mut keys, mut first_sample) = (Vec::new(), Vec::new());
@@ -285,8 +343,6 @@ pub(crate) fn build_subject_model(
     }
     let skinning = backend.kernels();
     let raster = RasterConfig::default();
-    let nj = dhm_skin::NUM_JOINTS;
-    let opts = (device, DType::F32);
     // Phase 1: every frame in every step, pose loss only.
     let ik_losses = DeepHandMeshLoss::new(
         s.hand.hand_model.parents(),
@@ -294,24 +350,7 @@ pub(crate) fn build_subject_model(
         s.hand.hand_model.faces(),
         &pose_only(&config.losses),
     )?;
-    let all_joints: Vec<f32> = frames
-        .first_sample
-        .iter()
-        .flat_map(|&i| samples[i].joints.joints.iter().flatten().map(|&x| x as f32))
-        .collect();
-    let all_valid: Vec<f32> = frames
-        .first_sample
-        .iter()
-        .flat_map(|&i| {
-            samples[i]
-                .joints
-                .valid
-                .iter()
-                .map(|&v| f32::from(u8::from(v)))
-        })
-        .collect();
-    let all_joints = Tensor::<3>::from_data(TensorData::new(all_joints, [nf, nj, 3]), opts);
-    let all_valid = Tensor::<2>::from_data(TensorData::new(all_valid, [nf, nj]), opts);
+    let (all_joints, all_valid) = frames.joint_targets(samples, device);
     // Phase 2: frame batches through the training loader (one sample per
     // frame; its depth views drawn per step as in training).
     let frame_samples: Vec<Sample> = frames
@@ -470,28 +509,13 @@ pub(crate) fn build_subject_model(
             .next_back()
             .unwrap_or(f64::NAN);
     }
-    let thetas = fit
-        .poses
-        .val()
-        .try_into_vec_as::<f64>()
-        .map_err(|e| anyhow::anyhow!("pose vectors: {e:?}"))?;
-    let fitted = FittedPoses {
-        frames: frames
-            .keys
-            .iter()
-            .enumerate()
-            .map(|(i, (sequence, frame))| FittedFrame {
-                sequence: sequence.clone(),
-                frame: *frame,
-                theta: thetas[i * NUM_DOF..(i + 1) * NUM_DOF].to_vec(),
-            })
-            .collect(),
+    let fitted = fit.fitted_poses(
+        &frames,
         ik_pose_loss,
-        fit_losses: rows
-            .last()
+        rows.last()
             .filter(|r| r.step >= staged.ik_steps)
             .map(|r| r.loss.clone()),
-    };
+    )?;
     write_atomic(
         &poses_path,
         serde_json::to_string_pretty(&fitted)?.as_bytes(),

@@ -15,7 +15,6 @@ use anyhow::{Context, Result};
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
 use dhm_data::batch::{BatchPlan, BatchSource, ExampleLoader, PrefetchConfig, PrefetchLoader};
-use dhm_data::layout::SplitPart;
 use dhm_losses::{DeepHandMeshLoss, LossValues};
 use dhm_model::DeepHandMesh;
 use dhm_model::atomic::write_atomic;
@@ -258,13 +257,7 @@ pub fn train(config: &RunConfig, run: &Path, options: &TrainOptions) -> Result<T
         .check_hand_model(&config.hand_model_path(), s.hand.rig.num_vertices())
         .map_err(|e| anyhow::anyhow!("{}: {e}", config_path.display()))?;
     // Data.
-    let index = s.capture.layout.index_subject(config.data.subject)?;
-    let (samples, report) = s.capture.layout.build_samples(
-        &index,
-        &s.capture.split,
-        SplitPart::Train,
-        &s.capture.sample_requirements(),
-    )?;
+    let (samples, report) = s.capture.training_samples(config.data.subject)?;
     anyhow::ensure!(
         !samples.is_empty(),
         "no training samples in {} (split: {})",

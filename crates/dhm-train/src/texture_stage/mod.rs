@@ -16,10 +16,11 @@
 //! `metrics.jsonl`, `loss_curves.png`; resumes exactly), `OUT/config.json`
 //! (the source run's), `OUT/texture_stage.json` (this stage's settings),
 //! `OUT/fit/fitted_poses.json`, `OUT/checkpoints/` (the whole model), and
-//! `OUT/texture_report.{json,md}` with `texture_spread_{before,after}.png`:
-//! the per-texel standard deviation over the training frames in UV space
-//! and each vertex's tangential drift over the skin against the studio's
-//! exact meshes, before and after.
+//! `OUT/texture_report.{json,md}` with `texture_spread_{before,after,truth}.png`:
+//! the per-texel standard deviation over the training frames in UV space,
+//! and each vertex's sliding and drift over the skin against the studio's
+//! exact meshes, before and after (and the spread of the exact meshes
+//! themselves, the floor shading and resampling leave).
 
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -29,7 +30,7 @@ use anyhow::{Context, Result};
 use burn::module::{Module, Param};
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
 use dhm_data::batch::{Batch, BatchPlan, ExampleConfig, ExampleLoader};
-use dhm_data::layout::{Sample, SplitPart};
+use dhm_data::layout::Sample;
 use dhm_data::ply::read_ply;
 use dhm_data::synth::SynthRng;
 use dhm_losses::texture::TextureLossConfig;
@@ -49,7 +50,7 @@ use crate::checkpoint::{
 };
 use crate::run_config::{RunConfig, Schedule};
 use crate::run_setup::{Setup, setup, template_weights};
-use crate::staged::{FIT_DIR, FITTED_POSES, FitModel, FittedFrame, FittedPoses, Frames};
+use crate::staged::{FIT_DIR, FITTED_POSES, FitModel, FittedPoses, Frames};
 use crate::step::{
     BatchShape, StepInputs, StepTimes, TextureInputs, batch_tensors, ms, step_losses_with,
 };
@@ -210,413 +211,12 @@ pub struct TextureStageOptions {
     pub progress: bool,
 }
 
-/// Before and after of the stage, over every training frame at its fitted
-/// pose.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct TextureReport {
-    /// The source run.
-    pub from: PathBuf,
-    /// Training frames measured.
-    pub frames: usize,
-    /// The subject model of the source run.
-    pub before: SurfaceSliding,
-    /// The fine-tuned one.
-    pub after: SurfaceSliding,
-    /// The studio's exact meshes: the texel spread that shading, camera
-    /// responses and image resampling leave when nothing slides.
-    pub truth: SurfaceSliding,
-}
+mod measure;
+mod views;
 
-/// How much the surface slides between frames.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-pub struct SurfaceSliding {
-    /// Mean over texels seen in at least 3 frames of the per-texel
-    /// standard deviation of the frames' textures (0-1 colour units).
-    pub texel_spread: f64,
-    /// Texels counted in `texel_spread`.
-    pub texels: usize,
-    /// Mean length of the part of each vertex's error tangent to the true
-    /// surface (mm): sliding over the skin.
-    pub tangential_drift_mm: f64,
-    /// How much that tangential error changes from frame to frame (mm):
-    /// per vertex the standard deviation over the frames of its tangential
-    /// error in a frame that moves with the true skin, mean over vertices.
-    /// The supplement's "sliding"; a constant offset does not count.
-    pub sliding_mm: f64,
-    /// Mean length of the part along the true normal (mm): off the skin.
-    pub normal_error_mm: f64,
-    /// Mean vertex error (mm), the fitted pose's `V_err`.
-    pub v_err_mm: f64,
-    /// Mean joint error (mm), the fitted pose's `P_err`.
-    pub p_err_mm: f64,
-}
-
-/// The training frames' hand crops of every camera, as unwrapping views.
-struct FrameViews {
-    /// Per frame: (camera, image) of every camera with a crop.
-    views: Vec<Vec<(Camera, ColorImage)>>,
-}
-
-impl FrameViews {
-    fn load(
-        s: &Setup,
-        config: &RunConfig,
-        samples: &[Sample],
-        frames: &Frames,
-        size: u32,
-    ) -> Result<Self> {
-        let examples = ExampleConfig {
-            input: dhm_data::crop::ImageSize {
-                width: size,
-                height: size,
-            },
-            views: 1,
-            augmentation: dhm_data::augment::Augmentation::none(),
-            ..config.examples.clone()
-        };
-        let loader = ExampleLoader::new(
-            s.capture.layout.clone(),
-            config.data.subject,
-            &s.capture.cameras,
-            samples.to_vec(),
-            examples,
-            config.seed,
-        )?;
-        let mut views: Vec<Vec<(Camera, ColorImage)>> = vec![Vec::new(); frames.keys.len()];
-        let index: std::collections::HashMap<(String, u32), usize> = frames
-            .keys
-            .iter()
-            .enumerate()
-            .map(|(i, k)| (k.clone(), i))
-            .collect();
-        for (i, sample) in samples.iter().enumerate() {
-            let Some(&f) = index.get(&(sample.sequence.clone(), sample.frame)) else {
-                continue;
-            };
-            let (chw, camera) = loader.input_image(i)?;
-            views[f].push((camera, chw_to_color(&chw, size)));
-        }
-        Ok(Self { views })
-    }
-}
-
-fn chw_to_color(chw: &[f32], size: u32) -> ColorImage {
-    let n = (size * size) as usize;
-    ColorImage {
-        width: size,
-        height: size,
-        rgb: (0..n)
-            .map(|p| [chw[p], chw[n + p], chw[2 * n + p]])
-            .collect(),
-    }
-}
-
-/// The posed meshes (world, mm) and joints of `model` at the fitted poses
-/// of `frames`, root-aligned to each frame's annotated joints.
-fn posed_frames(
-    fit: &FitModel,
-    s: &Setup,
-    samples: &[Sample],
-    frames: &Frames,
-    device: &Device,
-) -> PosedFrames {
-    let nf = frames.keys.len();
-    let nj = dhm_skin::NUM_JOINTS;
-    let joints: Vec<f32> = frames
-        .first_sample
-        .iter()
-        .flat_map(|&i| samples[i].joints.joints.iter().flatten().map(|&x| x as f32))
-        .collect();
-    let valid: Vec<f32> = frames
-        .first_sample
-        .iter()
-        .flat_map(|&i| {
-            samples[i]
-                .joints
-                .valid
-                .iter()
-                .map(|&v| f32::from(u8::from(v)))
-        })
-        .collect();
-    let opts = (device, DType::F32);
-    let model = fit.model.clone().no_grad();
-    let theta = fit.poses.val().detach();
-    let pred = model.decode(
-        &s.hand.rig,
-        theta,
-        RootMode::Aligned {
-            target_joints: Tensor::from_data(TensorData::new(joints, [nf, nj, 3]), opts),
-            joint_weights: Some(Tensor::from_data(TensorData::new(valid, [nf, nj]), opts)),
-        },
-        dhm_skin::Kernels::Tensor,
-        None,
-    );
-    let verts = pred
-        .hand
-        .vertices
-        .into_data()
-        .try_into_vec_as::<f32>()
-        .expect("float data");
-    let nv = s.hand.rig.num_vertices();
-    let joints = pred
-        .hand
-        .joints
-        .into_data()
-        .try_into_vec_as::<f64>()
-        .expect("float data");
-    (
-        verts
-            .chunks_exact(3 * nv)
-            .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
-            .collect(),
-        joints
-            .chunks_exact(3 * nj)
-            .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
-            .collect(),
-    )
-}
-
-/// The mean of the textures of every view of one frame.
-fn frame_texture(
-    verts: &[[f32; 3]],
-    s: &Setup,
-    map: &TexelMap,
-    views: &[(Camera, ColorImage)],
-    unwrap: &UnwrapConfig,
-) -> UnwrappedTexture {
-    let textures: Vec<UnwrappedTexture> = views
-        .iter()
-        .map(|(camera, image)| {
-            unwrap_texture(
-                verts,
-                &s.hand.faces,
-                map,
-                ImageView { camera, image },
-                unwrap,
-            )
-        })
-        .collect();
-    mean_texture(&textures)
-}
-
-/// Texel spread, tangential drift and errors of posed meshes (`[F][V]`
-/// world mm) and joints (`[F][J]`) of every training frame against the
-/// studio's exact ones.
-#[allow(clippy::too_many_arguments)]
-fn measure_sliding(
-    posed: &PosedFrames,
-    s: &Setup,
-    samples: &[Sample],
-    frames: &Frames,
-    views: &FrameViews,
-    map: &TexelMap,
-    unwrap: &UnwrapConfig,
-    truth: &[TrueFrame],
-) -> (SurfaceSliding, Vec<Option<f64>>) {
-    let (verts, joints) = posed;
-    let textures: Vec<UnwrappedTexture> = verts
-        .iter()
-        .zip(&views.views)
-        .map(|(v, vs)| frame_texture(v, s, map, vs, unwrap))
-        .collect();
-    let spread = texel_spread(&textures, 3);
-    let seen: Vec<f64> = spread.iter().flatten().copied().collect();
-    let (mut tangential, mut normal, mut verr, mut perr) = (0.0, 0.0, 0.0, 0.0);
-    let (mut nvert, mut njoint) = (0usize, 0usize);
-    // Per vertex, its tangential error in a frame that moves with the true
-    // skin (the normal and the direction to a fixed neighbour): sums of the
-    // two coordinates and of their squares over the frames.
-    let nv = truth.first().map_or(0, |t| t.vertices.len());
-    let anchor = neighbour_of_each_vertex(s.hand.hand_model.faces(), nv);
-    let mut moments = vec![[0.0f64; 4]; nv];
-    for (f, t) in truth.iter().enumerate() {
-        for (k, (tv, n)) in t.vertices.iter().zip(&t.normals).enumerate() {
-            let p = verts[f][k].map(f64::from);
-            let d = sub(p, *tv);
-            let along = dot(d, *n);
-            let tang = sub(d, scale(*n, along));
-            tangential += dot(tang, tang).sqrt();
-            normal += along.abs();
-            verr += dot(d, d).sqrt();
-            nvert += 1;
-            let e = sub(t.vertices[anchor[k]], *tv);
-            let t1 = unit(sub(e, scale(*n, dot(e, *n))));
-            let t2 = cross(*n, t1);
-            let (a, b) = (dot(tang, t1), dot(tang, t2));
-            let m = &mut moments[k];
-            m[0] += a;
-            m[1] += b;
-            m[2] += a * a;
-            m[3] += b * b;
-        }
-        let valid = &samples[frames.first_sample[f]].joints.valid;
-        for (j, tj) in t.joints.iter().enumerate() {
-            if !valid[j] {
-                continue;
-            }
-            let d = sub(joints[f][j], *tj);
-            perr += dot(d, d).sqrt();
-            njoint += 1;
-        }
-    }
-    let nf = truth.len().max(1) as f64;
-    let sliding = moments
-        .iter()
-        .map(|m| {
-            let (ma, mb) = (m[0] / nf, m[1] / nf);
-            ((m[2] / nf - ma * ma).max(0.0) + (m[3] / nf - mb * mb).max(0.0)).sqrt()
-        })
-        .sum::<f64>()
-        / nv.max(1) as f64;
-    let n = nvert.max(1) as f64;
-    (
-        SurfaceSliding {
-            texel_spread: seen.iter().sum::<f64>() / seen.len().max(1) as f64,
-            texels: seen.len(),
-            tangential_drift_mm: tangential / n,
-            sliding_mm: sliding,
-            normal_error_mm: normal / n,
-            v_err_mm: verr / n,
-            p_err_mm: perr / njoint.max(1) as f64,
-        },
-        spread,
-    )
-}
-
-/// For each vertex, another vertex of the first face that holds it (the
-/// vertex itself when none does).
-fn neighbour_of_each_vertex(faces: &[[u32; 3]], nv: usize) -> Vec<usize> {
-    let mut out: Vec<usize> = (0..nv).collect();
-    let mut set = vec![false; nv];
-    for f in faces {
-        for k in 0..3 {
-            let v = f[k] as usize;
-            if v < nv && !set[v] {
-                out[v] = f[(k + 1) % 3] as usize;
-                set[v] = true;
-            }
-        }
-    }
-    out
-}
-
-fn sub(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [a[0] - b[0], a[1] - b[1], a[2] - b[2]]
-}
-
-fn dot(a: [f64; 3], b: [f64; 3]) -> f64 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn scale(a: [f64; 3], s: f64) -> [f64; 3] {
-    a.map(|x| x * s)
-}
-
-fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
-fn unit(a: [f64; 3]) -> [f64; 3] {
-    let l = dot(a, a).sqrt();
-    if l > 0.0 { scale(a, 1.0 / l) } else { a }
-}
-
-/// Posed meshes `[F][V]` (world mm) and joints `[F][J]` of the training
-/// frames.
-type PosedFrames = (Vec<Vec<[f32; 3]>>, Vec<Vec<[f64; 3]>>);
-
-/// One training frame of the studio: its exact mesh (world mm), the mesh's
-/// vertex normals and the annotated joints.
-struct TrueFrame {
-    vertices: Vec<[f64; 3]>,
-    normals: Vec<[f64; 3]>,
-    joints: Vec<[f64; 3]>,
-}
-
-impl TrueFrame {
-    /// The truth as posed meshes and joints, for [`measure_sliding`].
-    fn posed(truth: &[TrueFrame]) -> PosedFrames {
-        (
-            truth
-                .iter()
-                .map(|t| t.vertices.iter().map(|p| p.map(|x| x as f32)).collect())
-                .collect(),
-            truth.iter().map(|t| t.joints.clone()).collect(),
-        )
-    }
-}
-
-/// The studio's exact mesh of every training frame (world mm), its vertex
-/// normals and the exact joints (the annotations when noise-free).
-fn true_frames(
-    s: &Setup,
-    config: &RunConfig,
-    samples: &[Sample],
-    frames: &Frames,
-) -> Result<Vec<TrueFrame>> {
-    let nv = s.hand.rig.num_vertices();
-    frames
-        .keys
-        .iter()
-        .zip(&frames.first_sample)
-        .map(|((_, frame), &i)| {
-            let path = s.capture.layout.scan_path(config.data.subject, *frame);
-            let mesh = read_ply(&path)?;
-            anyhow::ensure!(
-                mesh.positions.len() == nv,
-                "{}: {} vertices, but the hand model has {nv}: the tangential drift needs the studio's scans (same topology)",
-                path.display(),
-                mesh.positions.len()
-            );
-            let mut normals = vec![[0.0f64; 3]; nv];
-            for t in &mesh.triangles {
-                let p = t.map(|k| mesh.positions[k as usize]);
-                let e1 = [p[1][0] - p[0][0], p[1][1] - p[0][1], p[1][2] - p[0][2]];
-                let e2 = [p[2][0] - p[0][0], p[2][1] - p[0][1], p[2][2] - p[0][2]];
-                let n = [
-                    e1[1] * e2[2] - e1[2] * e2[1],
-                    e1[2] * e2[0] - e1[0] * e2[2],
-                    e1[0] * e2[1] - e1[1] * e2[0],
-                ];
-                for &k in t {
-                    for d in 0..3 {
-                        normals[k as usize][d] += n[d];
-                    }
-                }
-            }
-            for n in &mut normals {
-                let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt().max(1e-12);
-                *n = n.map(|x| x / l);
-            }
-            Ok(TrueFrame {
-                vertices: mesh.positions,
-                normals,
-                joints: samples[i].joints.joints.to_vec(),
-            })
-        })
-        .collect()
-}
-
-/// A grey PNG of a texel spread map (0 black ... 0.1 and above white;
-/// texels seen too rarely dark blue).
-fn spread_png(spread: &[Option<f64>], size: u32) -> Result<Vec<u8>> {
-    let mut img = image::RgbImage::new(size, size);
-    for (t, v) in spread.iter().enumerate() {
-        let p = match v {
-            Some(x) => {
-                let g = (x / 0.1).clamp(0.0, 1.0) * 255.0;
-                [g as u8; 3]
-            }
-            None => [10, 20, 60],
-        };
-        img.put_pixel(t as u32 % size, t as u32 / size, image::Rgb(p));
-    }
-    Ok(dhm_raster::rgb_png(&img)?)
-}
+pub use measure::{SurfaceSliding, TextureReport, report_markdown};
+use measure::{TrueFrame, measure_sliding, spread_png, texture_png, true_frames};
+use views::{FrameViews, PosedFrames, frame_texture, posed_frames};
 
 /// The hand model's texture coordinates as a texel map of `size`; errors
 /// when the model has none.
@@ -685,13 +285,7 @@ pub fn train_texture(options: &TextureStageOptions) -> Result<TextureReport> {
     };
     let s = setup(&stage_config, &device)?;
     let map = texel_map(&s, st.texture_size)?;
-    let index = s.capture.layout.index_subject(config.data.subject)?;
-    let (samples, _) = s.capture.layout.build_samples(
-        &index,
-        &s.capture.split,
-        SplitPart::Train,
-        &s.capture.sample_requirements(),
-    )?;
+    let (samples, _) = s.capture.training_samples(config.data.subject)?;
     let frames = Frames::new(&samples);
     let nf = frames.keys.len();
     let fitted = FittedPoses::read(&fitted_path)?;
@@ -951,25 +545,7 @@ fn write_outputs(
         &out.join("config.json"),
         serde_json::to_string_pretty(config)?.as_bytes(),
     )?;
-    let thetas = fit
-        .poses
-        .val()
-        .try_into_vec_as::<f64>()
-        .map_err(|e| anyhow::anyhow!("pose vectors: {e:?}"))?;
-    let poses = FittedPoses {
-        frames: frames
-            .keys
-            .iter()
-            .enumerate()
-            .map(|(i, (sequence, frame))| FittedFrame {
-                sequence: sequence.clone(),
-                frame: *frame,
-                theta: thetas[i * NUM_DOF..(i + 1) * NUM_DOF].to_vec(),
-            })
-            .collect(),
-        ik_pose_loss: f64::NAN,
-        fit_losses: None,
-    };
+    let poses = fit.fitted_poses(frames, f64::NAN, None)?;
     let fit_dir = out.join(FIT_DIR);
     std::fs::create_dir_all(&fit_dir).with_context(|| format!("{}", fit_dir.display()))?;
     write_atomic(
@@ -993,47 +569,6 @@ fn write_outputs(
     )?;
     prune_checkpoints(out, 1)?;
     Ok(())
-}
-
-fn texture_png(t: &UnwrappedTexture) -> Result<Vec<u8>> {
-    let rgb: Vec<u8> = t
-        .rgb
-        .iter()
-        .zip(&t.visible)
-        .flat_map(|(c, &v)| {
-            if v {
-                c.map(|x| (x * 255.0).round().clamp(0.0, 255.0) as u8)
-            } else {
-                [10, 20, 60]
-            }
-        })
-        .collect();
-    let img = image::RgbImage::from_raw(t.size, t.size, rgb).expect("size matches");
-    Ok(dhm_raster::rgb_png(&img)?)
-}
-
-/// The report as a Markdown table.
-pub fn report_markdown(r: &TextureReport) -> String {
-    let row = |name: &str, m: &SurfaceSliding| {
-        format!(
-            "| {name} | {:.4} | {} | {:.3} | {:.3} | {:.3} | {:.3} | {:.3} |\n",
-            m.texel_spread,
-            m.texels,
-            m.sliding_mm,
-            m.tangential_drift_mm,
-            m.normal_error_mm,
-            m.v_err_mm,
-            m.p_err_mm
-        )
-    };
-    format!(
-        "# Texture stage\n\nThe subject model of `{}` at the fitted poses of its {} training frames, before and after the texture stage. Texel spread: the per-texel standard deviation of the frames' textures in UV space (0-1 colour), mean over texels seen in at least 3 frames; sliding: per vertex the standard deviation over the frames of its error tangent to the true skin (in a frame moving with the skin), mean over vertices (mm); tangential drift and normal error: the mean length of that error's part tangent to the true surface and along its normal (mm).\n\n| model | texel spread | texels | sliding (mm) | tangential drift (mm) | normal error (mm) | V_err (mm) | P_err (mm) |\n|---|---:|---:|---:|---:|---:|---:|---:|\n{}{}{}",
-        r.from.display(),
-        r.frames,
-        row("before", &r.before),
-        row("after", &r.after),
-        row("ground truth", &r.truth)
-    )
 }
 
 #[cfg(test)]
