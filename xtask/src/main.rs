@@ -2,6 +2,7 @@
 
 mod ablations;
 mod ci;
+mod cross_identity;
 mod device_kit;
 mod general;
 mod import_hand;
@@ -49,6 +50,12 @@ enum Command {
     /// network or toolchain: the `dhm` binary with wgpu (stripped, xz) and
     /// the Vulkan/GL loader packages, in `.device-kit/`.
     DeviceKit(device_kit::DeviceKitArgs),
+    /// The cross-identity experiment: a capture of several subjects, one
+    /// decoder with learned identity codes on the first ones, each held-out
+    /// subject's code fitted from 1, 5 and 20 frames, a personalised model
+    /// per held-out subject; writes `OUT/cross_identity.md` and `.json` and
+    /// `OUT/identity_space.png` (finished steps are skipped, so it resumes).
+    CrossIdentity(cross_identity::CrossIdentityArgs),
 }
 
 fn main() -> Result<()> {
@@ -58,6 +65,7 @@ fn main() -> Result<()> {
         Command::Ci(args) => ci::run(&args),
         Command::Train(args) => train::run(&args),
         Command::Ablations(args) => ablations::run(&args),
+        Command::CrossIdentity(args) => cross_identity::run(&args),
         Command::General(args) => general::run(&args),
         Command::DeviceKit(args) => device_kit::run(&args),
     }

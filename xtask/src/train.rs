@@ -185,7 +185,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             "xtask train: generating the synthetic capture in {}",
             args.data.display()
         );
-        let s = run_synth(
+        let s = &run_synth(
             &dhm_model::bundled_hand_model_dir(),
             &args.data,
             args.subject,
@@ -194,7 +194,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 preset,
                 ..Default::default()
             },
-        )?;
+        )?[0];
         eprintln!(
             "xtask train: {} frames x {} cameras ({} images)",
             s.frames,

@@ -268,3 +268,41 @@ fn a_textured_capture_writes_its_texture_and_camera_responses() {
         }
     }
 }
+
+#[test]
+fn several_subjects_share_the_cameras_and_differ_in_shape() {
+    let (config, lib) = tiny_config(5);
+    let dir = tempfile::tempdir().unwrap();
+    let summaries = dhm_data::synth::synthesize_subjects(&config, 2, &lib, dir.path()).unwrap();
+    assert_eq!(summaries.len(), 2);
+    let layout = DatasetLayout::new(dir.path());
+    let mut shapes = Vec::new();
+    for subject in [3, 4] {
+        // Each subject is a capture of its own, readable as such.
+        let index = layout.index_subject(subject).unwrap();
+        let split: SplitConfig =
+            serde_json::from_str(&std::fs::read_to_string(splits_path(dir.path())).unwrap())
+                .unwrap();
+        let req = SampleRequirements::default();
+        let (train, _) = layout
+            .build_samples(&index, &split, SplitPart::Train, &req)
+            .unwrap();
+        assert_eq!(train.len(), 3, "subject {subject}: 1 frame x 3 cameras");
+        let shape: SubjectShape = serde_json::from_str(
+            &std::fs::read_to_string(subject_path(dir.path(), subject)).unwrap(),
+        )
+        .unwrap();
+        shapes.push(shape);
+    }
+    assert_ne!(shapes[0], shapes[1], "two people");
+    // The second subject is the capture of seed + 1 on its own.
+    let (mut alone, _) = tiny_config(6);
+    alone.subject = 4;
+    let other = tempfile::tempdir().unwrap();
+    synthesize(&alone, &lib, other.path()).unwrap();
+    let again: SubjectShape =
+        serde_json::from_str(&std::fs::read_to_string(subject_path(other.path(), 4)).unwrap())
+            .unwrap();
+    assert_eq!(again, shapes[1]);
+    assert!(dhm_data::synth::synthesize_subjects(&config, 0, &lib, other.path()).is_err());
+}

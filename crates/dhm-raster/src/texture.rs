@@ -9,7 +9,8 @@
 //! in OBJ). A texel covered by face `f` with barycentrics `b` is the surface
 //! point `X = Σ_k b_k v_{f,k}`; unwrapping a view samples the image
 //! bilinearly at `π(X)` where `X` is visible: in front of the camera, on a
-//! face turned towards it, inside the image, and within a depth tolerance
+//! face turned towards it (at the face's centroid), inside the image, and
+//! within a depth tolerance
 //! of the view's z-buffer at the nearest pixel. Texel ownership and
 //! visibility are held fixed in the backward (as the depth renderer holds
 //! pixel ownership): the gradient is that of the bilinear sample through
@@ -225,6 +226,10 @@ pub struct UnwrapConfig {
     /// A texel's face must turn towards the camera by at least this cosine
     /// (grazing views smear the texture). Default 0.2.
     pub min_facing_cos: f64,
+    /// The visibility z-buffer is drawn at `1 / visibility_scale` of the
+    /// image's size (1 = full size; 2 = a quarter of the pixels, for speed;
+    /// widen the depth tolerance with it). Default 1.
+    pub visibility_scale: u32,
 }
 
 impl Default for UnwrapConfig {
@@ -233,7 +238,25 @@ impl Default for UnwrapConfig {
             raster: RasterConfig::default(),
             depth_tolerance_mm: 1.5,
             min_facing_cos: 0.2,
+            visibility_scale: 1,
         }
+    }
+}
+
+impl UnwrapConfig {
+    /// The camera the visibility z-buffer is drawn with: `camera` itself,
+    /// or at `1 / visibility_scale` of its size.
+    fn visibility_camera(&self, camera: &Camera) -> Camera {
+        let s = self.visibility_scale.max(1);
+        if s == 1 {
+            return camera.clone();
+        }
+        let k = 1.0 / s as f64;
+        camera.with_crop(
+            [[k, 0.0, 0.0], [0.0, k, 0.0]],
+            camera.width.div_ceil(s),
+            camera.height.div_ceil(s),
+        )
     }
 }
 
@@ -267,18 +290,24 @@ struct TexelJacobian {
 }
 
 /// Unwraps one view; with `with_jacobian` also each visible texel's
-/// `∂T/∂X`. `zbuffer` is the view's depth (0 = background).
+/// `∂T/∂X`. `zbuffer` is the view's depth (0 = background) and `cam_verts`
+/// the mesh's vertices in its camera frame (both from the z-buffer pass).
 fn unwrap_view(
-    verts: &[[f32; 3]],
     faces: &Faces,
     map: &TexelMap,
     view: ImageView,
     zbuffer: &[f32],
+    cam_verts: &[[f64; 3]],
     config: &UnwrapConfig,
     with_jacobian: bool,
 ) -> (UnwrappedTexture, Vec<TexelJacobian>) {
     let cam = view.camera;
-    let (w, h) = (cam.width as usize, cam.height as usize);
+    let scale = config.visibility_scale.max(1);
+    let (w, h) = (
+        cam.width.div_ceil(scale) as usize,
+        cam.height.div_ceil(scale) as usize,
+    );
+    let inv_scale = 1.0 / scale as f64;
     let n = map.face.len();
     let mut out = UnwrappedTexture {
         size: map.size,
@@ -287,43 +316,42 @@ fn unwrap_view(
     };
     let mut jac = Vec::new();
     let m = cam.image_from_normalized();
+    // Per face, whether it turns towards the camera (decided once, at its
+    // centroid; 0 = not yet, 1 = yes, 2 = no).
+    let mut facing = vec![0u8; faces.len()];
+    let near = config.raster.near as f64;
     for t in 0..n {
         let f = map.face[t];
         if f == NO_TEXEL_FACE {
             continue;
         }
-        let b = &map.bary[t];
-        let x = surface_point(verts, faces, f, b);
-        let p = cam.camera_from_world(x);
-        if p[2] <= config.raster.near as f64 {
-            continue;
-        }
-        // Facing: the face normal against the direction to the camera.
         let tri = faces.indices()[f as usize];
-        let q = tri.map(|k| verts[k as usize].map(f64::from));
-        let e1 = [q[1][0] - q[0][0], q[1][1] - q[0][1], q[1][2] - q[0][2]];
-        let e2 = [q[2][0] - q[0][0], q[2][1] - q[0][1], q[2][2] - q[0][2]];
-        let nrm = [
-            e1[1] * e2[2] - e1[2] * e2[1],
-            e1[2] * e2[0] - e1[0] * e2[2],
-            e1[0] * e2[1] - e1[1] * e2[0],
-        ];
-        let to_cam = [
-            cam.campos[0] - x[0],
-            cam.campos[1] - x[1],
-            cam.campos[2] - x[2],
-        ];
-        let dot = nrm[0] * to_cam[0] + nrm[1] * to_cam[1] + nrm[2] * to_cam[2];
-        let norms = (nrm.iter().map(|a| a * a).sum::<f64>()
-            * to_cam.iter().map(|a| a * a).sum::<f64>())
-        .sqrt();
-        if !(norms > 0.0 && dot >= config.min_facing_cos * norms) {
+        let q = tri.map(|k| cam_verts[k as usize]);
+        let seen_face = &mut facing[f as usize];
+        if *seen_face == 0 {
+            *seen_face = if faces_camera(q, config.min_facing_cos) {
+                1
+            } else {
+                2
+            };
+        }
+        if *seen_face != 1 {
             continue;
         }
-        let (xn, yn) = (p[0] / p[2], p[1] / p[2]);
+        // The camera transform is affine: the texel's camera-space point is
+        // the barycentric mix of its face's camera-space vertices.
+        let b = &map.bary[t];
+        let p: [f64; 3] = std::array::from_fn(|d| {
+            b[0] as f64 * q[0][d] + b[1] as f64 * q[1][d] + b[2] as f64 * q[2][d]
+        });
+        if p[2] <= near {
+            continue;
+        }
+        let iz = 1.0 / p[2];
+        let (xn, yn) = (p[0] * iz, p[1] * iz);
         let u = m[0][0] * xn + m[0][1] * yn + m[0][2];
         let v = m[1][0] * xn + m[1][1] * yn + m[1][2];
-        let (pi, pj) = (u.round(), v.round());
+        let (pi, pj) = ((u * inv_scale).round(), (v * inv_scale).round());
         if !(pi >= 0.0 && pj >= 0.0 && pi < w as f64 && pj < h as f64) {
             continue;
         }
@@ -338,7 +366,6 @@ fn unwrap_view(
         out.rgb[t] = s.value.map(|c| c as f32);
         if with_jacobian {
             // ∂(xn, yn)/∂p, then ∂(u, v)/∂p, then through R to world.
-            let iz = 1.0 / p[2];
             let dxn = [iz, 0.0, -xn * iz];
             let dyn_ = [0.0, iz, -yn * iz];
             let du_dp: [f64; 3] = std::array::from_fn(|d| m[0][0] * dxn[d] + m[0][1] * dyn_[d]);
@@ -360,6 +387,23 @@ fn unwrap_view(
     (out, jac)
 }
 
+/// Whether a face (camera-space corners) turns towards the camera at the
+/// origin by at least `min_cos`, measured at its centroid.
+fn faces_camera(q: [[f64; 3]; 3], min_cos: f64) -> bool {
+    let e1 = [q[1][0] - q[0][0], q[1][1] - q[0][1], q[1][2] - q[0][2]];
+    let e2 = [q[2][0] - q[0][0], q[2][1] - q[0][1], q[2][2] - q[0][2]];
+    let nrm = [
+        e1[1] * e2[2] - e1[2] * e2[1],
+        e1[2] * e2[0] - e1[0] * e2[2],
+        e1[0] * e2[1] - e1[1] * e2[0],
+    ];
+    let to_cam: [f64; 3] = std::array::from_fn(|d| -(q[0][d] + q[1][d] + q[2][d]) / 3.0);
+    let dot = nrm[0] * to_cam[0] + nrm[1] * to_cam[1] + nrm[2] * to_cam[2];
+    let norms =
+        (nrm.iter().map(|a| a * a).sum::<f64>() * to_cam.iter().map(|a| a * a).sum::<f64>()).sqrt();
+    norms > 0.0 && dot >= min_cos * norms
+}
+
 /// Unwraps one view of one mesh into the texture of `map` (no gradient).
 ///
 /// # Shapes
@@ -374,20 +418,11 @@ pub fn unwrap_texture(
     assert_eq!(verts.len(), faces.num_verts(), "verts: expected [V]");
     check_image(view);
     SCRATCH.with_borrow_mut(|scratch| {
+        let vis = config.visibility_camera(view.camera);
         let mut depth = std::mem::take(&mut scratch.depth);
-        depth.resize(
-            view.camera.width as usize * view.camera.height as usize,
-            0.0,
-        );
-        zbuffer_view(
-            verts,
-            faces,
-            view.camera,
-            &config.raster,
-            &mut depth,
-            scratch,
-        );
-        let (t, _) = unwrap_view(verts, faces, map, view, &depth, config, false);
+        depth.resize(vis.width as usize * vis.height as usize, 0.0);
+        zbuffer_view(verts, faces, &vis, &config.raster, &mut depth, scratch);
+        let (t, _) = unwrap_view(faces, map, view, &depth, &scratch.proj.cam, config, false);
         scratch.depth = depth;
         t
     })
@@ -551,13 +586,19 @@ pub(crate) fn texture_objective_host(
             check_image(view);
             let vb = &verts[b * nv..(b + 1) * nv];
             let (texture, jac) = SCRATCH.with_borrow_mut(|scratch| {
+                let vis = config.visibility_camera(view.camera);
                 let mut depth = std::mem::take(&mut scratch.depth);
-                depth.resize(
-                    view.camera.width as usize * view.camera.height as usize,
-                    0.0,
+                depth.resize(vis.width as usize * vis.height as usize, 0.0);
+                zbuffer_view(vb, faces, &vis, &config.raster, &mut depth, scratch);
+                let r = unwrap_view(
+                    faces,
+                    map,
+                    view,
+                    &depth,
+                    &scratch.proj.cam,
+                    config,
+                    with_grad,
                 );
-                zbuffer_view(vb, faces, view.camera, &config.raster, &mut depth, scratch);
-                let r = unwrap_view(vb, faces, map, view, &depth, config, with_grad);
                 scratch.depth = depth;
                 r
             });

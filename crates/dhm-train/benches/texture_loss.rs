@@ -161,6 +161,10 @@ fn verts_tensor(f: &Fixture, device: &Device) -> Tensor<3> {
 /// L_tex of B = 8 meshes, 4 views each, T = 256: forward and backward.
 #[divan::bench(sample_count = 10, sample_size = 1)]
 fn texture_loss(bencher: divan::Bencher) {
+    texture_loss_with(bencher, &UnwrapConfig::default());
+}
+
+fn texture_loss_with(bencher: divan::Bencher, unwrap: &UnwrapConfig) {
     let f = fixture();
     let device = Device::flex().autodiff();
     let base = verts_tensor(f, &device);
@@ -189,14 +193,7 @@ fn texture_loss(bencher: divan::Bencher) {
     };
     bencher.bench(|| {
         let x = base.clone().detach().require_grad();
-        let out = unwrap_texture_objective(
-            x.clone(),
-            &f.faces,
-            &f.map,
-            &views,
-            &UnwrapConfig::default(),
-            &objective,
-        );
+        let out = unwrap_texture_objective(x.clone(), &f.faces, &f.map, &views, unwrap, &objective);
         let grads = out.sum.backward();
         x.grad(&grads).unwrap().into_data()
     });
@@ -225,6 +222,20 @@ fn depth_loss(bencher: divan::Bencher) {
         let grads = out.sum.backward();
         x.grad(&grads).unwrap().into_data()
     });
+}
+
+/// `texture_loss` with the visibility z-buffer at half the image's size
+/// (`UnwrapConfig::visibility_scale = 2`, depth tolerance 2 mm).
+#[divan::bench(sample_count = 10, sample_size = 1)]
+fn texture_loss_half_size_visibility(bencher: divan::Bencher) {
+    texture_loss_with(
+        bencher,
+        &UnwrapConfig {
+            visibility_scale: 2,
+            depth_tolerance_mm: 2.0,
+            ..UnwrapConfig::default()
+        },
+    );
 }
 
 /// The unwrapping alone (the same 32 views, no loss, no gradient): how

@@ -404,7 +404,10 @@ pub const GT_POSE_SUFFIX: &str = "_gt_pose";
 /// personalised model (skeleton, identity and pose correctives) fits the
 /// subject from how well the encoder generalises; `None` without a
 /// ground-truth file.
-fn evaluate_gt_pose(loaded: &LoadedRun, split: EvalSplit) -> Result<Option<ModelAccumulator>> {
+pub(crate) fn evaluate_gt_pose(
+    loaded: &LoadedRun,
+    split: EvalSplit,
+) -> Result<Option<ModelAccumulator>> {
     let c = &loaded.config;
     let path = dhm_data::synth::ground_truth_path(&c.data.root, c.data.subject);
     if !path.is_file() {

@@ -5,6 +5,7 @@
 pub mod alloc;
 pub mod backend;
 pub mod checkpoint;
+pub mod cross_identity;
 pub mod eval_cmd;
 pub mod export_cmd;
 pub mod fused_adam;

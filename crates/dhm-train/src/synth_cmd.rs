@@ -5,7 +5,8 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use dhm_data::synth::{
-    PoseLibrary, SequenceSpec, SkinLook, SynthConfig, SynthPreset, SynthSummary, synthesize,
+    PoseLibrary, SequenceSpec, SkinLook, SynthConfig, SynthPreset, SynthSummary,
+    synthesize_subjects,
 };
 
 /// Preset names of the command line.
@@ -75,7 +76,7 @@ impl From<SkinArg> for SkinLook {
 }
 
 /// What a capture holds beyond its subject and seed.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CaptureOptions {
     /// Size preset.
     pub preset: SynthPresetArg,
@@ -86,16 +87,31 @@ pub struct CaptureOptions {
     pub train_poses: TrainPosesArg,
     /// Which skin.
     pub skin: SkinArg,
+    /// Subjects in the root: the first with the given subject number and
+    /// seed, each next one with both plus one.
+    pub subjects: u32,
 }
 
-/// Runs the studio with the bundled pose asset.
+impl Default for CaptureOptions {
+    fn default() -> Self {
+        Self {
+            preset: SynthPresetArg::default(),
+            train_frames: None,
+            train_poses: TrainPosesArg::default(),
+            skin: SkinArg::default(),
+            subjects: 1,
+        }
+    }
+}
+
+/// Runs the studio with the bundled pose asset; one summary per subject.
 pub fn run_synth(
     hand_model: &Path,
     out: &Path,
     subject: u32,
     seed: u64,
     options: &CaptureOptions,
-) -> Result<SynthSummary> {
+) -> Result<Vec<SynthSummary>> {
     let library = PoseLibrary::bundled().context("bundled pose asset")?;
     let mut config = synth_config(
         hand_model,
@@ -110,7 +126,8 @@ pub fn run_synth(
             all_pose_sequences(&library, options.train_frames.unwrap_or(ALL_POSES_FRAMES));
     }
     config.skin = options.skin.into();
-    synthesize(&config, &library, out).with_context(|| format!("synthesise into {}", out.display()))
+    synthesize_subjects(&config, options.subjects, &library, out)
+        .with_context(|| format!("synthesise into {}", out.display()))
 }
 
 /// Every training pose of `library`, chained four to a sequence.

@@ -208,6 +208,33 @@ pub(super) fn rest_and_contact(
     (rest, contact)
 }
 
+/// Runs the studio for `count` subjects into one dataset root, as the
+/// authors' data holds several: subject `config.subject + k` is drawn with
+/// seed `config.seed + k` (a different person: bone lengths, thickness,
+/// palm width, bulges, skin) and captured in the same poses by the same
+/// cameras; every subject has its own `subject_N` folders and ground-truth
+/// files. Returns each subject's summary.
+pub fn synthesize_subjects(
+    config: &SynthConfig,
+    count: u32,
+    library: &PoseLibrary,
+    out: &Path,
+) -> Result<Vec<SynthSummary>, SynthError> {
+    if count == 0 {
+        return Err(config_error("subjects", "must be at least 1"));
+    }
+    (0..count)
+        .map(|k| {
+            let c = SynthConfig {
+                subject: config.subject + k,
+                seed: config.seed + k as u64,
+                ..config.clone()
+            };
+            synthesize(&c, library, out)
+        })
+        .collect()
+}
+
 /// Runs the studio: writes the whole dataset under `out` (see the module
 /// docs) and returns what it wrote. The pose names come from `library`.
 pub fn synthesize(

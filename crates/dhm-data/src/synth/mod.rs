@@ -31,6 +31,10 @@
 //! out of the fingertips' volume (contact deformation: a fingertip dents the
 //! palm instead of passing through it; see `ContactModel`).
 //!
+//! [`synthesize_subjects`] writes several subjects into one root (subject
+//! `N + k` drawn with seed `seed + k`, the same cameras and poses), as the
+//! authors' data holds several.
+//!
 //! Everything is deterministic for a seed: every frame draws from its own
 //! generator seeded by `(seed, frame)`, and the cameras of a frame are
 //! rendered in parallel with rayon without any randomness.

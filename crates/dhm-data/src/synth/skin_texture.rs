@@ -38,6 +38,10 @@ pub enum SkinLook {
     Textured,
 }
 
+/// Relative brightness variation of the pigment: of the 5 mm and 1.7 mm
+/// noise, and the darkening at the freckles' centres.
+pub const PIGMENT_CONTRAST: [f64; 3] = [0.25, 0.15, 0.4];
+
 /// Side of the studio's skin textures (texels).
 pub const SKIN_TEXTURE_SIZE: u32 = 1024;
 
@@ -197,7 +201,12 @@ pub fn skin_texture(
             e1[0] * e2[1] - e1[1] * e2[0],
         ]);
         // Pigment.
-        let bright = 1.0 + 0.10 * value_noise(x, 5.0, seed) + 0.06 * value_noise(x, 1.7, seed ^ 1);
+        let bright = 1.0
+            + PIGMENT_CONTRAST[0] * value_noise(x, 5.0, seed)
+            + PIGMENT_CONTRAST[1] * value_noise(x, 1.7, seed ^ 1);
+        // Freckles: the peaks of a finer noise, darker.
+        let freckle = ((value_noise(x, 1.2, seed ^ 3) - 0.45) / 0.25).clamp(0.0, 1.0);
+        let bright = bright * (1.0 - PIGMENT_CONTRAST[2] * freckle);
         let red = 0.04 * value_noise(x, 9.0, seed ^ 2);
         let mut c = [
             base[0] * bright + red,

@@ -737,10 +737,23 @@ impl HandDecoder {
         let [d] = code.dims();
         let beta = code.reshape([1, d]);
         let leaf = |y: Tensor<2>, n: usize| Tensor::from_inner(y.reshape([n, v, 3])).require_grad();
-        let identity = self.identity_vertex.as_ref().map(|mlp| {
-            let (y, tape) = mlp.forward_taped(beta.clone(), kernels);
-            (tape, leaf(y, 1))
-        });
+        // A learned (tracked) code needs the input gradient, which the
+        // hand-written backward does not form: that corrective stays on
+        // the graph.
+        let code_learned = beta.is_tracked();
+        let identity = self
+            .identity_vertex
+            .as_ref()
+            .filter(|_| !code_learned)
+            .map(|mlp| {
+                let (y, tape) = mlp.forward_taped(beta.clone(), kernels);
+                (tape, leaf(y, 1))
+            });
+        let identity_on_graph = self
+            .identity_vertex
+            .as_ref()
+            .filter(|_| code_learned)
+            .map(|mlp| mlp.forward(beta.clone()).reshape([1, v, 3]));
         let pose = self.pose_vertex.as_ref().map(|mlp| {
             let input = match self.layout {
                 DecoderLayout::Paper => theta.clone(),
@@ -755,7 +768,11 @@ impl HandDecoder {
                     .reshape([1, j, 3])
                     .expand([b, j, 3])
             }),
-            identity_vertex: identity.as_ref().map(|(_, l)| l.clone().expand([b, v, 3])),
+            identity_vertex: identity
+                .as_ref()
+                .map(|(_, l)| l.clone())
+                .or(identity_on_graph)
+                .map(|m| m.expand([b, v, 3])),
             pose_vertex: pose.as_ref().map(|(_, l)| l.clone()),
             skinning_weights: self
                 .skinning_weight
@@ -781,6 +798,25 @@ impl HandDecoder {
     /// - returns `[identity_dim]`
     pub fn identity_code(&self) -> Tensor<1> {
         self.identity_code.value()
+    }
+
+    /// This decoder with another identity code: the same networks (their
+    /// parameters keep their ids, so gradients collected on the result
+    /// belong to `self`), a code buffer of its own. A tracked `code` (a row
+    /// of learned codes, as cross-identity training has) makes the
+    /// beta-only correctives differentiable w.r.t. it: the identity vertex
+    /// corrective then stays on the autodiff graph in
+    /// [`HandDecoder::forward_with_tape`].
+    ///
+    /// # Shapes
+    /// - code: `[identity_dim]`
+    pub fn with_identity_code(&self, code: Tensor<1>) -> Self {
+        let [d] = self.identity_code.value().dims();
+        assert_shape!(code, [d]);
+        Self {
+            identity_code: RunningState::new(code),
+            ..self.clone()
+        }
     }
 
     /// Which network variant this is.
@@ -1421,6 +1457,77 @@ mod tests {
                 1e-6,
             );
             assert_eq!(checked, 3 * 16, "four MLPs x (2 weights + 2 biases)");
+        }
+    }
+
+    /// A learned code ([`HandDecoder::with_identity_code`] with a tracked
+    /// tensor): through [`HandDecoder::forward_with_tape`] its gradient
+    /// matches f64 central differences of the plain forward, the outputs
+    /// match the plain forward with that code, and the networks' parameter
+    /// gradients are still collected.
+    #[test]
+    fn a_learned_code_gets_its_gradient_through_the_taped_forward() {
+        let device = Device::flex().autodiff();
+        let (decoder, theta, euler) = f64_problem(DecoderLayout::Paper, 5, 2, &device);
+        let d = decoder.identity_code().dims()[0];
+        let mut rng = SplitMix64::new(31);
+        let start: Vec<f64> = (0..d).map(|_| rng.uniform(-1.0, 1.0)).collect();
+        let code = |c: &[f64], device: &Device| {
+            Tensor::<1>::from_data(TensorData::new(c.to_vec(), [d]), (device, DType::F64))
+        };
+        let plain_device = device.clone().inner();
+        let leaf = code(&start, &device).require_grad();
+        let learned = decoder.with_identity_code(leaf.clone());
+        let (out, tape) = learned.forward_with_tape(theta.clone(), euler.clone(), Kernels::Host);
+        let plain_out = decoder
+            .valid()
+            .with_identity_code(code(&start, &plain_device))
+            .forward(
+                theta.clone().without_autodiff(),
+                euler.clone().without_autodiff(),
+            );
+        for (a, b) in [
+            (out.skeleton.clone(), plain_out.skeleton.clone()),
+            (
+                out.identity_vertex.clone(),
+                plain_out.identity_vertex.clone(),
+            ),
+            (out.pose_vertex.clone(), plain_out.pose_vertex.clone()),
+        ] {
+            for (x, y) in values(a.unwrap()).iter().zip(values(b.unwrap())) {
+                assert!((x - y).abs() < 1e-12, "outputs {x} vs {y}");
+            }
+        }
+        let mut grads = nonlinear_loss(out).backward();
+        let g = values(leaf.grad(&grads).expect("the code has a gradient"));
+        let mut params = GradientsParams::from_module(&mut grads, &learned);
+        tape.register_grads(&learned, &grads, &mut params);
+        let fc1 = decoder.identity_vertex.as_ref().unwrap().fc1.weight.id;
+        assert!(
+            params.get::<2>(fc1).is_some(),
+            "identity corrective weights"
+        );
+        let pose_fc1 = decoder.pose_vertex.as_ref().unwrap().fc1.weight.id;
+        assert!(
+            params.get::<2>(pose_fc1).is_some(),
+            "pose corrective weights"
+        );
+        let plain = decoder.valid();
+        let (theta_p, euler_p) = (theta.without_autodiff(), euler.without_autodiff());
+        let h = 1e-6;
+        for k in 0..d {
+            let at = |delta: f64| {
+                let mut c = start.clone();
+                c[k] += delta;
+                let m = plain.with_identity_code(code(&c, &plain_device));
+                values(nonlinear_loss(m.forward(theta_p.clone(), euler_p.clone())))[0]
+            };
+            let fd = (at(h) - at(-h)) / (2.0 * h);
+            assert!(
+                (fd - g[k]).abs() < 1e-6 * fd.abs().max(1.0),
+                "code[{k}]: finite differences {fd} vs autodiff {}",
+                g[k]
+            );
         }
     }
 

@@ -168,7 +168,9 @@ fn reference_texel(
         e1[2] * e2[0] - e1[0] * e2[2],
         e1[0] * e2[1] - e1[1] * e2[0],
     ];
-    let to_cam: [f64; 3] = std::array::from_fn(|d| cam.campos[d] - xw[d]);
+    // Facing is decided at the face's centroid.
+    let centroid: [f64; 3] = std::array::from_fn(|d| (q[0][d] + q[1][d] + q[2][d]) / 3.0);
+    let to_cam: [f64; 3] = std::array::from_fn(|d| cam.campos[d] - centroid[d]);
     let len = |a: [f64; 3]| (a[0] * a[0] + a[1] * a[1] + a[2] * a[2]).sqrt();
     let cos = (n[0] * to_cam[0] + n[1] * to_cam[1] + n[2] * to_cam[2]) / (len(n) * len(to_cam));
     if cos < config.min_facing_cos {
@@ -407,12 +409,16 @@ fn texel_jacobian_matches_f64_finite_differences() {
             camera: &cam,
             image: &image,
         };
+        let cam_verts: Vec<[f64; 3]> = moved
+            .iter()
+            .map(|p| cam.camera_from_world(p.map(f64::from)))
+            .collect();
         let (_, jac) = unwrap_view(
-            &moved,
             &faces,
             &map,
             view,
             &zb,
+            &cam_verts,
             &UnwrapConfig::default(),
             true,
         );
@@ -710,4 +716,52 @@ fn mean_texture_and_texel_spread_golden() {
     assert_eq!(s[1], None);
     assert_eq!(s[2], None);
     assert!(s[3].unwrap().abs() < 1e-12);
+}
+
+#[test]
+fn a_coarser_visibility_buffer_sees_nearly_the_same_texels() {
+    let (verts, faces, uvs, face_uvs) = occluded_scene();
+    let map = TexelMap::new(&uvs, &face_uvs, 48).unwrap();
+    let image = smooth_image(128, 112);
+    let cam = camera([25.0, -10.0, 20.0], [0.0, 0.0, 200.0], 128, 112);
+    let view = ImageView {
+        camera: &cam,
+        image: &image,
+    };
+    let fine = unwrap_texture(&verts, &faces, &map, view, &UnwrapConfig::default());
+    let coarse = unwrap_texture(
+        &verts,
+        &faces,
+        &map,
+        view,
+        &UnwrapConfig {
+            visibility_scale: 2,
+            depth_tolerance_mm: 2.0,
+            ..UnwrapConfig::default()
+        },
+    );
+    let seen = fine.visible.iter().filter(|&&v| v).count();
+    let both = (0..fine.visible.len())
+        .filter(|&t| fine.visible[t] && coarse.visible[t])
+        .count();
+    let either = (0..fine.visible.len())
+        .filter(|&t| fine.visible[t] || coarse.visible[t])
+        .count();
+    assert!(seen > 300, "{seen}");
+    // The coarse buffer loses a band along silhouettes and occlusion edges
+    // (one coarse pixel: two fine ones, ~12 % of this small scene's
+    // texels) and adds almost nothing.
+    let coarse_seen = coarse.visible.iter().filter(|&&v| v).count();
+    assert!(both as f64 >= 0.85 * either as f64, "{both} of {either}");
+    assert!(
+        coarse_seen - both <= seen / 50,
+        "coarse-only texels: {}",
+        coarse_seen - both
+    );
+    // Where both see a texel they sample the same image point.
+    for t in 0..fine.visible.len() {
+        if fine.visible[t] && coarse.visible[t] {
+            assert_eq!(fine.rgb[t], coarse.rgb[t]);
+        }
+    }
 }

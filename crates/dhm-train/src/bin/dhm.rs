@@ -1,6 +1,6 @@
 //! The `dhm` command line.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -107,6 +107,11 @@ enum Command {
         /// `synth_cameras_N.json` too).
         #[arg(long, value_enum, default_value = "flat")]
         skin: dhm_train::synth_cmd::SkinArg,
+        /// Subjects to capture into the root: `--subject` with `--seed`,
+        /// then the next subject number with the next seed, and so on (other
+        /// people in the same poses and cameras).
+        #[arg(long, default_value_t = 1)]
+        subjects: u32,
         /// Output layout: a capture in the reference layout, or general
         /// images (single views of several people's hands) in the RHD
         /// layout.
@@ -346,6 +351,49 @@ enum Command {
         hand_model: Option<PathBuf>,
         #[command(flatten)]
         ablations: dhm_train::run_config::Ablations,
+        /// Cross-identity: one decoder for these subjects of the capture
+        /// (comma-separated), with an identity code per subject learned
+        /// jointly; the model-building phase only (no encoder). Writes
+        /// `RUN/identity_codes.json` and `RUN/identity_report.{json,md}`
+        /// (ground-truth-pose errors per subject) besides the usual files.
+        #[arg(long, value_delimiter = ',', num_args = 1..)]
+        subjects: Vec<u32>,
+        /// With `--subjects`: joint-optimisation steps per subject.
+        #[arg(long, default_value_t = 300)]
+        steps_per_subject: u64,
+        /// No progress bar.
+        #[arg(long)]
+        quiet: bool,
+    },
+    /// Fit a new subject's identity code to a cross-identity run (`dhm
+    /// train --subjects`): the decoder frozen, the code and one pose vector
+    /// per frame fitted to F of the subject's training frames (inverse
+    /// kinematics, then pose, depth, penetration and Laplacian losses).
+    /// Writes a run in OUT with the code in its decoder (`dhm export --run
+    /// OUT` works) and `OUT/identity_report.{json,md}` (template, mean code
+    /// and fitted code on the ground-truth pose of the test frames).
+    FitIdentity {
+        /// The cross-identity run.
+        #[arg(long)]
+        run: PathBuf,
+        /// Capture holding the subject [default: the run's].
+        #[arg(long)]
+        data: Option<PathBuf>,
+        /// The subject.
+        #[arg(long)]
+        subject: u32,
+        /// Training frames to fit on (spread evenly over the split).
+        #[arg(long, default_value_t = 5)]
+        frames: usize,
+        /// Output directory.
+        #[arg(long)]
+        out: PathBuf,
+        /// Fitting steps after the inverse kinematics [default: 300].
+        #[arg(long)]
+        steps: Option<u64>,
+        /// Continue an interrupted fit in OUT.
+        #[arg(long)]
+        resume: bool,
         /// No progress bar.
         #[arg(long)]
         quiet: bool,
@@ -534,6 +582,7 @@ fn main() -> Result<()> {
             train_frames,
             train_poses,
             skin,
+            subjects,
             format,
             rhd_samples,
             rhd_subjects,
@@ -573,17 +622,22 @@ fn main() -> Result<()> {
                     train_frames,
                     train_poses,
                     skin,
+                    subjects,
                 },
             )?;
-            println!(
-                "wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
-                s.frames,
-                s.cameras.len(),
-                s.images,
-                s.split.train_sequences,
-                s.split.test_sequences,
-                out.display()
-            );
+            for (k, s) in s.iter().enumerate() {
+                println!(
+                    "subject {} (seed {}): wrote {} frames x {} cameras ({} images; train {:?}, test {:?}) to {}",
+                    subject + k as u32,
+                    seed + k as u64,
+                    s.frames,
+                    s.cameras.len(),
+                    s.images,
+                    s.split.train_sequences,
+                    s.split.test_sequences,
+                    out.display()
+                );
+            }
             Ok(())
         }
         Command::Train {
@@ -616,6 +670,8 @@ fn main() -> Result<()> {
             pretrained,
             hand_model,
             ablations,
+            subjects,
+            steps_per_subject,
             quiet,
         } => {
             use dhm_train::run_config::{DataConfig, RunConfig};
@@ -657,6 +713,22 @@ fn main() -> Result<()> {
                 theta_weight,
                 corrective_l2,
             });
+            if !subjects.is_empty() {
+                let summary = dhm_train::cross_identity::train_identities(
+                    &config,
+                    &subjects,
+                    steps_per_subject,
+                    &out,
+                    &dhm_train::cross_identity::IdentityRunOptions {
+                        backend: cli.backend,
+                        resume,
+                        progress: !quiet,
+                        stop_after,
+                    },
+                )?;
+                print_identity_summary(&summary, &out);
+                return Ok(());
+            }
             let summary = dhm_train::train_cmd::train(
                 &config,
                 &out,
@@ -720,6 +792,35 @@ fn main() -> Result<()> {
                 },
             )?;
             print_summary(&summary);
+            Ok(())
+        }
+        Command::FitIdentity {
+            run,
+            data,
+            subject,
+            frames,
+            out,
+            steps,
+            resume,
+            quiet,
+        } => {
+            let summary = dhm_train::cross_identity::fit_identity(
+                &dhm_train::cross_identity::FitIdentityOptions {
+                    run,
+                    data,
+                    subject,
+                    frames,
+                    out: out.clone(),
+                    steps,
+                    run_options: dhm_train::cross_identity::IdentityRunOptions {
+                        backend: cli.backend,
+                        resume,
+                        progress: !quiet,
+                        stop_after: None,
+                    },
+                },
+            )?;
+            print_identity_summary(&summary, &out);
             Ok(())
         }
         Command::TrainTexture {
@@ -901,6 +1002,25 @@ fn main() -> Result<()> {
 }
 
 /// The last line of `dhm train` and `dhm train-general`.
+fn print_identity_summary(summary: &dhm_train::cross_identity::IdentitySummary, out: &Path) {
+    if !summary.finished {
+        println!(
+            "stopped after {} steps; continue with --resume",
+            summary.steps
+        );
+        return;
+    }
+    println!(
+        "{} steps; codes of subjects {:?} in {}",
+        summary.steps,
+        summary.codes.subjects,
+        out.join(dhm_train::cross_identity::CODES_JSON).display()
+    );
+    if let Some(r) = &summary.report {
+        print!("{}", r.markdown());
+    }
+}
+
 fn print_summary(summary: &dhm_train::train_cmd::TrainSummary) {
     println!(
         "trained {}/{} steps ({} skipped) on {} samples, {:.0} ms/step; checkpoint {}",

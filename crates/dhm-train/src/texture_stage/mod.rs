@@ -190,6 +190,7 @@ impl TextureStageConfig {
             raster: RasterConfig::default(),
             depth_tolerance_mm: self.depth_tolerance_mm,
             min_facing_cos: self.min_facing_cos,
+            visibility_scale: 1,
         }
     }
 }
