@@ -35,9 +35,9 @@ use crate::checkpoint::{
     TrainState, latest_checkpoint, load_module, load_optimizer, prune_checkpoints, read_state,
     save_checkpoint,
 };
-use crate::run_config::{EncoderStageLosses, RunConfig, StagedSchedule};
+use crate::run_config::{EncoderStageLosses, LearningRates, RunConfig, StagedSchedule};
 use crate::run_setup::{Setup, template_weights};
-use crate::step::{BatchShape, StepInputs, StepTimes, batch_tensors, ms, step_losses};
+use crate::step::{BatchShape, StepInputs, StepTimes, apply_step, batch_tensors, ms, step_losses};
 use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
 
 /// `RUN/fit`: the model-building phases of a staged run.
@@ -203,6 +203,13 @@ impl Frames {
         }
         Self { keys, first_sample }
     }
+}
+
+/// The inverse kinematics' rate at its step `step` of `steps`: `base`
+/// with a cosine decay to a tenth.
+pub(crate) fn ik_rate(base: f64, step: u64, steps: u64) -> f64 {
+    let progress = step as f64 / steps.max(1) as f64;
+    base * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()))
 }
 
 /// The loss configuration with only the pose term kept.
@@ -408,10 +415,7 @@ pub(crate) fn build_subject_model(
                 skinning,
             };
             let (terms, backward) = step_losses(&fit.model, theta, &inputs, &mut times)?;
-            // Cosine decay of the IK rate to a tenth.
-            let progress = step as f64 / staged.ik_steps.max(1) as f64;
-            let lr =
-                staged.ik_lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()));
+            let lr = ik_rate(staged.ik_lr, step, staged.ik_steps);
             (terms, backward, lr, 0.0)
         } else {
             let batch = prefetch
@@ -448,26 +452,27 @@ pub(crate) fn build_subject_model(
             let grads = backward.gradients_for(&terms.total, &fit.poses, decoder);
             times.backward_ms = ms(t);
             let t = Instant::now();
-            fit = optimizer.step(pose_lr, fit, grads.encoder);
-            if let Some(g) = grads.decoder {
-                fit = optimizer.step(decoder_lr, fit, g);
-            }
-            if let Some(g) = grads.skeleton {
-                fit = optimizer.step(decoder_lr * config.optim.skeleton_lr_factor, fit, g);
-            }
+            fit = apply_step(
+                &mut optimizer,
+                fit,
+                grads,
+                LearningRates {
+                    encoder: pose_lr,
+                    decoder: decoder_lr,
+                    skeleton: decoder_lr * config.optim.skeleton_lr_factor,
+                },
+            );
             times.optimizer_ms = ms(t);
         }
         times.total_ms = ms(t0);
-        rows.push(MetricsRow {
+        rows.push(MetricsRow::new(
             step,
-            epoch: u64::from(!in_ik),
-            lr: if in_ik { pose_lr } else { decoder_lr },
-            loss: values.clone(),
-            skipped: !finite,
+            u64::from(!in_ik),
+            if in_ik { pose_lr } else { decoder_lr },
+            values.clone(),
+            !finite,
             times,
-            theta_loss: None,
-            theta_limit_loss: None,
-        });
+        ));
         state.step += 1;
         bar.set_position(state.step);
         bar.set_message(format!(

@@ -383,14 +383,16 @@ impl StepBackward {
     }
 }
 
-/// One Adam update of `model` from a step's gradients, each parameter group
-/// at its own learning rate.
-pub fn apply_step(
+/// One Adam update of `model` (a [`DeepHandMesh`], or any module holding
+/// the networks the step ran and its source of theta) from a step's
+/// gradients, each parameter group at its own learning rate (the source of
+/// theta at [`LearningRates::encoder`]).
+pub fn apply_step<M: Module>(
     optimizer: &mut ModuleOptimizer,
-    model: DeepHandMesh,
+    model: M,
     grads: StepGradients,
     lr: LearningRates,
-) -> DeepHandMesh {
+) -> M {
     let mut model = optimizer.step(lr.encoder, model, grads.encoder);
     if let Some(decoder) = grads.decoder {
         model = optimizer.step(lr.decoder, model, decoder);

@@ -79,6 +79,29 @@ pub struct MetricsRow {
     pub theta_limit_loss: Option<f64>,
 }
 
+impl MetricsRow {
+    /// A row without the stage-specific losses.
+    pub fn new(
+        step: u64,
+        epoch: u64,
+        lr: f64,
+        loss: LossValues,
+        skipped: bool,
+        times: StepTimes,
+    ) -> Self {
+        Self {
+            step,
+            epoch,
+            lr,
+            loss,
+            skipped,
+            times,
+            theta_loss: None,
+            theta_limit_loss: None,
+        }
+    }
+}
+
 /// What a finished (or stopped) run reports.
 #[derive(Clone, Debug, Serialize, Deserialize)]
 pub struct TrainSummary {

@@ -22,10 +22,10 @@ use crate::checkpoint::{
     TrainState, latest_checkpoint, load_module, load_optimizer, prune_checkpoints, read_state,
     save_checkpoint,
 };
-use crate::run_config::RunConfig;
+use crate::run_config::{LearningRates, RunConfig};
 use crate::run_setup::{HandSetup, capture};
-use crate::staged::{Frames, optimizer_for, pose_only, progress};
-use crate::step::{BatchShape, StepInputs, StepTimes, batch_tensors, ms, step_losses};
+use crate::staged::{Frames, ik_rate, optimizer_for, pose_only, progress};
+use crate::step::{BatchShape, StepInputs, StepTimes, apply_step, batch_tensors, ms, step_losses};
 use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
 
 /// The loop's free variables besides the decoder.
@@ -146,13 +146,6 @@ impl<'a> Problem<'a> {
         self.subjects.iter().map(|s| s.samples.len()).sum()
     }
 
-    /// Joint-optimisation steps of subject `s` among the first `f` steps
-    /// (step `k` is subject `k mod S`'s).
-    fn local_steps(&self, s: usize, f: u64) -> u64 {
-        let n = self.subjects.len() as u64;
-        (f + n - 1 - s as u64) / n
-    }
-
     /// Runs (or resumes) the loop from `init` with checkpoints and metrics
     /// in `dir`; returns the final state and the last step's losses.
     #[allow(clippy::too_many_lines)]
@@ -209,8 +202,8 @@ impl<'a> Problem<'a> {
                         batch_size: st.fit_batch_frames.min(n),
                         seed: self.config.seed + u64::from(sub.subject),
                     },
-                    self.local_steps(s, fit_done),
-                    self.local_steps(s, st.fit_steps),
+                    local_steps(ns, s, fit_done),
+                    local_steps(ns, s, st.fit_steps),
                     self.config.prefetch,
                 )
             })
@@ -242,9 +235,7 @@ impl<'a> Problem<'a> {
             let code_row = fit.latents.codes.val().slice([s..s + 1, 0..d]);
             let (decoder_lr, pose_lr, code_lr) = if in_ik {
                 let k = step % st.ik_steps_per_subject;
-                let p = k as f64 / st.ik_steps_per_subject.max(1) as f64;
-                let lr = st.ik_lr * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * p).cos()));
-                (0.0, lr, 0.0)
+                (0.0, ik_rate(st.ik_lr, k, st.ik_steps_per_subject), 0.0)
             } else {
                 st.rates_at(step - ik_total, gamma)
             };
@@ -315,31 +306,32 @@ impl<'a> Problem<'a> {
                 times.backward_ms = ms(t);
                 let t = Instant::now();
                 let code_grad = grads.encoder.remove::<2>(fit.latents.codes.id);
-                fit = optimizer.step(pose_lr, fit, grads.encoder);
                 if let (Some(g), false) = (code_grad, in_ik) {
                     let mut p = GradientsParams::new();
                     p.register(fit.latents.codes.id, g);
                     fit = optimizer.step(code_lr, fit, p);
                 }
-                if let Some(g) = grads.decoder {
-                    fit = optimizer.step(decoder_lr, fit, g);
-                }
-                if let Some(g) = grads.skeleton {
-                    fit = optimizer.step(decoder_lr * self.config.optim.skeleton_lr_factor, fit, g);
-                }
+                fit = apply_step(
+                    &mut optimizer,
+                    fit,
+                    grads,
+                    LearningRates {
+                        encoder: pose_lr,
+                        decoder: decoder_lr,
+                        skeleton: decoder_lr * self.config.optim.skeleton_lr_factor,
+                    },
+                );
                 times.optimizer_ms = ms(t);
             }
             times.total_ms = ms(t0);
-            rows.push(MetricsRow {
+            rows.push(MetricsRow::new(
                 step,
-                epoch: u64::from(!in_ik),
-                lr: if in_ik { pose_lr } else { code_lr },
-                loss: values.clone(),
-                skipped: !finite,
+                u64::from(!in_ik),
+                if in_ik { pose_lr } else { code_lr },
+                values.clone(),
+                !finite,
                 times,
-                theta_loss: None,
-                theta_limit_loss: None,
-            });
+            ));
             state.step += 1;
             bar.set_position(state.step);
             bar.set_message(format!(
@@ -374,6 +366,13 @@ impl<'a> Problem<'a> {
     }
 }
 
+/// Joint-optimisation steps of subject `s` of `n` among the first `f`
+/// steps (step `k` is subject `k mod n`'s).
+fn local_steps(n: usize, s: usize, f: u64) -> u64 {
+    let n = n as u64;
+    (f + n - 1 - s as u64) / n
+}
+
 /// `[S, d]` f32 codes on `device`.
 pub(crate) fn codes_tensor(codes: &[Vec<f64>], device: &Device) -> Tensor<2> {
     let d = codes[0].len();
@@ -382,4 +381,24 @@ pub(crate) fn codes_tensor(codes: &[Vec<f64>], device: &Device) -> Tensor<2> {
         TensorData::new(flat, [codes.len(), d]),
         (device, DType::F32),
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every step belongs to exactly one subject, in turn.
+    #[test]
+    fn local_steps_count_each_subjects_turns() {
+        for n in 1..5usize {
+            for f in 0..20u64 {
+                let mut want = vec![0u64; n];
+                for k in 0..f {
+                    want[(k % n as u64) as usize] += 1;
+                }
+                let got: Vec<u64> = (0..n).map(|s| local_steps(n, s, f)).collect();
+                assert_eq!(got, want, "n {n} f {f}");
+            }
+        }
+    }
 }

@@ -48,11 +48,12 @@ use crate::checkpoint::{
     TrainState, latest_checkpoint, load_model, load_module, load_optimizer, prune_checkpoints,
     read_state, save_checkpoint,
 };
-use crate::run_config::{RunConfig, Schedule};
+use crate::run_config::{LearningRates, RunConfig, Schedule};
 use crate::run_setup::{Setup, setup, template_weights};
 use crate::staged::{FIT_DIR, FITTED_POSES, FitModel, FittedPoses, Frames};
 use crate::step::{
-    BatchShape, StepInputs, StepTimes, TextureInputs, batch_tensors, ms, step_losses_with,
+    BatchShape, StepInputs, StepTimes, TextureInputs, apply_step, batch_tensors, ms,
+    step_losses_with,
 };
 use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
 
@@ -448,26 +449,27 @@ pub fn train_texture(options: &TextureStageOptions) -> Result<TextureReport> {
             let grads = backward.gradients_for(&terms.total, &fit.poses, Some(&fit.model.decoder));
             times.backward_ms = ms(t);
             let t = Instant::now();
-            fit = optimizer.step(lr, fit, grads.encoder);
-            if let Some(g) = grads.decoder {
-                fit = optimizer.step(lr, fit, g);
-            }
-            if let Some(g) = grads.skeleton {
-                fit = optimizer.step(lr * config.optim.skeleton_lr_factor, fit, g);
-            }
+            fit = apply_step(
+                &mut optimizer,
+                fit,
+                grads,
+                LearningRates {
+                    encoder: lr,
+                    decoder: lr,
+                    skeleton: lr * config.optim.skeleton_lr_factor,
+                },
+            );
             times.optimizer_ms = ms(t);
         }
         times.total_ms = ms(t0);
-        rows.push(MetricsRow {
+        rows.push(MetricsRow::new(
             step,
-            epoch: step / plan.steps_per_epoch().max(1),
+            step / plan.steps_per_epoch().max(1),
             lr,
-            loss: values.clone(),
-            skipped: !finite,
+            values.clone(),
+            !finite,
             times,
-            theta_loss: None,
-            theta_limit_loss: None,
-        });
+        ));
         state.step += 1;
         bar.set_position(state.step);
         bar.set_message(format!(
