@@ -32,7 +32,7 @@ pub struct CrossIdentityArgs {
     #[arg(long, default_value = "runs/cross_identity")]
     pub out: PathBuf,
     /// The capture (generated when it holds no `splits.json`).
-    #[arg(long, default_value = "runs/data/subjects")]
+    #[arg(long, default_value = "runs/data/people")]
     pub data: PathBuf,
     /// Training subjects (comma-separated).
     #[arg(long, value_delimiter = ',', num_args = 1.., default_value = "1,2,3,4,5,6,7,8")]
@@ -54,6 +54,9 @@ pub struct CrossIdentityArgs {
     /// Seed of the first subject of the capture (the others follow).
     #[arg(long, default_value_t = 100)]
     pub seed: u64,
+    /// How the capture's subjects are drawn (when it is generated).
+    #[arg(long, value_enum, default_value = "factored")]
+    pub population: dhm_train::synth_cmd::PopulationArg,
 }
 
 /// One held-out subject's row group.
@@ -148,6 +151,7 @@ pub fn run(args: &CrossIdentityArgs) -> Result<()> {
             args.seed,
             &dhm_train::synth_cmd::CaptureOptions {
                 subjects: n,
+                population: args.population,
                 ..Default::default()
             },
         )?;

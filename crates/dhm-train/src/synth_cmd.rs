@@ -5,7 +5,7 @@ use std::path::Path;
 
 use anyhow::{Context, Result};
 use dhm_data::synth::{
-    PoseLibrary, SequenceSpec, SkinLook, SynthConfig, SynthPreset, SynthSummary,
+    Population, PoseLibrary, SequenceSpec, SkinLook, SynthConfig, SynthPreset, SynthSummary,
     synthesize_subjects,
 };
 
@@ -75,6 +75,26 @@ impl From<SkinArg> for SkinLook {
     }
 }
 
+/// How the subjects' shapes are drawn (command-line spelling of
+/// [`dhm_data::synth::Population`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, clap::ValueEnum)]
+pub enum PopulationArg {
+    /// Every bone length and joint thickness on its own.
+    #[default]
+    Independent,
+    /// A few factors shared by the hand plus a small residual.
+    Factored,
+}
+
+impl From<PopulationArg> for Population {
+    fn from(a: PopulationArg) -> Self {
+        match a {
+            PopulationArg::Independent => Population::Independent,
+            PopulationArg::Factored => Population::Factored,
+        }
+    }
+}
+
 /// What a capture holds beyond its subject and seed.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct CaptureOptions {
@@ -90,6 +110,8 @@ pub struct CaptureOptions {
     /// Subjects in the root: the first with the given subject number and
     /// seed, each next one with both plus one.
     pub subjects: u32,
+    /// How their shapes are drawn.
+    pub population: PopulationArg,
 }
 
 impl Default for CaptureOptions {
@@ -100,6 +122,7 @@ impl Default for CaptureOptions {
             train_poses: TrainPosesArg::default(),
             skin: SkinArg::default(),
             subjects: 1,
+            population: PopulationArg::default(),
         }
     }
 }
@@ -126,6 +149,7 @@ pub fn run_synth(
             all_pose_sequences(&library, options.train_frames.unwrap_or(ALL_POSES_FRAMES));
     }
     config.skin = options.skin.into();
+    config.variation.population = options.population.into();
     synthesize_subjects(&config, options.subjects, &library, out)
         .with_context(|| format!("synthesise into {}", out.display()))
 }

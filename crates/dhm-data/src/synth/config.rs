@@ -17,6 +17,30 @@ pub struct SubjectVariationConfig {
     pub palm_width: f64,
     /// Palm-side bulge per radian of flexion, drawn in `[0.5, 1] x` this (mm).
     pub bulge_mm_per_rad: f64,
+    /// How the per-bone lengths and per-joint thicknesses of one subject
+    /// relate to each other (absent in older files: independent).
+    #[serde(default)]
+    pub population: Population,
+}
+
+/// How a subject's bone lengths and skin thicknesses are drawn.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Population {
+    /// Every bone length and every joint's thickness on its own, uniform
+    /// within the configured range: about 40 independent numbers per
+    /// subject.
+    #[default]
+    Independent,
+    /// A few factors shared by the whole hand, as real hands vary (overall
+    /// size; finger length against the palm; slenderness) plus a small
+    /// residual per bone and joint: a bone's relative change is
+    /// `r (0.6 size + 0.4 fingers [finger bones only] + 0.1 u_bone)` (half
+    /// for the metacarpals), a joint's thickness `t (0.8 slender + 0.2
+    /// u_joint)`, with `r`, `t` the configured ranges and every factor and
+    /// `u` uniform in `[-1, 1]`; palm width and bulge as for
+    /// [`Population::Independent`].
+    Factored,
 }
 
 impl Default for SubjectVariationConfig {
@@ -26,6 +50,7 @@ impl Default for SubjectVariationConfig {
             thickness_mm: 2.5,
             palm_width: 0.12,
             bulge_mm_per_rad: 2.0,
+            population: Population::Independent,
         }
     }
 }

@@ -39,18 +39,44 @@ impl SubjectShape {
     /// Draws a subject.
     pub fn sample(rig: &RigData, variation: &SubjectVariationConfig, rng: &mut SynthRng) -> Self {
         let nj = rig.parents.len();
-        let bone_length_scale: Vec<f64> = (0..nj)
-            .map(|j| match rig.parents[j] {
-                None => 1.0,
-                Some(p) if rig.parents[p].is_none() => {
-                    1.0 + rng.symmetric(0.5 * variation.bone_length)
-                }
-                Some(_) => 1.0 + rng.symmetric(variation.bone_length),
-            })
-            .collect();
-        let thickness_mm = (0..nj)
-            .map(|_| rng.symmetric(variation.thickness_mm))
-            .collect();
+        let (bone_length_scale, thickness_mm): (Vec<f64>, Vec<f64>) = match variation.population {
+            Population::Independent => {
+                let bones = (0..nj)
+                    .map(|j| match rig.parents[j] {
+                        None => 1.0,
+                        Some(p) if rig.parents[p].is_none() => {
+                            1.0 + rng.symmetric(0.5 * variation.bone_length)
+                        }
+                        Some(_) => 1.0 + rng.symmetric(variation.bone_length),
+                    })
+                    .collect();
+                let thickness = (0..nj)
+                    .map(|_| rng.symmetric(variation.thickness_mm))
+                    .collect();
+                (bones, thickness)
+            }
+            Population::Factored => {
+                let (size, fingers, slender) =
+                    (rng.symmetric(1.0), rng.symmetric(1.0), rng.symmetric(1.0));
+                let r = variation.bone_length;
+                let bones = (0..nj)
+                    .map(|j| match rig.parents[j] {
+                        None => 1.0,
+                        Some(p) if rig.parents[p].is_none() => {
+                            1.0 + 0.5 * r * (0.6 * size + 0.1 * rng.symmetric(1.0))
+                        }
+                        Some(_) => {
+                            1.0 + r * (0.6 * size + 0.4 * fingers + 0.1 * rng.symmetric(1.0))
+                        }
+                    })
+                    .collect();
+                let t = variation.thickness_mm;
+                let thickness = (0..nj)
+                    .map(|_| t * (0.8 * slender + 0.2 * rng.symmetric(1.0)))
+                    .collect();
+                (bones, thickness)
+            }
+        };
         let palm_width_scale = 1.0 + rng.symmetric(variation.palm_width);
         let bulge_mm_per_rad = variation.bulge_mm_per_rad * (0.5 + 0.5 * rng.uniform());
         let jitter =

@@ -78,6 +78,7 @@ fn zero_variation_subject_is_the_template() {
         thickness_mm: 0.0,
         palm_width: 0.0,
         bulge_mm_per_rad: 0.0,
+        population: Population::Independent,
     };
     let shape = SubjectShape::sample(rig, &none, &mut SynthRng::new(1, 2));
     assert!(
@@ -95,6 +96,53 @@ fn zero_variation_subject_is_the_template() {
         .euler();
     let off = rest.offsets(rig, &shape, &fist);
     assert!(off.iter().flatten().all(|&x| x == 0.0));
+}
+
+/// The factored population: within a subject the finger bones share most
+/// of their change (size and finger factors), the thicknesses theirs
+/// (slenderness), within the documented bounds; the independent one does
+/// not; both stay within the configured ranges.
+#[test]
+fn a_factored_population_varies_along_few_directions() {
+    let model = low_res();
+    let rig = model.rig_data();
+    let finger_bones: Vec<usize> = (0..JOINT_COUNT)
+        .filter(|&j| matches!(rig.parents[j], Some(p) if rig.parents[p].is_some()))
+        .collect();
+    // Mean over subjects of the within-subject spread of the finger-bone
+    // changes, relative to the range.
+    let spread = |population: Population| {
+        let var = SubjectVariationConfig {
+            population,
+            ..SubjectVariationConfig::default()
+        };
+        let mut total = 0.0;
+        for seed in 0..40 {
+            let shape = SubjectShape::sample(rig, &var, &mut SynthRng::new(seed, 9));
+            let d: Vec<f64> = finger_bones
+                .iter()
+                .map(|&j| shape.bone_length_scale[j] - 1.0)
+                .collect();
+            assert!(d.iter().all(|x| x.abs() <= 1.1 * var.bone_length + 1e-12));
+            assert!(
+                shape
+                    .thickness_mm
+                    .iter()
+                    .all(|t| t.abs() <= var.thickness_mm + 1e-12)
+            );
+            let mean = d.iter().sum::<f64>() / d.len() as f64;
+            let sd = (d.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / d.len() as f64).sqrt();
+            total += sd / var.bone_length / 40.0;
+        }
+        total
+    };
+    let (independent, factored) = (
+        spread(Population::Independent),
+        spread(Population::Factored),
+    );
+    // Uniform in [-1, 1]: sd 0.58; the factored residual: 0.1 x 0.58.
+    assert!(independent > 0.45, "{independent}");
+    assert!(factored < 0.08, "{factored}");
 }
 
 #[test]

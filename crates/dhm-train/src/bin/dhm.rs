@@ -112,6 +112,11 @@ enum Command {
         /// people in the same poses and cameras).
         #[arg(long, default_value_t = 1)]
         subjects: u32,
+        /// How each subject's bone lengths and skin thicknesses are drawn:
+        /// each on its own, or from a few factors shared by the whole hand
+        /// (size, finger length, slenderness) plus a small residual.
+        #[arg(long, value_enum, default_value = "independent")]
+        population: dhm_train::synth_cmd::PopulationArg,
         /// Output layout: a capture in the reference layout, or general
         /// images (single views of several people's hands) in the RHD
         /// layout.
@@ -583,6 +588,7 @@ fn main() -> Result<()> {
             train_poses,
             skin,
             subjects,
+            population,
             format,
             rhd_samples,
             rhd_subjects,
@@ -623,6 +629,7 @@ fn main() -> Result<()> {
                     train_poses,
                     skin,
                     subjects,
+                    population,
                 },
             )?;
             for (k, s) in s.iter().enumerate() {

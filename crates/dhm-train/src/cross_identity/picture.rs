@@ -1,6 +1,7 @@
-//! A picture of the identity space: the decoder's rest hand at each
-//! subject's code and at the mean code, each row beside the template and
-//! coloured by its offset from the template.
+//! A picture of the identity space: the decoder's hand at the zero pose
+//! (wrist frame) at each subject's code and at the mean code, each row
+//! beside the template in the same pose and coloured by its offset from
+//! it.
 
 use std::path::Path;
 
@@ -19,12 +20,20 @@ use crate::mesh_view::{
 /// Offsets of the colour scale's top (mm).
 const OFFSET_SCALE_MM: f64 = 8.0;
 
-/// The rest hand (zero pose, wrist frame) of `loaded`'s decoder at `code`.
-fn rest_hand(loaded: &LoadedRun, code: &[f64]) -> Vec<[f64; 3]> {
-    let decoder = loaded
-        .model
-        .decoder
-        .with_identity_code(code_tensor(code, &loaded.device));
+/// The hand at the zero pose in the wrist frame of `loaded`'s decoder at
+/// `code` (`None`: the template, no correctives).
+fn rest_hand(loaded: &LoadedRun, code: Option<&[f64]>) -> Vec<[f64; 3]> {
+    let decoder = match code {
+        Some(c) => loaded
+            .model
+            .decoder
+            .with_identity_code(code_tensor(c, &loaded.device)),
+        None => loaded
+            .model
+            .decoder
+            .clone()
+            .without_correctives(dhm_model::nn::CorrectiveSwitches::all()),
+    };
     let theta = Tensor::<2>::from_data(
         TensorData::new(vec![0.0f32; NUM_DOF], [1, NUM_DOF]),
         &loaded.device,
@@ -55,13 +64,14 @@ fn rest_hand(loaded: &LoadedRun, code: &[f64]) -> Vec<[f64; 3]> {
 pub fn identity_space_png(run: &Path, png: &Path, backend: BackendKind) -> Result<()> {
     let codes = IdentityCodes::read(&run.join(CODES_JSON))?;
     let loaded = LoadedRun::load_networks(run, backend)?;
-    let template: Vec<[f64; 3]> = loaded.hand.hand_model.rig_data().template_vertices.clone();
+    let template = rest_hand(&loaded, None);
     let faces = loaded.faces().to_vec();
     let camera = frame_mesh(
         &template,
         &FramingConfig {
             width: 220,
             height: 220,
+            elevation_deg: 90.0,
             ..FramingConfig::default()
         },
     )
@@ -77,7 +87,7 @@ pub fn identity_space_png(run: &Path, png: &Path, backend: BackendKind) -> Resul
     }
     let mut images = Vec::new();
     for (title, code) in &rows {
-        let verts = rest_hand(&loaded, code);
+        let verts = rest_hand(&loaded, Some(code));
         let offsets: Vec<f64> = verts
             .iter()
             .zip(&template)
