@@ -67,13 +67,12 @@ impl ModuleVisitor for Compare<'_> {
     }
 }
 
+/// Without and with the correctives' L2 regulariser, one after the other
+/// in one test: the models are drawn from the backend's global generator,
+/// which two tests running at once would share in an unknown order.
 #[test]
 fn fast_training_step_gradients_equal_the_plain_backward() {
     fast_and_plain_paths_agree(None);
-}
-
-#[test]
-fn with_the_correctives_l2_regulariser_too() {
     fast_and_plain_paths_agree(Some(0.05));
 }
 

@@ -387,6 +387,10 @@ pub fn train_identities(
     options: &IdentityRunOptions,
 ) -> Result<IdentitySummary> {
     anyhow::ensure!(!subjects.is_empty(), "--subjects: none given");
+    anyhow::ensure!(
+        config.variant == crate::run_config::ModelVariant::Full,
+        "--subjects trains the full model's decoder; the baseline has none"
+    );
     let mut sorted = subjects.to_vec();
     sorted.sort_unstable();
     sorted.dedup();
@@ -654,9 +658,8 @@ mod tests {
 
     #[test]
     fn codes_file_errors_name_the_field_and_the_mean_is_the_mean() {
-        let dir = std::env::temp_dir().join(format!("dhm-codes-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let path = dir.join(CODES_JSON);
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join(CODES_JSON);
         let good = IdentityCodes {
             subjects: vec![1, 2],
             codes: vec![vec![1.0, 2.0], vec![3.0, -2.0]],
@@ -675,6 +678,5 @@ mod tests {
         std::fs::write(&path, "{\"subjects\": [1],\n \"codes\": 3}").unwrap();
         let e = format!("{:#}", IdentityCodes::read(&path).unwrap_err());
         assert!(e.contains(":2:"), "{e}");
-        std::fs::remove_dir_all(&dir).unwrap();
     }
 }
