@@ -303,6 +303,10 @@ impl<'a> Problem<'a> {
                 let t = Instant::now();
                 let decoder = (!in_ik && learn_decoder).then_some(&model.decoder);
                 let mut grads = backward.gradients_for(&terms.total, &fit.latents, decoder);
+                // The step's copy of the networks shares their parameter
+                // buffers: without it the fused Adam updates them in place
+                // instead of copying them.
+                drop(model);
                 times.backward_ms = ms(t);
                 let t = Instant::now();
                 let code_grad = grads.encoder.remove::<2>(fit.latents.codes.id);
