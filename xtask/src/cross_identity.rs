@@ -278,18 +278,19 @@ pub fn to_markdown(t: &CrossIdentityTable) -> String {
         "Ground-truth pose of each subject's test frames (mm): P_err / M_err / V_err.\n\n\
          | held-out subject | model | P_err | M_err | V_err |\n|---|---|---|---|---|\n",
     );
-    for h in &t.held_out {
-        for r in &h.rows {
-            let _ = writeln!(
-                s,
-                "| {} | {} | {} | {} | {} |",
-                h.subject,
-                r.model,
-                mm(r.p_err_mm),
-                mm(r.m_err_mm),
-                mm(r.v_err_mm)
-            );
-        }
+    let line = |s: &mut String, r: &IdentityRow| {
+        let _ = writeln!(
+            s,
+            "| {} | {} | {} | {} | {} |",
+            r.subject,
+            r.model,
+            mm(r.p_err_mm),
+            mm(r.m_err_mm),
+            mm(r.v_err_mm)
+        );
+    };
+    for r in t.held_out.iter().flat_map(|h| &h.rows) {
+        line(&mut s, r);
     }
     let yes = |b: Option<bool>| match b {
         Some(true) => "yes",
@@ -305,15 +306,7 @@ pub fn to_markdown(t: &CrossIdentityTable) -> String {
         yes(t.five_frames_within_1_5x)
     );
     for r in &t.train_rows {
-        let _ = writeln!(
-            s,
-            "| {} | {} | {} | {} | {} |",
-            r.subject,
-            r.model,
-            mm(r.p_err_mm),
-            mm(r.m_err_mm),
-            mm(r.v_err_mm)
-        );
+        line(&mut s, r);
     }
     s
 }

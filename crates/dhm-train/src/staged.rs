@@ -212,6 +212,20 @@ pub(crate) fn ik_rate(base: f64, step: u64, steps: u64) -> f64 {
     base * (0.1 + 0.9 * 0.5 * (1.0 + (std::f64::consts::PI * progress).cos()))
 }
 
+/// `config` with the examples of model building: `views` depth views per
+/// frame, no augmentation (the frames' poses are free variables; an
+/// augmented crop would not change them).
+pub(crate) fn model_building_config(config: &RunConfig, views: usize) -> RunConfig {
+    RunConfig {
+        examples: ExampleConfig {
+            views,
+            augmentation: dhm_data::augment::Augmentation::none(),
+            ..config.examples.clone()
+        },
+        ..config.clone()
+    }
+}
+
 /// The loss configuration with only the pose term kept.
 pub fn pose_only(config: &LossConfig) -> LossConfig {
     let mut c = config.clone();
@@ -365,15 +379,8 @@ pub(crate) fn build_subject_model(
         .iter()
         .map(|&i| samples[i].clone())
         .collect();
-    let examples = ExampleConfig {
-        views: staged.fit_views,
-        augmentation: dhm_data::augment::Augmentation::none(),
-        ..config.examples.clone()
-    };
-    let fit_config = RunConfig {
-        examples: examples.clone(),
-        ..config.clone()
-    };
+    let fit_config = model_building_config(config, staged.fit_views);
+    let examples = fit_config.examples.clone();
     let loader = Arc::new(ExampleLoader::new(
         s.capture.layout.clone(),
         config.data.subject,

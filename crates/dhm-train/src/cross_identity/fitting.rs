@@ -11,7 +11,7 @@ use anyhow::{Context, Result};
 use burn::module::{Module, Param};
 use burn::optim::GradientsParams;
 use burn::tensor::{DType, Device, Int, Tensor, TensorData};
-use dhm_data::batch::{BatchPlan, ExampleConfig, ExampleLoader, PrefetchLoader};
+use dhm_data::batch::{BatchPlan, ExampleLoader, PrefetchLoader};
 use dhm_data::layout::Sample;
 use dhm_losses::{DeepHandMeshLoss, LossValues};
 use dhm_model::DeepHandMesh;
@@ -24,7 +24,7 @@ use crate::checkpoint::{
 };
 use crate::run_config::{LearningRates, RunConfig};
 use crate::run_setup::{HandSetup, capture};
-use crate::staged::{Frames, ik_rate, optimizer_for, pose_only, progress};
+use crate::staged::{Frames, ik_rate, model_building_config, optimizer_for, pose_only, progress};
 use crate::step::{BatchShape, StepInputs, StepTimes, apply_step, batch_tensors, ms, step_losses};
 use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
 
@@ -93,15 +93,8 @@ impl<'a> Problem<'a> {
         frames: Vec<Vec<Sample>>,
         schedule: &IdentitySchedule,
     ) -> Result<Self> {
-        let examples = ExampleConfig {
-            views: schedule.fit_views,
-            augmentation: dhm_data::augment::Augmentation::none(),
-            ..config.examples.clone()
-        };
-        let config = RunConfig {
-            examples: examples.clone(),
-            ..config.clone()
-        };
+        let config = model_building_config(config, schedule.fit_views);
+        let examples = config.examples.clone();
         let device = hand.rig.template_vertices().device();
         let mut out = Vec::new();
         let mut offset = 0;

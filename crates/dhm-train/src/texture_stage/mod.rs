@@ -353,15 +353,8 @@ pub fn train_texture(options: &TextureStageOptions) -> Result<TextureReport> {
         Schedule::Staged(st) => st.clone(),
         Schedule::EndToEnd => unreachable!("checked above"),
     };
-    let examples = ExampleConfig {
-        views: staged.fit_views,
-        augmentation: dhm_data::augment::Augmentation::none(),
-        ..config.examples.clone()
-    };
-    let fit_config = RunConfig {
-        examples: examples.clone(),
-        ..config.clone()
-    };
+    let fit_config = crate::staged::model_building_config(&config, staged.fit_views);
+    let examples = fit_config.examples.clone();
     let loader = Arc::new(ExampleLoader::new(
         s.capture.layout.clone(),
         config.data.subject,
