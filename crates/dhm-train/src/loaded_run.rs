@@ -111,6 +111,14 @@ impl LoadedRun {
         self.identity = self.model.decoder.identity_correctives();
     }
 
+    /// Points the run at another subject of its capture root (its split
+    /// and cameras), keeping the loaded networks.
+    pub fn set_subject(&mut self, subject: u32) -> Result<()> {
+        self.config.data.subject = subject;
+        self.capture = Some(capture(&self.config)?);
+        Ok(())
+    }
+
     /// The run's capture.
     pub(crate) fn capture(&self) -> Result<&Capture> {
         self.capture

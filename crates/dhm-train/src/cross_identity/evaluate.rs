@@ -99,10 +99,11 @@ pub fn evaluate_identities(
 ) -> Result<Option<IdentityReport>> {
     let split = EvalSplit::Test;
     let mut rows = Vec::new();
+    let mut loaded = LoadedRun::load(run, backend, Some(data.to_path_buf()), None)?;
+    let decoder = loaded.model.decoder.clone();
+    let device = loaded.device.clone();
     for (&subject, code) in codes.subjects.iter().zip(&codes.codes) {
-        let mut loaded = LoadedRun::load(run, backend, Some(data.to_path_buf()), Some(subject))?;
-        let decoder = loaded.model.decoder.clone();
-        let device = loaded.device.clone();
+        loaded.set_subject(subject)?;
         let models = [
             (
                 TEMPLATE_ROW,

@@ -17,13 +17,13 @@ use dhm_losses::{DeepHandMeshLoss, LossValues};
 use dhm_model::DeepHandMesh;
 use dhm_raster::RasterConfig;
 
-use super::{IdentityRunOptions, IdentitySchedule, on_subject};
+use super::{IdentityRunOptions, IdentitySchedule};
 use crate::checkpoint::{
     TrainState, latest_checkpoint, load_module, load_optimizer, prune_checkpoints, read_state,
     save_checkpoint,
 };
 use crate::run_config::{LearningRates, RunConfig};
-use crate::run_setup::{HandSetup, capture};
+use crate::run_setup::{Capture, HandSetup};
 use crate::staged::{Frames, ik_rate, model_building_config, optimizer_for, pose_only, progress};
 use crate::step::{BatchShape, StepInputs, StepTimes, apply_step, batch_tensors, ms, step_losses};
 use crate::train_cmd::{MetricsRow, NanGuard, plot_metrics, read_metrics, write_metrics};
@@ -85,12 +85,13 @@ pub(crate) struct Problem<'a> {
 }
 
 impl<'a> Problem<'a> {
-    /// The loop over `frames[i]` (one sample per frame) of `subjects[i]`.
+    /// The loop over `frames[i]` (the capture and one sample per frame) of
+    /// `subjects[i]`.
     pub fn new(
         config: &RunConfig,
         hand: &'a HandSetup,
         subjects: &[u32],
-        frames: Vec<Vec<Sample>>,
+        frames: Vec<(Capture, Vec<Sample>)>,
         schedule: &IdentitySchedule,
     ) -> Result<Self> {
         let config = model_building_config(config, schedule.fit_views);
@@ -98,8 +99,7 @@ impl<'a> Problem<'a> {
         let device = hand.rig.template_vertices().device();
         let mut out = Vec::new();
         let mut offset = 0;
-        for (&subject, samples) in subjects.iter().zip(frames) {
-            let cap = capture(&on_subject(&config, subject))?;
+        for (&subject, (cap, samples)) in subjects.iter().zip(frames) {
             let joints = Frames::new(&samples).joint_targets(&samples, &device);
             let loader = Arc::new(ExampleLoader::new(
                 cap.layout.clone(),

@@ -47,7 +47,7 @@ use crate::checkpoint::{
     TrainState, latest_checkpoint, load_model, prune_checkpoints, save_checkpoint,
 };
 use crate::run_config::{DataConfig, RunConfig, Schedule, StagedSchedule};
-use crate::run_setup::{capture, hand_setup, template_weights};
+use crate::run_setup::{Capture, capture, hand_setup, template_weights};
 use crate::staged::Frames;
 
 pub use evaluate::{
@@ -331,9 +331,14 @@ fn on_subject(config: &RunConfig, subject: u32) -> RunConfig {
     }
 }
 
-/// The training frames of `subject` (one sample per frame), all of them or
-/// `limit` spread evenly over them (frame `i * n / limit`).
-fn subject_frames(config: &RunConfig, subject: u32, limit: Option<usize>) -> Result<Vec<Sample>> {
+/// The capture of `subject` and its training frames (one sample per
+/// frame), all of them or `limit` spread evenly over them (frame
+/// `i * n / limit`).
+fn subject_frames(
+    config: &RunConfig,
+    subject: u32,
+    limit: Option<usize>,
+) -> Result<(Capture, Vec<Sample>)> {
     let c = on_subject(config, subject);
     let cap = capture(&c)?;
     let (samples, _) = cap.training_samples(subject)?;
@@ -355,10 +360,11 @@ fn subject_frames(config: &RunConfig, subject: u32, limit: Option<usize>) -> Res
             (0..f).map(|i| i * n / f).collect()
         }
     };
-    Ok(picked
+    let picked = picked
         .into_iter()
         .map(|i| samples[frames.first_sample[i]].clone())
-        .collect())
+        .collect();
+    Ok((cap, picked))
 }
 
 /// What `dhm train --subjects` and `dhm fit-identity` report.
@@ -430,7 +436,12 @@ pub fn train_identities(
     let codes: Vec<Vec<f64>> = (0..subjects.len())
         .map(|i| identity_code_from_seed(seed + i as u64, d))
         .collect();
-    let init = IdentityFit::new(model, frames.iter().map(Vec::len).sum(), &codes, &device);
+    let init = IdentityFit::new(
+        model,
+        frames.iter().map(|(_, f)| f.len()).sum(),
+        &codes,
+        &device,
+    );
     let problem = fitting::Problem::new(&config, &hand, subjects, frames, &schedule)?;
     let (fit, state, losses) = problem.run(
         init,
@@ -439,18 +450,6 @@ pub fn train_identities(
         "cross-identity model",
         &device,
     )?;
-    if state.step < state.total_steps {
-        return Ok(IdentitySummary {
-            steps: state.step,
-            finished: false,
-            codes: IdentityCodes {
-                subjects: subjects.to_vec(),
-                codes: fit.latents.codes_f64()?,
-                final_losses: losses,
-            },
-            report: None,
-        });
-    }
     finish(
         out,
         &config,
@@ -464,7 +463,7 @@ pub fn train_identities(
 }
 
 /// Writes the codes and the whole-model checkpoint of a finished loop and
-/// evaluates its subjects.
+/// evaluates its subjects; a loop stopped early only reports where it is.
 #[allow(clippy::too_many_arguments)]
 fn finish(
     out: &Path,
@@ -481,6 +480,14 @@ fn finish(
         codes: fit.latents.codes_f64()?,
         final_losses: losses,
     };
+    if state.step < state.total_steps {
+        return Ok(IdentitySummary {
+            steps: state.step,
+            finished: false,
+            codes,
+            report: None,
+        });
+    }
     write_atomic(
         &out.join(CODES_JSON),
         serde_json::to_string_pretty(&codes)?.as_bytes(),
@@ -577,7 +584,7 @@ pub fn fit_identity(options: &FitIdentityOptions) -> Result<IdentitySummary> {
     )?;
     model.decoder = crate::staged::frozen(model.decoder);
     let start = source_codes.mean();
-    let init = IdentityFit::new(model, frames.len(), std::slice::from_ref(&start), &device);
+    let init = IdentityFit::new(model, frames.1.len(), std::slice::from_ref(&start), &device);
     let problem =
         fitting::Problem::new(&config, &hand, &[options.subject], vec![frames], &schedule)?;
     let (fit, state, losses) = problem.run(
@@ -587,18 +594,6 @@ pub fn fit_identity(options: &FitIdentityOptions) -> Result<IdentitySummary> {
         "fit identity",
         &device,
     )?;
-    if state.step < state.total_steps {
-        return Ok(IdentitySummary {
-            steps: state.step,
-            finished: false,
-            codes: IdentityCodes {
-                subjects: vec![options.subject],
-                codes: fit.latents.codes_f64()?,
-                final_losses: losses,
-            },
-            report: None,
-        });
-    }
     finish(
         out,
         &config,
