@@ -527,15 +527,26 @@ mod tests {
 
     impl ModuleMapper for Perturb {
         fn map_float<const D: usize>(&mut self, param: Param<Tensor<D>>) -> Param<Tensor<D>> {
-            if D != 1 {
-                return param;
-            }
             let rng = &mut self.0;
             param.map(|t| {
                 let (grad, device, shape) = (t.is_require_grad(), t.device(), t.shape());
+                // Every value comes from the test's own generator (He-uniform
+                // bounds for weights, offsets for the norms' vectors), so the
+                // network does not depend on draws other tests make from the
+                // backend's global generator at the same time.
+                let dims = shape.clone().dims::<D>();
+                let fan_in: usize = match D {
+                    1 => 1,
+                    2 => dims[0],
+                    _ => dims[1..].iter().product(),
+                };
+                let bound = (6.0f64 / fan_in as f64).sqrt();
                 let v: Vec<f32> = values(t)
                     .iter()
-                    .map(|&v| (v + rng.uniform(0.2, 0.8)) as f32)
+                    .map(|&v| match D {
+                        1 => (v + rng.uniform(0.2, 0.8)) as f32,
+                        _ => rng.uniform(-bound, bound) as f32,
+                    })
                     .collect();
                 Tensor::from_data(TensorData::new(v, shape), (&device, DType::F32))
                     .set_require_grad(grad)
@@ -766,8 +777,14 @@ mod tests {
                 for k in 0..3 {
                     let index = (k * 7919 + 5) % count;
                     let eval = |delta: f64| loss(&nudged(&n, &path, index, delta));
-                    let h = 1e-6;
-                    let numeric = (eval(h) - eval(-h)) / (2.0 * h);
+                    // Richardson-extrapolated central difference: batch
+                    // normalisation over two images makes the deep ResNet-50
+                    // strongly curved in the stem's weights, and a plain
+                    // central difference at h = 1e-6 is off by ~1e-5
+                    // relative from its h^2 term alone.
+                    let central = |h: f64| (eval(h) - eval(-h)) / (2.0 * h);
+                    let h = 2e-6;
+                    let numeric = (4.0 * central(h / 2.0) - central(h)) / 3.0;
                     let a = analytic[index];
                     assert!(
                         (a - numeric).abs() <= 1e-5 * (1.0 + numeric.abs()),
