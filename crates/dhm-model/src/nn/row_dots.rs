@@ -9,9 +9,12 @@
 //! keeps 16 vector accumulators along `p` in registers while it streams
 //! through a cache-sized chunk of the 4 + 4 rows (blocks of 32 x 16
 //! entries share each chunk); the lanes are summed once at the end, in
-//! f64. On x86-64 with AVX-512 the f32 kernel is
-//! compiled for it (fused multiply-adds on 16 lanes), chosen at run time;
-//! elsewhere the same code runs with separate multiplies and adds.
+//! f64. On x86-64 the f32 kernel is compiled for AVX-512 (one 16-lane
+//! register per accumulator) or, without it, for AVX2 (each accumulator
+//! two 8-lane halves, a 2 x 4 quarter of the tile at a time, so the
+//! accumulators and operands fit AVX2's 16 registers), with fused
+//! multiply-adds, chosen at run time; both give the same sums, lane for
+//! lane. Elsewhere the same code runs with separate multiplies and adds.
 //! Parallel over blocks of `C`: every entry is summed in the same order
 //! whatever the number of threads.
 //!
@@ -30,6 +33,11 @@ const BLOCK_ROWS: usize = 32;
 /// Rows of `B` per work item's block of `C` (32 x 16 entries: small
 /// enough that even a short `C` splits over the threads).
 const BLOCK_COLS: usize = 16;
+/// The instruction set a kernel is compiled for.
+const PORTABLE: u8 = 0;
+const AVX2: u8 = 1;
+const AVX512: u8 = 2;
+
 /// Pixels per streamed chunk: a block's 48 rows over 512 f32 values fill
 /// 96 KiB (L2); the accumulators stay in registers through each chunk.
 const CHUNK: usize = 512;
@@ -96,7 +104,28 @@ fn block_dots<T: Real>(
         #[allow(unsafe_code)]
         return unsafe { block_dots_avx512(a, rows, b, cols, n) };
     }
-    block_dots_body::<T, false>(a, rows, b, cols, n)
+    #[cfg(target_arch = "x86_64")]
+    if T::IS_F32
+        && std::arch::is_x86_feature_detected!("avx2")
+        && std::arch::is_x86_feature_detected!("fma")
+    {
+        // SAFETY: the CPU has the features the function is compiled for.
+        #[allow(unsafe_code)]
+        return unsafe { block_dots_avx2(a, rows, b, cols, n) };
+    }
+    block_dots_body::<T, PORTABLE>(a, rows, b, cols, n)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn block_dots_avx2<T: Real>(
+    a: &[T],
+    rows: std::ops::Range<usize>,
+    b: &[T],
+    cols: std::ops::Range<usize>,
+    n: usize,
+) -> Vec<f64> {
+    block_dots_body::<T, AVX2>(a, rows, b, cols, n)
 }
 
 #[cfg(target_arch = "x86_64")]
@@ -108,7 +137,7 @@ fn block_dots_avx512<T: Real>(
     cols: std::ops::Range<usize>,
     n: usize,
 ) -> Vec<f64> {
-    block_dots_body::<T, true>(a, rows, b, cols, n)
+    block_dots_body::<T, AVX512>(a, rows, b, cols, n)
 }
 
 /// Rows `first..first + TILE` of `[_, n]` `data` over `range`, zeros for
@@ -137,14 +166,14 @@ type Accumulators<T> = [[[T; LANES]; TILE]; TILE];
 /// `acc[i][j] += ra[i][p] rb[j][p]` lane-wise over the first `body`
 /// values (a multiple of [`LANES`]).
 #[inline(always)]
-fn tile_update<T: Real, const FUSED: bool>(
+fn tile_update<T: Real, const ISA: u8>(
     acc: &mut Accumulators<T>,
     ra: &[&[T]; TILE],
     rb: &[&[T]; TILE],
     body: usize,
 ) {
     #[cfg(target_arch = "x86_64")]
-    if FUSED {
+    if ISA != PORTABLE {
         if let (Some(a0), Some(a1), Some(a2), Some(a3), Some(b0), Some(b1), Some(b2), Some(b3)) = (
             T::f32_slice(ra[0]),
             T::f32_slice(ra[1]),
@@ -156,11 +185,16 @@ fn tile_update<T: Real, const FUSED: bool>(
             T::f32_slice(rb[3]),
         ) {
             let acc32 = T::f32_tile(acc).expect("an f32 tile for f32 rows");
-            // SAFETY: FUSED is only instantiated inside functions compiled
-            // for AVX-512 and FMA, called after checking the CPU has them.
+            // SAFETY: AVX512 (AVX2) is only instantiated inside functions
+            // compiled for AVX-512 (AVX2) and FMA, called after checking
+            // the CPU has them.
             #[allow(unsafe_code)]
             unsafe {
-                avx512::tile_update(acc32, [a0, a1, a2, a3], [b0, b1, b2, b3], body)
+                if ISA == AVX512 {
+                    avx512::tile_update(acc32, [a0, a1, a2, a3], [b0, b1, b2, b3], body);
+                } else {
+                    avx2::tile_update(acc32, [a0, a1, a2, a3], [b0, b1, b2, b3], body);
+                }
             };
             return;
         }
@@ -171,7 +205,7 @@ fn tile_update<T: Real, const FUSED: bool>(
         for (acc_i, ra_i) in tile.iter_mut().zip(ra) {
             for (acc_ij, rb_j) in acc_i.iter_mut().zip(rb) {
                 for l in 0..LANES {
-                    acc_ij[l] = acc_ij[l].madd::<FUSED>(ra_i[p + l], rb_j[p + l]);
+                    acc_ij[l] = acc_ij[l].madd::<false>(ra_i[p + l], rb_j[p + l]);
                 }
             }
         }
@@ -276,8 +310,110 @@ mod avx512 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod avx2 {
+    use std::arch::x86_64::{__m256, _mm256_fmadd_ps};
+
+    use super::{LANES, TILE};
+
+    /// Lanes of one AVX2 register.
+    const HALF: usize = 8;
+
+    /// A vector at any address (see `avx512::Unaligned`).
+    #[repr(C, packed)]
+    #[derive(Clone, Copy)]
+    struct Unaligned(__m256);
+
+    /// The 8 values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for reads of 8 f32.
+    #[inline(always)]
+    unsafe fn load(p: *const f32) -> __m256 {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { (*p.cast::<Unaligned>()).0 }
+    }
+
+    /// Writes `v` to the 8 values at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for writes of 8 f32.
+    #[inline(always)]
+    unsafe fn store(p: *mut f32, v: __m256) {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { *p.cast::<Unaligned>() = Unaligned(v) };
+    }
+
+    /// [`super::tile_update`] for f32 on AVX2: lanes `h 8..h 8 + 8` of
+    /// each accumulator take the values at `p + h 8..` of every 16-value
+    /// step, as the AVX-512 kernel's lanes do, one half and one pair of
+    /// tile rows at a time (8 accumulators, 2 + 1 operand registers).
+    ///
+    /// # Safety
+    /// The CPU must have AVX2 and FMA.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tile_update(
+        acc: &mut [[[f32; LANES]; TILE]; TILE],
+        ra: [&[f32]; TILE],
+        rb: [&[f32]; TILE],
+        body: usize,
+    ) {
+        assert!(body % LANES == 0, "tile_update: body of whole vectors");
+        for r in ra.iter().chain(&rb) {
+            assert!(r.len() >= body, "tile_update: rows shorter than the body");
+        }
+        let pb = rb.map(<[f32]>::as_ptr);
+        for pair in 0..TILE / 2 {
+            let (i0, i1) = (2 * pair, 2 * pair + 1);
+            let (pa0, pa1) = (ra[i0].as_ptr(), ra[i1].as_ptr());
+            for half in 0..LANES / HALF {
+                let h = half * HALF;
+                // SAFETY (all loads and stores below): every row holds
+                // `body` values and `p + h + HALF <= body`; each
+                // accumulator holds LANES >= h + HALF values.
+                unsafe {
+                    let ld = |i: usize, j: usize| load(acc[i][j].as_ptr().wrapping_add(h));
+                    let (mut c00, mut c01, mut c02, mut c03) =
+                        (ld(i0, 0), ld(i0, 1), ld(i0, 2), ld(i0, 3));
+                    let (mut c10, mut c11, mut c12, mut c13) =
+                        (ld(i1, 0), ld(i1, 1), ld(i1, 2), ld(i1, 3));
+                    let mut p = h;
+                    while p < body {
+                        let a0 = load(pa0.wrapping_add(p));
+                        let a1 = load(pa1.wrapping_add(p));
+                        macro_rules! column {
+                            ($j:expr, $c0:ident, $c1:ident) => {
+                                let b = load(pb[$j].wrapping_add(p));
+                                $c0 = _mm256_fmadd_ps(a0, b, $c0);
+                                $c1 = _mm256_fmadd_ps(a1, b, $c1);
+                            };
+                        }
+                        column!(0, c00, c10);
+                        column!(1, c01, c11);
+                        column!(2, c02, c12);
+                        column!(3, c03, c13);
+                        p += LANES;
+                    }
+                    let st = |acc: &mut [[[f32; LANES]; TILE]; TILE], i: usize, j: usize, v| {
+                        store(acc[i][j].as_mut_ptr().wrapping_add(h), v)
+                    };
+                    st(acc, i0, 0, c00);
+                    st(acc, i0, 1, c01);
+                    st(acc, i0, 2, c02);
+                    st(acc, i0, 3, c03);
+                    st(acc, i1, 0, c10);
+                    st(acc, i1, 1, c11);
+                    st(acc, i1, 2, c12);
+                    st(acc, i1, 3, c13);
+                }
+            }
+        }
+    }
+}
+
 #[inline(always)]
-fn block_dots_body<T: Real, const FUSED: bool>(
+fn block_dots_body<T: Real, const ISA: u8>(
     a: &[T],
     rows: std::ops::Range<usize>,
     b: &[T],
@@ -297,7 +433,7 @@ fn block_dots_body<T: Real, const FUSED: bool>(
             let ra = tile_rows(a, &zeros, rows.start + ti * TILE, rows.end, n, &range);
             for tj in 0..tj_n {
                 let rb = tile_rows(b, &zeros, cols.start + tj * TILE, cols.end, n, &range);
-                tile_update::<T, FUSED>(&mut acc[ti * tj_n + tj], &ra, &rb, body);
+                tile_update::<T, ISA>(&mut acc[ti * tj_n + tj], &ra, &rb, body);
                 // The chunk's last values (fewer than a vector), in f64.
                 for di in 0..TILE {
                     let i = ti * TILE + di;
@@ -386,6 +522,51 @@ mod tests {
                     (f64::from(*g) - w).abs() <= tol,
                     "f32 {m}x{k}x{n}: {g} vs {w}"
                 );
+            }
+        }
+    }
+
+    /// Every kernel this CPU can run against the plain loop, and the two
+    /// vector kernels against each other bit for bit (same lanes, fused
+    /// multiply-adds in the same order).
+    #[test]
+    fn every_instruction_set_gives_the_same_sums() {
+        let mut rng = SplitMix64::new(9);
+        for (m, k, n) in [(4, 4, 16), (5, 7, 1031), (16, 147, 2500), (9, 3, 600)] {
+            let a: Vec<f32> = (0..m * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+            let b: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+            let a64: Vec<f64> = a.iter().map(|&v| f64::from(v)).collect();
+            let b64: Vec<f64> = b.iter().map(|&v| f64::from(v)).collect();
+            let want = plain(&a64, m, &b64, k, n);
+            let mut kernels: Vec<(&str, Vec<f64>)> = vec![(
+                "portable",
+                block_dots_body::<f32, PORTABLE>(&a, 0..m, &b, 0..k, n),
+            )];
+            #[cfg(target_arch = "x86_64")]
+            {
+                let fma = std::arch::is_x86_feature_detected!("fma");
+                if fma && std::arch::is_x86_feature_detected!("avx2") {
+                    // SAFETY: the CPU has AVX2 and FMA.
+                    #[allow(unsafe_code)]
+                    let c = unsafe { block_dots_avx2(&a, 0..m, &b, 0..k, n) };
+                    kernels.push(("avx2", c));
+                }
+                if fma && std::arch::is_x86_feature_detected!("avx512f") {
+                    // SAFETY: the CPU has AVX-512F and FMA.
+                    #[allow(unsafe_code)]
+                    let c = unsafe { block_dots_avx512(&a, 0..m, &b, 0..k, n) };
+                    kernels.push(("avx512", c));
+                }
+            }
+            for (name, got) in &kernels {
+                for (g, w) in got.iter().zip(&want) {
+                    let tol = 1e-5 * (n as f64).sqrt() + 1e-6;
+                    assert!((g - w).abs() <= tol, "{name} {m}x{k}x{n}: {g} vs {w}");
+                }
+            }
+            let vector: Vec<_> = kernels.iter().filter(|(n, _)| *n != "portable").collect();
+            if let [(_, x), (_, y)] = vector[..] {
+                assert_eq!(x, y, "{m}x{k}x{n}: AVX2 and AVX-512 sums differ");
             }
         }
     }
