@@ -711,10 +711,9 @@ pub(crate) fn relu_backward_in_place<T: Real>(d: &mut [T], out: &[T]) {
     d.par_chunks_mut(ITEM_VALUES)
         .zip(out.par_chunks(ITEM_VALUES))
         .for_each(|(d, o)| {
+            // A select rather than a branch, so that it vectorises.
             for (g, &y) in d.iter_mut().zip(o) {
-                if !(y > T::ZERO) {
-                    *g = T::ZERO;
-                }
+                *g = if y > T::ZERO { *g } else { T::ZERO };
             }
         });
 }
