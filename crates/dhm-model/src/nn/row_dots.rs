@@ -214,39 +214,55 @@ fn tile_update<T: Real, const ISA: u8>(
     *acc = tile;
 }
 
+/// Vector loads and stores at any address for the x86-64 kernels.
+#[cfg(target_arch = "x86_64")]
+#[allow(unsafe_code)]
+mod unaligned {
+    use super::{LANES, TILE};
+
+    /// A vector at any address: dereferencing a pointer to it is one
+    /// unaligned load or store, without the debug builds' run-time checks
+    /// of `_mm512_loadu_ps` and its kin (which go through a stack copy).
+    #[repr(C, packed)]
+    #[derive(Clone, Copy)]
+    struct Unaligned<V: Copy>(V);
+
+    /// The vector `V` of f32 at `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for reads of `size_of::<V>()` bytes.
+    #[inline(always)]
+    pub(super) unsafe fn load<V: Copy>(p: *const f32) -> V {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { (*p.cast::<Unaligned<V>>()).0 }
+    }
+
+    /// Writes the vector `v` to `p`.
+    ///
+    /// # Safety
+    /// `p` must be valid for writes of `size_of::<V>()` bytes.
+    #[inline(always)]
+    pub(super) unsafe fn store<V: Copy>(p: *mut f32, v: V) {
+        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
+        unsafe { *p.cast::<Unaligned<V>>() = Unaligned(v) };
+    }
+
+    /// The kernels' precondition: `body` whole 16-value steps in every row.
+    pub(super) fn check_tile(ra: &[&[f32]; TILE], rb: &[&[f32]; TILE], body: usize) {
+        assert!(body % LANES == 0, "tile_update: body of whole vectors");
+        for r in ra.iter().chain(rb) {
+            assert!(r.len() >= body, "tile_update: rows shorter than the body");
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx512 {
     use std::arch::x86_64::{__m512, _mm512_fmadd_ps};
 
+    use super::unaligned::{check_tile, load, store};
     use super::{LANES, TILE};
-
-    /// A vector at any address: dereferencing a pointer to it is one
-    /// unaligned load or store, without the debug builds' run-time checks
-    /// of `_mm512_loadu_ps` (which go through a stack copy).
-    #[repr(C, packed)]
-    #[derive(Clone, Copy)]
-    struct Unaligned(__m512);
-
-    /// The 16 values at `p`.
-    ///
-    /// # Safety
-    /// `p` must be valid for reads of 16 f32.
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> __m512 {
-        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
-        unsafe { (*p.cast::<Unaligned>()).0 }
-    }
-
-    /// Writes `v` to the 16 values at `p`.
-    ///
-    /// # Safety
-    /// `p` must be valid for writes of 16 f32.
-    #[inline(always)]
-    unsafe fn store(p: *mut f32, v: __m512) {
-        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
-        unsafe { *p.cast::<Unaligned>() = Unaligned(v) };
-    }
 
     /// [`super::tile_update`] for f32 with 16 zmm accumulators.
     ///
@@ -259,10 +275,7 @@ mod avx512 {
         rb: [&[f32]; TILE],
         body: usize,
     ) {
-        assert!(body % LANES == 0, "tile_update: body of whole vectors");
-        for r in ra.iter().chain(&rb) {
-            assert!(r.len() >= body, "tile_update: rows shorter than the body");
-        }
+        check_tile(&ra, &rb, body);
         // SAFETY (all loads and stores below): every row holds `body`
         // values and `p + LANES <= body`; each accumulator is LANES values.
         unsafe {
@@ -313,37 +326,13 @@ mod avx512 {
 #[cfg(target_arch = "x86_64")]
 #[allow(unsafe_code)]
 mod avx2 {
-    use std::arch::x86_64::{__m256, _mm256_fmadd_ps};
+    use std::arch::x86_64::_mm256_fmadd_ps;
 
+    use super::unaligned::{check_tile, load, store};
     use super::{LANES, TILE};
 
     /// Lanes of one AVX2 register.
     const HALF: usize = 8;
-
-    /// A vector at any address (see `avx512::Unaligned`).
-    #[repr(C, packed)]
-    #[derive(Clone, Copy)]
-    struct Unaligned(__m256);
-
-    /// The 8 values at `p`.
-    ///
-    /// # Safety
-    /// `p` must be valid for reads of 8 f32.
-    #[inline(always)]
-    unsafe fn load(p: *const f32) -> __m256 {
-        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
-        unsafe { (*p.cast::<Unaligned>()).0 }
-    }
-
-    /// Writes `v` to the 8 values at `p`.
-    ///
-    /// # Safety
-    /// `p` must be valid for writes of 8 f32.
-    #[inline(always)]
-    unsafe fn store(p: *mut f32, v: __m256) {
-        // SAFETY: the caller's contract; `Unaligned` has alignment 1.
-        unsafe { *p.cast::<Unaligned>() = Unaligned(v) };
-    }
 
     /// [`super::tile_update`] for f32 on AVX2: lanes `h 8..h 8 + 8` of
     /// each accumulator take the values at `p + h 8..` of every 16-value
@@ -359,10 +348,7 @@ mod avx2 {
         rb: [&[f32]; TILE],
         body: usize,
     ) {
-        assert!(body % LANES == 0, "tile_update: body of whole vectors");
-        for r in ra.iter().chain(&rb) {
-            assert!(r.len() >= body, "tile_update: rows shorter than the body");
-        }
+        check_tile(&ra, &rb, body);
         let pb = rb.map(<[f32]>::as_ptr);
         for pair in 0..TILE / 2 {
             let (i0, i1) = (2 * pair, 2 * pair + 1);
