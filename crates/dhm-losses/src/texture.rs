@@ -8,6 +8,11 @@
 //! balance compare. Value and `∂L/∂T` come from one pass; the caller
 //! carries the texel gradient on to the vertices (`dhm_raster::texture`).
 //!
+//! [`texture_consistency_loss`] visits only the texels of the patches that
+//! count (a view sees a few thousand of the texture's 65k), blurring each
+//! on demand; [`texture_consistency_loss_reference`] is the plain version
+//! over whole textures, which the tests compare it with.
+//!
 //! Textures are row-major `[S * S]` RGB.
 
 use serde::{Deserialize, Serialize};
@@ -181,6 +186,10 @@ fn normalise(x: &[[f64; 3]], texels: &[usize], eps: f64) -> (Vec<[f64; 3]>, [f64
 /// `T*` and its gradient `∂L/∂T` (0 off the mask). `δ = visible ∧
 /// target_valid`; `None` when no patch has enough texels in `δ`.
 ///
+/// Works on the counted patches' texels only; the same value as
+/// [`texture_consistency_loss_reference`] (the same sums in the same
+/// order) and the same gradient up to the order of its last sums.
+///
 /// # Shapes
 /// - texture, visible, target, target_valid: `[S * S]`; gradient `[S * S]`
 pub fn texture_consistency_loss(
@@ -192,6 +201,102 @@ pub fn texture_consistency_loss(
     config: &TextureLossConfig,
 ) -> Option<(f64, Vec<[f64; 3]>)> {
     let n = size * size;
+    check_lengths(texture, visible, target, target_valid, n);
+    let mask: Vec<bool> = visible
+        .iter()
+        .zip(target_valid)
+        .map(|(&a, &b)| a && b)
+        .collect();
+    let (r, p) = (config.blur_radius, config.patch);
+    // The counted patches' texels, in the reference's order (patches
+    // row-major, texels row-major within each).
+    let mut texels: Vec<usize> = Vec::new();
+    let mut groups: Vec<std::ops::Range<usize>> = Vec::new();
+    for py in (0..size).step_by(p) {
+        for px in (0..size).step_by(p) {
+            let start = texels.len();
+            for y in py..(py + p).min(size) {
+                texels.extend(
+                    (px..(px + p).min(size))
+                        .map(|x| y * size + x)
+                        .filter(|&t| mask[t]),
+                );
+            }
+            if texels.len() - start >= config.min_patch_texels {
+                groups.push(start..texels.len());
+            } else {
+                texels.truncate(start);
+            }
+        }
+    }
+    if texels.is_empty() {
+        return None;
+    }
+    // Each counted texel's blurred values and masked-neighbour count.
+    let mut bt = Vec::with_capacity(texels.len());
+    let mut bs = Vec::with_capacity(texels.len());
+    let mut counts = Vec::with_capacity(texels.len());
+    for &t in &texels {
+        let (mut at, mut as_, mut k) = ([0.0; 3], [0.0; 3], 0usize);
+        for s in neighbours(t % size, t / size, size, r) {
+            if mask[s] {
+                k += 1;
+                for c in 0..3 {
+                    at[c] += texture[s][c];
+                    as_[c] += target[s][c];
+                }
+            }
+        }
+        bt.push(at.map(|a| a / k as f64));
+        bs.push(as_.map(|a| a / k as f64));
+        counts.push(k);
+    }
+    let denom = (3 * texels.len()) as f64;
+    let mut value = 0.0;
+    let mut g_blur = vec![[0.0; 3]; texels.len()];
+    let mut g = Vec::new();
+    for range in &groups {
+        let all: Vec<usize> = (0..range.len()).collect();
+        let (yt, sd) = normalise(&bt[range.clone()], &all, config.eps);
+        let (ys, _) = normalise(&bs[range.clone()], &all, config.eps);
+        let m = range.len() as f64;
+        for c in 0..3 {
+            g.clear();
+            for (a, b) in yt.iter().zip(&ys) {
+                let d = a[c] - b[c];
+                value += d.abs();
+                g.push(l1_subgradient(d) / denom);
+            }
+            let mean_g = g.iter().sum::<f64>() / m;
+            let mean_gy = g.iter().zip(&yt).map(|(gi, y)| gi * y[c]).sum::<f64>() / m;
+            for (k, gb) in g_blur[range.clone()].iter_mut().enumerate() {
+                gb[c] = (g[k] - mean_g - yt[k][c] * mean_gy) / sd[c];
+            }
+        }
+    }
+    // Through the blur: each counted texel's gradient shared among its
+    // masked neighbours.
+    let mut grad = vec![[0.0; 3]; n];
+    for ((&t, gb), &k) in texels.iter().zip(&g_blur).zip(&counts) {
+        for s in neighbours(t % size, t / size, size, r) {
+            if mask[s] {
+                for c in 0..3 {
+                    grad[s][c] += gb[c] / k as f64;
+                }
+            }
+        }
+    }
+    Some((value / denom, grad))
+}
+
+/// Every input is `[S * S]`.
+fn check_lengths(
+    texture: &[[f64; 3]],
+    visible: &[bool],
+    target: &[[f64; 3]],
+    target_valid: &[bool],
+    n: usize,
+) {
     for (what, len) in [
         ("texture", texture.len()),
         ("visible", visible.len()),
@@ -200,6 +305,36 @@ pub fn texture_consistency_loss(
     ] {
         assert_eq!(len, n, "{what}: expected [S * S] = {n}");
     }
+}
+
+/// `d/dd |d|`, with the subgradient 0 at 0 (`signum` gives 1 there).
+fn l1_subgradient(d: f64) -> f64 {
+    if d > 0.0 {
+        1.0
+    } else if d < 0.0 {
+        -1.0
+    } else {
+        0.0
+    }
+}
+
+/// [`texture_consistency_loss`] computed plainly over whole textures: the
+/// blur of every masked texel, the patches' texels gathered by a scan, the
+/// blur's transpose over the whole texture. The reference the fast path
+/// is tested against.
+///
+/// # Shapes
+/// - as [`texture_consistency_loss`]
+pub fn texture_consistency_loss_reference(
+    texture: &[[f64; 3]],
+    visible: &[bool],
+    target: &[[f64; 3]],
+    target_valid: &[bool],
+    size: usize,
+    config: &TextureLossConfig,
+) -> Option<(f64, Vec<[f64; 3]>)> {
+    let n = size * size;
+    check_lengths(texture, visible, target, target_valid, n);
     let mask: Vec<bool> = visible
         .iter()
         .zip(target_valid)
@@ -229,15 +364,7 @@ pub fn texture_consistency_loss(
                 .map(|(a, b)| {
                     let d = a[c] - b[c];
                     value += d.abs();
-                    // The subgradient 0 at d = 0 (`signum` gives 1 there).
-                    let sign = if d > 0.0 {
-                        1.0
-                    } else if d < 0.0 {
-                        -1.0
-                    } else {
-                        0.0
-                    };
-                    sign / denom
+                    l1_subgradient(d) / denom
                 })
                 .collect();
             let mean_g = g.iter().sum::<f64>() / m;
@@ -380,6 +507,38 @@ mod tests {
             }
         }
         assert!(compared > n, "too few non-trivial comparisons: {compared}");
+    }
+
+    /// The fast path against the plain one: the same value bit for bit,
+    /// the same gradient up to summation order, on random textures with
+    /// holes, several patch sizes and blur radii, and a size off the patch
+    /// grid.
+    #[test]
+    fn the_fast_path_equals_the_reference() {
+        let mut rng = Rng::new(12);
+        for (size, patch, radius, seen) in [(16, 8, 1, 0.6), (21, 6, 2, 0.8), (32, 8, 0, 0.3)] {
+            let n = size * size;
+            let (t, target) = (random_texture(&mut rng, n), random_texture(&mut rng, n));
+            let visible: Vec<bool> = (0..n).map(|_| rng.uniform(0.0, 1.0) < seen).collect();
+            let valid: Vec<bool> = (0..n).map(|_| rng.uniform(0.0, 1.0) < 0.9).collect();
+            let config = TextureLossConfig {
+                patch,
+                blur_radius: radius,
+                min_patch_texels: 10,
+                ..TextureLossConfig::default()
+            };
+            let (v, g) = texture_consistency_loss(&t, &visible, &target, &valid, size, &config)
+                .expect("enough texels");
+            let (vr, gr) =
+                texture_consistency_loss_reference(&t, &visible, &target, &valid, size, &config)
+                    .expect("enough texels");
+            assert_eq!(v, vr, "size {size}: value");
+            let scale = gr.iter().flatten().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert!(scale > 0.0);
+            for (a, b) in g.iter().flatten().zip(gr.iter().flatten()) {
+                assert!((a - b).abs() <= 1e-12 * scale, "size {size}: {a} vs {b}");
+            }
+        }
     }
 
     #[test]
