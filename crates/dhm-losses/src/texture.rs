@@ -201,12 +201,7 @@ pub fn texture_consistency_loss(
     config: &TextureLossConfig,
 ) -> Option<(f64, Vec<[f64; 3]>)> {
     let n = size * size;
-    check_lengths(texture, visible, target, target_valid, n);
-    let mask: Vec<bool> = visible
-        .iter()
-        .zip(target_valid)
-        .map(|(&a, &b)| a && b)
-        .collect();
+    let mask = loss_mask(texture, visible, target, target_valid, n);
     let (r, p) = (config.blur_radius, config.patch);
     // The counted patches' texels, in the reference's order (patches
     // row-major, texels row-major within each).
@@ -289,14 +284,15 @@ pub fn texture_consistency_loss(
     Some((value / denom, grad))
 }
 
-/// Every input is `[S * S]`.
-fn check_lengths(
+/// `δ = visible ∧ target_valid`, after checking that every input is
+/// `[S * S]` (`n` texels).
+fn loss_mask(
     texture: &[[f64; 3]],
     visible: &[bool],
     target: &[[f64; 3]],
     target_valid: &[bool],
     n: usize,
-) {
+) -> Vec<bool> {
     for (what, len) in [
         ("texture", texture.len()),
         ("visible", visible.len()),
@@ -305,6 +301,11 @@ fn check_lengths(
     ] {
         assert_eq!(len, n, "{what}: expected [S * S] = {n}");
     }
+    visible
+        .iter()
+        .zip(target_valid)
+        .map(|(&a, &b)| a && b)
+        .collect()
 }
 
 /// `d/dd |d|`, with the subgradient 0 at 0 (`signum` gives 1 there).
@@ -334,12 +335,7 @@ pub fn texture_consistency_loss_reference(
     config: &TextureLossConfig,
 ) -> Option<(f64, Vec<[f64; 3]>)> {
     let n = size * size;
-    check_lengths(texture, visible, target, target_valid, n);
-    let mask: Vec<bool> = visible
-        .iter()
-        .zip(target_valid)
-        .map(|(&a, &b)| a && b)
-        .collect();
+    let mask = loss_mask(texture, visible, target, target_valid, n);
     let r = config.blur_radius;
     let bt = masked_box_blur(texture, &mask, size, r);
     let bs = masked_box_blur(target, &mask, size, r);
