@@ -158,26 +158,26 @@ fn patches(mask: &[bool], size: usize, p: usize, min: usize) -> Vec<Vec<usize>> 
     out
 }
 
-/// Normalises `x` over `texels`, per channel: `(x - mean) / sqrt(var + eps^2)`;
-/// returns the normalised values and the deviations.
-fn normalise(x: &[[f64; 3]], texels: &[usize], eps: f64) -> (Vec<[f64; 3]>, [f64; 3]) {
-    let n = texels.len() as f64;
+/// Normalises one patch's values `x`, per channel: `(x - mean) /
+/// sqrt(var + eps^2)`; returns the normalised values and the deviations.
+fn normalise(x: &[[f64; 3]], eps: f64) -> (Vec<[f64; 3]>, [f64; 3]) {
+    let n = x.len() as f64;
     let mut mean = [0.0; 3];
-    for &t in texels {
+    for v in x {
         for c in 0..3 {
-            mean[c] += x[t][c] / n;
+            mean[c] += v[c] / n;
         }
     }
     let mut var = [0.0; 3];
-    for &t in texels {
+    for v in x {
         for c in 0..3 {
-            var[c] += (x[t][c] - mean[c]).powi(2) / n;
+            var[c] += (v[c] - mean[c]).powi(2) / n;
         }
     }
     let sd = var.map(|v| (v + eps * eps).sqrt());
-    let y = texels
+    let y = x
         .iter()
-        .map(|&t| std::array::from_fn(|c| (x[t][c] - mean[c]) / sd[c]))
+        .map(|v| std::array::from_fn(|c| (v[c] - mean[c]) / sd[c]))
         .collect();
     (y, sd)
 }
@@ -251,9 +251,8 @@ pub fn texture_consistency_loss(
     let mut g_blur = vec![[0.0; 3]; texels.len()];
     let mut g = Vec::new();
     for range in &groups {
-        let all: Vec<usize> = (0..range.len()).collect();
-        let (yt, sd) = normalise(&bt[range.clone()], &all, config.eps);
-        let (ys, _) = normalise(&bs[range.clone()], &all, config.eps);
+        let (yt, sd) = normalise(&bt[range.clone()], config.eps);
+        let (ys, _) = normalise(&bs[range.clone()], config.eps);
         let m = range.len() as f64;
         for c in 0..3 {
             g.clear();
@@ -348,8 +347,9 @@ pub fn texture_consistency_loss_reference(
     let mut value = 0.0;
     let mut g_blur = vec![[0.0; 3]; n];
     for texels in &groups {
-        let (yt, sd) = normalise(&bt, texels, config.eps);
-        let (ys, _) = normalise(&bs, texels, config.eps);
+        let gather = |x: &[[f64; 3]]| -> Vec<[f64; 3]> { texels.iter().map(|&t| x[t]).collect() };
+        let (yt, sd) = normalise(&gather(&bt), config.eps);
+        let (ys, _) = normalise(&gather(&bs), config.eps);
         let m = texels.len() as f64;
         for c in 0..3 {
             // ∂L/∂N(T) = sign / denom, then through the normalisation:
