@@ -1,14 +1,15 @@
 //! Training and inference hot paths on the bundled 12.5k-vertex template,
 //! CPU (flex) backend:
-//! - `decoder_path` (B = 32): decoder + Kabsch + FK + LBS + pose,
+//! - `decoder_path` (B = 8, 32): decoder + Kabsch + FK + LBS + pose,
 //!   penetration and Laplacian losses; forward, backward and Adam step
-//!   (the 140 ms target);
+//!   (140 ms at most for B = 32); its first step's loss terms are printed
+//!   once, for comparison with `xtask/torch/decoder_bench.py`;
 //! - `decode_inference` (B = 1, 32): decoder + FK + LBS forward, no autodiff,
 //!   beta-only correctives computed once (`_uncached`: every call; `_host`:
 //!   `dhm_model::HostDecoder`, the whole decode on host buffers);
 //! - `encoder_inference` (B = 1): the default preset's encoder;
 //! - `default_preset_step` (B = 8): one whole training step of the default
-//!   preset (encoder, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
+//!   preset (encoder with its backbone on the host kernels, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
 //!   losses, backward, Adam) on random images with a posed target.
 //!
 //! Adam is the fused host Adam the trainer uses on CPU backends.
@@ -93,19 +94,18 @@ fn random_theta(b: usize, device: &Device) -> Tensor<2> {
     Tensor::from_data(TensorData::new(v, [b, 28]), (device, DType::F32))
 }
 
-#[divan::bench(sample_count = 10)]
-fn decoder_path(bencher: divan::Bencher) {
-    decoder_path_with(bencher, Kernels::Host);
+#[divan::bench(args = [8, 32], sample_count = 10)]
+fn decoder_path(bencher: divan::Bencher, b: usize) {
+    decoder_path_with(bencher, b, Kernels::Host);
 }
 
 /// [`decoder_path`] with LBS in Burn tensor ops (what wgpu runs).
 #[divan::bench(sample_count = 10)]
 fn decoder_path_tensor_lbs(bencher: divan::Bencher) {
-    decoder_path_with(bencher, Kernels::Tensor);
+    decoder_path_with(bencher, 32, Kernels::Tensor);
 }
 
-fn decoder_path_with(bencher: divan::Bencher, skinning: Kernels) {
-    let b = 32;
+fn decoder_path_with(bencher: divan::Bencher, b: usize, skinning: Kernels) {
     let device = Device::flex().autodiff();
     let f = fixture(&device, b, false);
     let theta = random_theta(b, &device);
@@ -114,6 +114,7 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: Kernels) {
     // parameters, so the host Adam updates them in place as in training).
     let mut decoder = Some(f.model.decoder.clone());
     let model = f.model;
+    let mut first = true;
     bencher.bench_local(|| {
         let m = DeepHandMesh {
             encoder: model.encoder.clone(),
@@ -129,6 +130,16 @@ fn decoder_path_with(bencher: divan::Bencher, skinning: Kernels) {
         };
         let (terms, step_backward) =
             step_losses(&m, theta.clone(), &inputs, &mut StepTimes::default()).unwrap();
+        if std::mem::take(&mut first) {
+            let v = terms.values();
+            eprintln!(
+                "decoder_path B={b} step 0: pose {:.6}, rigid {:.6}, non_rigid {:.6}, laplacian {:.6}",
+                v.pose.unwrap_or(f64::NAN),
+                v.penetration_rigid.unwrap_or(f64::NAN),
+                v.penetration_non_rigid.unwrap_or(f64::NAN),
+                v.laplacian.unwrap_or(f64::NAN),
+            );
+        }
         // theta is a constant here: the gradients are the decoder's.
         let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
         let (decoder_grads, skeleton) =
@@ -262,7 +273,8 @@ fn default_preset_step(bencher: divan::Bencher) {
     let mut model = Some(f.model.clone());
     bencher.bench_local(|| {
         let m = model.take().expect("model");
-        let theta = m.encoder.forward(images.clone());
+        // The backbone on the host kernels, as `dhm train` runs it on the CPU.
+        let (theta, backbone) = m.encoder.forward_with(images.clone(), Kernels::Host);
         let inputs = StepInputs {
             rig: &f.rig,
             losses: &f.losses,
@@ -279,7 +291,10 @@ fn default_preset_step(bencher: divan::Bencher) {
         };
         let (terms, step_backward) =
             step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
-        let grads = step_backward.gradients(&terms.total, &m, TrainedPart::Whole);
+        let grads =
+            step_backward
+                .with_backbone(backbone)
+                .gradients(&terms.total, &m, TrainedPart::Whole);
         model = Some(apply_step(
             &mut optim,
             m,

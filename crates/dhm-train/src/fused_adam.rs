@@ -85,6 +85,75 @@ fn host_f32<const D: usize>(t: Tensor<D>) -> Vec<f32> {
         .expect("an f32 tensor converts to f32")
 }
 
+/// The constants of one Adam update (`factor = sqrt(1 - b2^t) / (1 -
+/// b1^t)`, `eps` already scaled by `sqrt(1 - b2^t)`).
+#[derive(Clone, Copy)]
+struct AdamCoefficients {
+    b1: f32,
+    b2: f32,
+    lr: f32,
+    factor: f32,
+    eps: f32,
+}
+
+impl AdamCoefficients {
+    /// One update of a run of parameters `p` with moments `m`, `v` and
+    /// gradient `g` (all the same length), in the widest instruction set
+    /// the CPU has. Every instruction set gives the same bits: the loop has
+    /// only correctly rounded IEEE operations (no fused multiply-add), which
+    /// the compiler vectorises without reordering. The moments of a first
+    /// step are zeros, so `b1 * 0 + (1 - b1) g` is exactly `(1 - b1) g`.
+    fn update(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if std::arch::is_x86_feature_detected!("avx512f") {
+                // SAFETY: the CPU has AVX-512F (checked just above).
+                #[allow(unsafe_code)]
+                return unsafe { self.update_avx512(p, m, v, g) };
+            }
+            if std::arch::is_x86_feature_detected!("avx2") {
+                // SAFETY: the CPU has AVX2 (checked just above).
+                #[allow(unsafe_code)]
+                return unsafe { self.update_avx2(p, m, v, g) };
+            }
+        }
+        self.update_portable(p, m, v, g);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    fn update_avx512(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        self.update_portable(p, m, v, g);
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    fn update_avx2(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        self.update_portable(p, m, v, g);
+    }
+
+    #[inline(always)]
+    fn update_portable(self, p: &mut [f32], m: &mut [f32], v: &mut [f32], g: &[f32]) {
+        let n = p.len();
+        let (m, v, g) = (&mut m[..n], &mut v[..n], &g[..n]);
+        let Self {
+            b1,
+            b2,
+            lr,
+            factor,
+            eps,
+        } = self;
+        for i in 0..n {
+            let gi = g[i];
+            let mi = b1 * m[i] + (1.0 - b1) * gi;
+            let vi = b2 * v[i] + (1.0 - b2) * (gi * gi);
+            m[i] = mi;
+            v[i] = vi;
+            p[i] -= lr * (mi * factor / (vi.sqrt() + eps));
+        }
+    }
+}
+
 impl Optimizer for FusedAdam {
     type State<const D: usize> = FusedAdamState<D>;
 
@@ -134,33 +203,19 @@ impl Optimizer for FusedAdam {
             Some(s) => (host_f32(s.moment_1), host_f32(s.moment_2)),
             None => (vec![0.0; p.len()], vec![0.0; p.len()]),
         };
-        let first = time == 1;
-        let lr = lr as f32;
+        let coefficients = AdamCoefficients {
+            b1,
+            b2,
+            lr: lr as f32,
+            factor,
+            eps,
+        };
         const CHUNK: usize = 1 << 14;
         p.par_chunks_mut(CHUNK)
             .zip(m.par_chunks_mut(CHUNK))
             .zip(v.par_chunks_mut(CHUNK))
             .zip(g.par_chunks(CHUNK))
-            .for_each(|(((p, m), v), g)| {
-                for i in 0..p.len() {
-                    let gi = g[i];
-                    // The first step starts the moments from the gradient
-                    // alone, as Burn's Adam does.
-                    let mi = if first {
-                        (1.0 - b1) * gi
-                    } else {
-                        b1 * m[i] + (1.0 - b1) * gi
-                    };
-                    let vi = if first {
-                        (1.0 - b2) * (gi * gi)
-                    } else {
-                        b2 * v[i] + (1.0 - b2) * (gi * gi)
-                    };
-                    m[i] = mi;
-                    v[i] = vi;
-                    p[i] -= lr * (mi * factor / (vi.sqrt() + eps));
-                }
-            });
+            .for_each(|(((p, m), v), g)| coefficients.update(p, m, v, g));
         // The gradient buffer goes back to the decoder's gradient kernel.
         dhm_model::nn::wide_linear::recycle(g);
         let make = |values: Vec<f32>| {
@@ -266,6 +321,63 @@ mod tests {
         let (n2, _) = run(fused, as_burn, 2, &x);
         for (p, q) in params(&n1).iter().zip(&params(&n2)) {
             assert!((p - q).abs() <= 1e-6 * (1.0 + q.abs()), "{p} vs {q}");
+        }
+    }
+
+    /// The vectorised updates give the plain loop's bits, on every
+    /// instruction set this CPU runs, from zero moments (a first step) and
+    /// from moments of both signs, over lengths that leave vector tails.
+    #[test]
+    fn every_instruction_set_gives_the_same_update() {
+        use dhm_skin::rng::SplitMix64;
+        let c = AdamCoefficients {
+            b1: 0.9,
+            b2: 0.999,
+            lr: 3e-3,
+            factor: 0.316,
+            eps: 3.2e-7,
+        };
+        let mut rng = SplitMix64::new(21);
+        for n in [1, 7, 16, 37, 1000] {
+            let mut random = |scale: f64| -> Vec<f32> {
+                (0..n).map(|_| rng.uniform(-scale, scale) as f32).collect()
+            };
+            let (p, g, m) = (random(1.0), random(2.0), random(0.5));
+            let v: Vec<f32> = random(1.0).iter().map(|x| x * x).collect();
+            for (m, v) in [(vec![0.0; n], vec![0.0; n]), (m, v)] {
+                let plain = {
+                    let (mut p, mut m, mut v) = (p.clone(), m.clone(), v.clone());
+                    c.update_portable(&mut p, &mut m, &mut v, &g);
+                    (p, m, v)
+                };
+                let mut runs = vec![];
+                let (mut p1, mut m1, mut v1) = (p.clone(), m.clone(), v.clone());
+                c.update(&mut p1, &mut m1, &mut v1, &g);
+                runs.push((p1, m1, v1));
+                #[cfg(target_arch = "x86_64")]
+                #[allow(unsafe_code)]
+                {
+                    if std::arch::is_x86_feature_detected!("avx2") {
+                        let (mut p2, mut m2, mut v2) = (p.clone(), m.clone(), v.clone());
+                        // SAFETY: the CPU has AVX2 (checked just above).
+                        unsafe { c.update_avx2(&mut p2, &mut m2, &mut v2, &g) };
+                        runs.push((p2, m2, v2));
+                    }
+                    if std::arch::is_x86_feature_detected!("avx512f") {
+                        let (mut p3, mut m3, mut v3) = (p.clone(), m.clone(), v.clone());
+                        // SAFETY: the CPU has AVX-512F (checked just above).
+                        unsafe { c.update_avx512(&mut p3, &mut m3, &mut v3, &g) };
+                        runs.push((p3, m3, v3));
+                    }
+                }
+                for run in &runs {
+                    let bits = |x: &[f32]| x.iter().map(|f| f.to_bits()).collect::<Vec<_>>();
+                    assert_eq!(bits(&run.0), bits(&plain.0), "parameters, n = {n}");
+                    assert_eq!(bits(&run.1), bits(&plain.1), "first moments, n = {n}");
+                    assert_eq!(bits(&run.2), bits(&plain.2), "second moments, n = {n}");
+                }
+                assert_ne!(plain.0, p, "the parameters moved");
+            }
         }
     }
 }
