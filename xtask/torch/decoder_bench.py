@@ -350,6 +350,9 @@ def inference(pipe, dec, dm_beta, theta):
 
 
 def timed(f, reps):
+    """Median and fastest of `reps` calls after two warm-up calls (seconds)."""
+    for _ in range(2):
+        f()
     times = []
     for _ in range(reps):
         t0 = time.perf_counter()
