@@ -215,6 +215,9 @@ pub struct TrainOverrides {
     /// The encoder backbone's `base_width` (channels of its stem and first
     /// stage; 16 in the default preset, 64 in torchvision's networks).
     pub encoder_width: Option<usize>,
+    /// The length of the decoder's identity code
+    /// (`HandDecoderConfig::identity_dim`, 32 in both presets, as the paper).
+    pub identity_dim: Option<usize>,
     /// The decoder's skeleton-corrective form
     /// (`HandDecoderConfig::skeleton_form`).
     pub skeleton_form: Option<SkeletonCorrectiveForm>,
@@ -717,6 +720,9 @@ impl RunConfig {
         if let Some(w) = o.encoder_width {
             self.network.encoder.backbone.base_width = w;
         }
+        if let Some(d) = o.identity_dim {
+            self.network.decoder.identity_dim = d;
+        }
         if let Some(w) = o.corrective_l2 {
             self.losses.corrective_l2.term = dhm_losses::Term::Enabled;
             self.losses.corrective_l2.weight = w;
@@ -960,6 +966,7 @@ mod tests {
             encoder_kernels: Some(Kernels::Tensor),
             augmentation: Some(Augmentation::standard()),
             encoder_width: Some(32),
+            identity_dim: Some(12),
             skeleton_form: Some(SkeletonCorrectiveForm::Free),
             seed: Some(2),
             schedule: None,
@@ -981,6 +988,7 @@ mod tests {
         expected.encoder_kernels = Kernels::Tensor;
         expected.examples.augmentation = Augmentation::standard();
         expected.network.encoder.backbone.base_width = 32;
+        expected.network.decoder.identity_dim = 12;
         expected.network.decoder.skeleton_form = Some(SkeletonCorrectiveForm::Free);
         expected.seed = 2;
         expected.losses.corrective_l2.term = dhm_losses::Term::Enabled;

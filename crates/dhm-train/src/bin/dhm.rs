@@ -318,6 +318,10 @@ enum Command {
         /// for `default`, 64 for `paper`].
         #[arg(long)]
         encoder_width: Option<usize>,
+        /// The length of the decoder's identity code [default: 32, as the
+        /// paper]. With `--subjects`, each subject's code has this length.
+        #[arg(long)]
+        identity_dim: Option<usize>,
         /// How the skeleton corrective is applied: free offsets (the paper)
         /// or finger-bone lengths only [default: the schedule's; bone
         /// lengths for `staged`, free offsets for `end-to-end`].
@@ -668,6 +672,7 @@ fn main() -> Result<()> {
             encoder_kernels,
             augmentation,
             encoder_width,
+            identity_dim,
             skeleton_corrective,
             schedule,
             encoder_losses,
@@ -686,6 +691,7 @@ fn main() -> Result<()> {
                 encoder_width != Some(0),
                 "--encoder-width must be at least 1"
             );
+            anyhow::ensure!(identity_dim != Some(0), "--identity-dim must be at least 1");
             let hand_model = hand_model_dir(hand_model);
             let nv = dhm_model::HandModel::load(&hand_model)?
                 .rig_data()
@@ -713,6 +719,7 @@ fn main() -> Result<()> {
                 encoder_kernels: encoder_kernels.map(Into::into),
                 augmentation: augmentation.map(Into::into),
                 encoder_width,
+                identity_dim,
                 skeleton_form: skeleton_corrective.map(Into::into),
                 seed: train_seed,
                 schedule,
