@@ -57,6 +57,9 @@ pub struct CrossIdentityArgs {
     /// How the capture's subjects are drawn (when it is generated).
     #[arg(long, value_enum, default_value = "factored")]
     pub population: dhm_train::synth_cmd::PopulationArg,
+    /// The length of the identity codes (the paper's 32 by default).
+    #[arg(long, default_value_t = 32)]
+    pub identity_dim: usize,
 }
 
 /// One held-out subject's row group.
@@ -156,13 +159,15 @@ pub fn run(args: &CrossIdentityArgs) -> Result<()> {
             },
         )?;
     }
-    let config = preset_config(
+    anyhow::ensure!(args.identity_dim > 0, "--identity-dim must be at least 1");
+    let mut config = preset_config(
         TrainPreset::Default,
         ModelVariant::Full,
         &args.data,
         args.train[0],
         hand_model,
     )?;
+    config.network.decoder.identity_dim = args.identity_dim;
     let options = |resume| IdentityRunOptions {
         backend: BackendKind::Cpu,
         resume,

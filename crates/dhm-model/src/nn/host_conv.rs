@@ -821,6 +821,18 @@ impl PoolGeometry {
     fn out_plane(&self) -> usize {
         self.out_height * self.out_width
     }
+
+    /// The input rows (`axis` 0) or columns (1) under output position `o`'s
+    /// window, the padding left out; never empty.
+    fn window(&self, o: usize, axis: usize) -> std::ops::Range<usize> {
+        let len = [self.height, self.width][axis];
+        let start = (o * self.stride[axis]).saturating_sub(self.padding[axis]);
+        let end = (o * self.stride[axis] + self.kernel[axis])
+            .saturating_sub(self.padding[axis])
+            .min(len);
+        assert!(start < end, "every pooling window holds an input");
+        start..end
+    }
 }
 
 /// Max pool of `[C, B, H, W]`: the output `[C, B, Ho, Wo]` and, per
@@ -839,32 +851,23 @@ pub(crate) fn max_pool<T: Real>(x: &[T], g: &PoolGeometry) -> (Vec<T>, Vec<u32>)
         .with_min_len(min_items(g.plane()))
         .for_each(|((y, arg), image)| {
             for oy in 0..g.out_height {
-                let rows: Vec<usize> = (0..g.kernel[0])
-                    .filter_map(|ky| {
-                        (oy * g.stride[0] + ky)
-                            .checked_sub(g.padding[0])
-                            .filter(|&v| v < g.height)
-                    })
-                    .collect();
+                let rows = g.window(oy, 0);
                 for ox in 0..g.out_width {
-                    let mut best: Option<(T, usize)> = None;
-                    for &iy in &rows {
-                        for kx in 0..g.kernel[1] {
-                            let Some(ix) = (ox * g.stride[1] + kx)
-                                .checked_sub(g.padding[1])
-                                .filter(|&v| v < g.width)
-                            else {
-                                continue;
-                            };
-                            let i = iy * g.width + ix;
-                            if best.is_none_or(|(v, _)| image[i] > v) {
-                                best = Some((image[i], i));
+                    let cols = g.window(ox, 1);
+                    // Row-major over the window, the first of ties kept.
+                    let mut best_i = rows.start * g.width + cols.start;
+                    let mut best = image[best_i];
+                    for iy in rows.clone() {
+                        let row = &image[iy * g.width..(iy + 1) * g.width];
+                        for ix in cols.clone() {
+                            if row[ix] > best {
+                                best = row[ix];
+                                best_i = iy * g.width + ix;
                             }
                         }
                     }
-                    let (v, i) = best.expect("every pooling window holds an input");
-                    y[oy * g.out_width + ox] = v;
-                    arg[oy * g.out_width + ox] = i as u32;
+                    y[oy * g.out_width + ox] = best;
+                    arg[oy * g.out_width + ox] = best_i as u32;
                 }
             }
         });
