@@ -20,7 +20,7 @@ use dhm_train::cross_identity::{
     CODES_JSON, FitIdentityOptions, IdentityReport, IdentityRow, IdentityRunOptions, MEAN_CODE_ROW,
     OWN_CODE_ROW, TEMPLATE_ROW, fit_identity, identity_space_png, train_identities,
 };
-use dhm_train::run_config::{ModelVariant, TrainPreset};
+use dhm_train::run_config::{ModelVariant, TrainOverrides, TrainPreset};
 use serde::{Deserialize, Serialize};
 
 use crate::train::preset_config;
@@ -159,15 +159,17 @@ pub fn run(args: &CrossIdentityArgs) -> Result<()> {
             },
         )?;
     }
-    anyhow::ensure!(args.identity_dim > 0, "--identity-dim must be at least 1");
-    let mut config = preset_config(
+    let config = preset_config(
         TrainPreset::Default,
         ModelVariant::Full,
         &args.data,
         args.train[0],
         hand_model,
-    )?;
-    config.network.decoder.identity_dim = args.identity_dim;
+    )?
+    .with_overrides(&TrainOverrides {
+        identity_dim: Some(args.identity_dim),
+        ..TrainOverrides::default()
+    });
     let options = |resume| IdentityRunOptions {
         backend: BackendKind::Cpu,
         resume,

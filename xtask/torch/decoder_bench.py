@@ -31,7 +31,6 @@ Prints one line per workload, and the step-0 loss terms (a check that
 both sides do the same work).
 """
 
-import math
 import os
 import statistics
 import sys
@@ -155,6 +154,7 @@ class Pipeline:
         f32 = torch.float32
         self.parents = hand["parents"]
         self.levels = levels(self.parents)
+        self.level_index = [torch.tensor(level) for level in self.levels]
         self.local = hand["local"].to(f32)
         self.root_rest = hand["global"][ROOT].to(f32)
         self.inv_bind = hand["global_inv"].to(f32)
@@ -194,11 +194,16 @@ class Pipeline:
         e[:, self.mask.flatten()] = theta
         return e.view(b, 22, 3)
 
+    def refined_local(self, ds):
+        """Local rest transforms [22, 4, 4] with the skeleton corrective ds
+        [22, 3] in their translation columns (rows 0-2, column 3)."""
+        return self.local + nn.functional.pad(ds.view(22, 3, 1), (3, 0, 0, 1))
+
     def rest_and_posed(self, ds, euler, target):
-        """Refined rest joints [22, 3] and posed global transforms [B, 22, 4, 4]."""
+        """Refined rest joints [22, 3], refined rest globals [22, 4, 4] and
+        posed globals [B, 22, 4, 4] (root by Kabsch onto target [B, 22, 3])."""
         b = euler.shape[0]
-        # The corrective sits in the translation column: rows 0-2, column 3.
-        local = self.local + nn.functional.pad(ds.view(22, 3, 1), (3, 0, 0, 1))
+        local = self.refined_local(ds)
         rest = [None] * 22
         rest[ROOT] = self.root_rest
         for level in self.levels:
@@ -227,8 +232,7 @@ class Pipeline:
         rot[..., 3, 3] = 1.0
         g = [None] * 22
         g[ROOT] = root @ self.root_rest
-        for level in self.levels:
-            idx = torch.tensor(level)
+        for level, idx in zip(self.levels, self.level_index):
             par = torch.stack([g[self.parents[j]] for j in level], 1)
             out = par @ (local[idx].unsqueeze(0) @ rot[:, idx])
             for k, j in enumerate(level):
@@ -344,8 +348,7 @@ def inference(pipe, dec, dm_beta, theta):
         euler = pipe.euler(theta)
         b = theta.shape[0]
         dm_theta = dec.pose(euler.reshape(b, 66)).view(b, -1, 3)
-        local = pipe.local + nn.functional.pad(ds.view(22, 3, 1), (3, 0, 0, 1))
-        g = pipe.pose(torch.eye(4).expand(b, 4, 4), euler, local)
+        g = pipe.pose(torch.eye(4).expand(b, 4, 4), euler, pipe.refined_local(ds))
         return pipe.skin(g, dm_beta + dm_theta)
 
 

@@ -9,8 +9,9 @@
 //!   `dhm_model::HostDecoder`, the whole decode on host buffers);
 //! - `encoder_inference` (B = 1): the default preset's encoder;
 //! - `default_preset_step` (B = 8): one whole training step of the default
-//!   preset (encoder with its backbone on the host kernels, decoder, FK, LBS, 4 views of 96 x 96 rendered, all
-//!   losses, backward, Adam) on random images with a posed target.
+//!   preset (encoder with its backbone on the host kernels, decoder, FK,
+//!   LBS, 4 views of 96 x 96 rendered, all losses, backward, Adam) on
+//!   random images with a posed target.
 //!
 //! Adam is the fused host Adam the trainer uses on CPU backends.
 //!

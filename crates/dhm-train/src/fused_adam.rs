@@ -345,29 +345,24 @@ mod tests {
             let (p, g, m) = (random(1.0), random(2.0), random(0.5));
             let v: Vec<f32> = random(1.0).iter().map(|x| x * x).collect();
             for (m, v) in [(vec![0.0; n], vec![0.0; n]), (m, v)] {
-                let plain = {
+                type Update<'a> = &'a dyn Fn(&mut [f32], &mut [f32], &mut [f32]);
+                let updated = |f: Update| {
                     let (mut p, mut m, mut v) = (p.clone(), m.clone(), v.clone());
-                    c.update_portable(&mut p, &mut m, &mut v, &g);
+                    f(&mut p, &mut m, &mut v);
                     (p, m, v)
                 };
-                let mut runs = vec![];
-                let (mut p1, mut m1, mut v1) = (p.clone(), m.clone(), v.clone());
-                c.update(&mut p1, &mut m1, &mut v1, &g);
-                runs.push((p1, m1, v1));
+                let plain = updated(&|p, m, v| c.update_portable(p, m, v, &g));
+                let mut runs = vec![updated(&|p, m, v| c.update(p, m, v, &g))];
                 #[cfg(target_arch = "x86_64")]
                 #[allow(unsafe_code)]
                 {
                     if std::arch::is_x86_feature_detected!("avx2") {
-                        let (mut p2, mut m2, mut v2) = (p.clone(), m.clone(), v.clone());
                         // SAFETY: the CPU has AVX2 (checked just above).
-                        unsafe { c.update_avx2(&mut p2, &mut m2, &mut v2, &g) };
-                        runs.push((p2, m2, v2));
+                        runs.push(updated(&|p, m, v| unsafe { c.update_avx2(p, m, v, &g) }));
                     }
                     if std::arch::is_x86_feature_detected!("avx512f") {
-                        let (mut p3, mut m3, mut v3) = (p.clone(), m.clone(), v.clone());
                         // SAFETY: the CPU has AVX-512F (checked just above).
-                        unsafe { c.update_avx512(&mut p3, &mut m3, &mut v3, &g) };
-                        runs.push((p3, m3, v3));
+                        runs.push(updated(&|p, m, v| unsafe { c.update_avx512(p, m, v, &g) }));
                     }
                 }
                 for run in &runs {

@@ -845,15 +845,16 @@ pub(crate) fn max_pool<T: Real>(x: &[T], g: &PoolGeometry) -> (Vec<T>, Vec<u32>)
     if y.is_empty() {
         return (y, arg);
     }
+    // The windows' input rows and columns, the same for every plane.
+    let row_windows: Vec<_> = (0..g.out_height).map(|oy| g.window(oy, 0)).collect();
+    let col_windows: Vec<_> = (0..g.out_width).map(|ox| g.window(ox, 1)).collect();
     y.par_chunks_mut(g.out_plane())
         .zip(arg.par_chunks_mut(g.out_plane()))
         .zip(x.par_chunks(g.plane()))
         .with_min_len(min_items(g.plane()))
         .for_each(|((y, arg), image)| {
-            for oy in 0..g.out_height {
-                let rows = g.window(oy, 0);
-                for ox in 0..g.out_width {
-                    let cols = g.window(ox, 1);
+            for (oy, rows) in row_windows.iter().enumerate() {
+                for (ox, cols) in col_windows.iter().enumerate() {
                     // Row-major over the window, the first of ties kept.
                     let mut best_i = rows.start * g.width + cols.start;
                     let mut best = image[best_i];

@@ -691,7 +691,6 @@ fn main() -> Result<()> {
                 encoder_width != Some(0),
                 "--encoder-width must be at least 1"
             );
-            anyhow::ensure!(identity_dim != Some(0), "--identity-dim must be at least 1");
             let hand_model = hand_model_dir(hand_model);
             let nv = dhm_model::HandModel::load(&hand_model)?
                 .rig_data()
