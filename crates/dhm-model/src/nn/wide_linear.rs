@@ -18,8 +18,6 @@ use std::sync::{Mutex, PoisonError};
 
 use rayon::prelude::*;
 
-/// Columns per register tile (four 16-lane vectors).
-const TILE: usize = 64;
 /// Rows of `dW` per parallel work item.
 const ITEM_ROWS: usize = 16;
 
@@ -125,24 +123,35 @@ impl pulp::WithSimd for WeightGradientItem<'_> {
     type Output = ();
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
         let Self { g, m, active, out } = self;
+        // Eight vectors of accumulators per tile, held in registers (an
+        // array of scalars here lived on the stack: a load and a store
+        // around every multiply-add).
+        let tile = 8 * S::F32_LANES;
         let mut c = 0;
-        while c + TILE <= m {
+        while c + tile <= m {
             // The tile of g stays in L1 across this item's rows.
             for (row, samples) in out.chunks_exact_mut(m).zip(active) {
-                let mut a0 = [0.0f32; TILE];
+                let zero = simd.splat_f32s(0.0);
+                let [mut a0, mut a1, mut a2, mut a3] = [zero; 4];
+                let [mut a4, mut a5, mut a6, mut a7] = [zero; 4];
                 for &(r, s) in samples {
-                    let gr: &[f32; TILE] = g[r * m + c..r * m + c + TILE]
-                        .try_into()
-                        .expect("TILE columns");
-                    for j in 0..TILE {
-                        a0[j] = s.mul_add(gr[j], a0[j]);
-                    }
+                    let sv = simd.splat_f32s(s);
+                    let (gv, _) = S::as_simd_f32s(&g[r * m + c..r * m + c + tile]);
+                    a0 = simd.mul_add_f32s(sv, gv[0], a0);
+                    a1 = simd.mul_add_f32s(sv, gv[1], a1);
+                    a2 = simd.mul_add_f32s(sv, gv[2], a2);
+                    a3 = simd.mul_add_f32s(sv, gv[3], a3);
+                    a4 = simd.mul_add_f32s(sv, gv[4], a4);
+                    a5 = simd.mul_add_f32s(sv, gv[5], a5);
+                    a6 = simd.mul_add_f32s(sv, gv[6], a6);
+                    a7 = simd.mul_add_f32s(sv, gv[7], a7);
                 }
-                row[c..c + TILE].copy_from_slice(&a0);
+                let (ov, _) = S::as_mut_simd_f32s(&mut row[c..c + tile]);
+                ov[..8].copy_from_slice(&[a0, a1, a2, a3, a4, a5, a6, a7]);
             }
-            c += TILE;
+            c += tile;
         }
         for (row, samples) in out.chunks_exact_mut(m).zip(active) {
             for (j, value) in row.iter_mut().enumerate().skip(c) {
