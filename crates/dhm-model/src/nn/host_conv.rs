@@ -619,28 +619,36 @@ unsafe fn rows_written_once<T: Real, R: Send>(
     (out, results)
 }
 
-/// `Σ v` of a row, in blocks of f32 partial sums gathered in f64.
+/// `Σ f(v)` over a row, in blocks of f32 partial sums gathered in f64
+/// ([`row_sum2`] with one row).
 #[inline]
-fn row_sum<T: Real>(row: &[T], f: impl Fn(usize) -> T) -> f64 {
+fn row_sum<T: Real>(row: &[T], f: impl Fn(T) -> T) -> f64 {
+    row_sum2(row, row, |v, _| f(v))
+}
+
+/// `Σ f(a_i, b_i)` over two rows of equal length: per block of 256 values,
+/// eight f32 lanes (lane `l` takes the values `8 k + l`), then the lanes
+/// and the block's last `< 8` values added in f64. Written over fixed-size
+/// chunks so that it vectorises (no index, no bounds check in the loop).
+#[inline]
+fn row_sum2<T: Real>(a: &[T], b: &[T], f: impl Fn(T, T) -> T) -> f64 {
+    assert_eq!(a.len(), b.len(), "row_sum2: lengths");
     const BLOCK: usize = 256;
     let mut total = 0.0f64;
-    let mut start = 0;
-    while start < row.len() {
-        let end = (start + BLOCK).min(row.len());
+    for (ab, bb) in a.chunks(BLOCK).zip(b.chunks(BLOCK)) {
+        let (a8, a_tail) = ab.as_chunks::<8>();
+        let (b8, b_tail) = bb.as_chunks::<8>();
         let mut acc = [T::ZERO; 8];
-        let mut i = start;
-        while i + 8 <= end {
-            for (l, a) in acc.iter_mut().enumerate() {
-                *a += f(i + l);
+        for (x, y) in a8.iter().zip(b8) {
+            for l in 0..8 {
+                acc[l] += f(x[l], y[l]);
             }
-            i += 8;
         }
-        let mut s = acc.iter().fold(0.0f64, |t, &a| t + a.to_f64());
-        for j in i..end {
-            s += f(j).to_f64();
+        let mut s = acc.iter().fold(0.0f64, |t, &v| t + v.to_f64());
+        for (&x, &y) in a_tail.iter().zip(b_tail) {
+            s += f(x, y).to_f64();
         }
         total += s;
-        start = end;
     }
     total
 }
@@ -653,10 +661,10 @@ pub(crate) fn channel_mean_var<T: Real>(z: &[T], c: usize) -> (Vec<f64>, Vec<f64
     let inv_n = 1.0 / n.max(1) as f64;
     per_channel(c, n, |ch| {
         let row = &z[ch * n..(ch + 1) * n];
-        let mean = row_sum(row, |i| row[i]) * inv_n;
+        let mean = row_sum(row, |v| v) * inv_n;
         let m = T::from_f64(mean);
-        let var = row_sum(row, |i| {
-            let d = row[i] - m;
+        let var = row_sum(row, |v| {
+            let d = v - m;
             d * d
         }) * inv_n;
         (mean, var)
@@ -746,8 +754,8 @@ pub(crate) fn normalize_backward<T: Real>(
         rows_written_once(c, n, |ch, out| {
             let (zr, dr) = (&z[ch * n..(ch + 1) * n], &dy[ch * n..(ch + 1) * n]);
             let m = T::from_f64(mean[ch]);
-            let dbeta = row_sum(dr, |i| dr[i]);
-            let dgamma = row_sum(dr, |i| dr[i] * (zr[i] - m)) * inv_std[ch];
+            let dbeta = row_sum(dr, |d| d);
+            let dgamma = row_sum2(dr, zr, |d, z| d * (z - m)) * inv_std[ch];
             // dz = gamma inv_std (dy - [dbeta + xhat dgamma] / N) with
             // batch statistics, gamma inv_std dy with constant ones.
             let gs = gamma[ch].to_f64() * inv_std[ch];
@@ -910,7 +918,7 @@ pub(crate) fn average_pool<T: Real>(x: &[T], batch: usize, c: usize) -> Vec<T> {
     for ch in 0..c {
         for b in 0..batch {
             let plane = &x[(ch * batch + b) * hw..][..hw];
-            f[b * c + ch] = T::from_f64(row_sum(plane, |i| plane[i]) * inv);
+            f[b * c + ch] = T::from_f64(row_sum(plane, |v| v) * inv);
         }
     }
     f
@@ -942,6 +950,43 @@ mod tests {
 
     fn random(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
         (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    /// The blocked sum by index, value by value: the order [`row_sum2`]
+    /// promises.
+    fn row_sum_by_index(n: usize, f: impl Fn(usize) -> f32) -> f64 {
+        let mut total = 0.0f64;
+        for start in (0..n).step_by(256) {
+            let end = (start + 256).min(n);
+            let mut lanes = [0.0f32; 8];
+            let full = start + (end - start) / 8 * 8;
+            for i in (start..full).step_by(8) {
+                for (l, lane) in lanes.iter_mut().enumerate() {
+                    *lane += f(i + l);
+                }
+            }
+            let mut s = lanes.iter().fold(0.0f64, |t, &v| t + v as f64);
+            for j in full..end {
+                s += f(j) as f64;
+            }
+            total += s;
+        }
+        total
+    }
+
+    /// Bit for bit, at lengths with and without partial blocks and lanes.
+    #[test]
+    fn row_sums_keep_their_order() {
+        let mut rng = SplitMix64::new(21);
+        for n in [0, 1, 7, 8, 9, 255, 256, 257, 263, 1000, 4099] {
+            let a: Vec<f32> = random(n, &mut rng).iter().map(|&v| v as f32).collect();
+            let b: Vec<f32> = random(n, &mut rng).iter().map(|&v| v as f32).collect();
+            let one = row_sum(&a, |v| v * v);
+            assert_eq!(one.to_bits(), row_sum_by_index(n, |i| a[i] * a[i]).to_bits(), "n = {n}");
+            let two = row_sum2(&a, &b, |x, y| x * (y - 0.25));
+            let want = row_sum_by_index(n, |i| a[i] * (b[i] - 0.25));
+            assert_eq!(two.to_bits(), want.to_bits(), "n = {n}");
+        }
     }
 
     /// `y[o, b, oy, ox] = sum w[o, c, ky, kx] x[c, b, iy, ix]`, directly.
