@@ -72,8 +72,16 @@ fn main() {
         .map(|_| {
             (0..views)
                 .map(|k| {
-                    look_at_camera(centre, 500.0, 90.0 * k as f64, 20.0, r.width, r.height, 30.0)
-                        .unwrap()
+                    look_at_camera(
+                        centre,
+                        500.0,
+                        90.0 * k as f64,
+                        20.0,
+                        r.width,
+                        r.height,
+                        30.0,
+                    )
+                    .unwrap()
                 })
                 .collect()
         })
@@ -116,9 +124,10 @@ fn main() {
         let mut times = StepTimes::default();
         let (terms, step_backward) = step_losses(&m, theta, &inputs, &mut times).unwrap();
         let t = Instant::now();
-        let grads = step_backward
-            .with_backbone(backbone)
-            .gradients(&terms.total, &m, TrainedPart::Whole);
+        let grads =
+            step_backward
+                .with_backbone(backbone)
+                .gradients(&terms.total, &m, TrainedPart::Whole);
         let t_bwd = ms(t);
         let t = Instant::now();
         model = Some(apply_step(

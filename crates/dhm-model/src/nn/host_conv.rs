@@ -982,7 +982,11 @@ mod tests {
             let a: Vec<f32> = random(n, &mut rng).iter().map(|&v| v as f32).collect();
             let b: Vec<f32> = random(n, &mut rng).iter().map(|&v| v as f32).collect();
             let one = row_sum(&a, |v| v * v);
-            assert_eq!(one.to_bits(), row_sum_by_index(n, |i| a[i] * a[i]).to_bits(), "n = {n}");
+            assert_eq!(
+                one.to_bits(),
+                row_sum_by_index(n, |i| a[i] * a[i]).to_bits(),
+                "n = {n}"
+            );
             let two = row_sum2(&a, &b, |x, y| x * (y - 0.25));
             let want = row_sum_by_index(n, |i| a[i] * (b[i] - 0.25));
             assert_eq!(two.to_bits(), want.to_bits(), "n = {n}");
