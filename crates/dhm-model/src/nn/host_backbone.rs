@@ -29,8 +29,8 @@ use dhm_skin::host_lbs::HostFloat;
 
 use super::host_conv::{
     ConvGeometry, PoolGeometry, Real, average_pool, average_pool_backward, channel_mean_var,
-    conv_backward, conv_forward, inverse_std, max_pool, max_pool_backward, normalize,
-    normalize_backward, patches, relu_backward_in_place,
+    conv_backward_of_input, conv_forward_of_input, inverse_std, max_pool, max_pool_backward,
+    normalize, normalize_backward, relu_backward_in_place,
 };
 use super::resnet::{ResNet, ResidualBlock};
 
@@ -70,8 +70,10 @@ pub(crate) struct HostGradient<T> {
 /// A convolution + batch norm (+ ReLU) as recorded for the backward.
 struct StageRecord<T> {
     geometry: ConvGeometry,
-    /// The input's patches `P(X)`; `None` for a 1x1 stride-1 convolution,
-    /// whose patches are its input.
+    /// The input's patches `P(X)` when they were built whole; `None` for a
+    /// 1x1 stride-1 convolution, whose patches are its input, and for
+    /// patch matrices too large to keep (the backward rebuilds them a chunk
+    /// of images at a time).
     patches: Option<Vec<T>>,
     input: Arc<Vec<T>>,
     /// Weights `[C_out, C_in kh kw]`.
@@ -180,8 +182,7 @@ fn stage_forward<T: HostElement>(
         [top, left, bottom, right],
     );
     let w = T::values_of(conv.weight.val());
-    let p = (!g.is_pointwise()).then(|| patches(&x, &g));
-    let z = conv_forward(p.as_deref().unwrap_or(&x), &g, &w);
+    let (z, p) = conv_forward_of_input(&x, &g, &w);
     let batch_statistics = input.record && bn.training.is_enabled();
     let (mean, inv_std) = if batch_statistics {
         let (mean, var) = channel_mean_var(&z, c_out);
@@ -247,8 +248,14 @@ fn stage_backward<T: Real>(
             });
         }
     }
-    let p = stage.patches.as_deref().unwrap_or(&stage.input);
-    let (dw, dx) = conv_backward(p, &stage.geometry, &stage.w, &dz, input_gradient);
+    let (dw, dx) = conv_backward_of_input(
+        &stage.input,
+        stage.patches.as_deref(),
+        &stage.geometry,
+        &stage.w,
+        &dz,
+        input_gradient,
+    );
     if let Some(id) = stage.weight {
         let g = &stage.geometry;
         grads.push(HostGradient {

@@ -319,6 +319,24 @@ impl ConvGeometry {
         }
     }
 
+    /// Images per chunk of the convolution: the whole batch when its patch
+    /// matrix holds at most [`WHOLE_PATCH_VALUES`] values (or is the input
+    /// itself), else as many images as fill [`CHUNK_PATCH_VALUES`] (at
+    /// least one).
+    pub fn images_per_chunk(&self) -> usize {
+        let per_image = self.patch_len() * self.out_height * self.out_width;
+        if self.is_pointwise() || per_image * self.batch <= WHOLE_PATCH_VALUES {
+            self.batch
+        } else {
+            (CHUNK_PATCH_VALUES / per_image.max(1)).clamp(1, self.batch)
+        }
+    }
+
+    /// The same convolution over `batch` images.
+    fn with_batch(&self, batch: usize) -> Self {
+        Self { batch, ..*self }
+    }
+
     /// Output pixels of the batch, `B Ho Wo` (columns of `P(X)` and `Y`).
     pub fn out_pixels(&self) -> usize {
         self.batch * self.out_height * self.out_width
@@ -578,6 +596,149 @@ pub(crate) fn conv_backward<T: Real>(
             add_patches_into(&dp, g)
         }
     });
+    (dw, dx)
+}
+
+/// Patch matrices of at most this many values (64 MB of f32) are built
+/// for the whole batch at once (and the backbone keeps them for the
+/// backward); larger ones a chunk of images at a time
+/// ([`ConvGeometry::images_per_chunk`]).
+pub(crate) const WHOLE_PATCH_VALUES: usize = 1 << 24;
+/// About this many patch values a chunk (8 MB of f32: the chunk is still in
+/// cache when the GEMM reads it).
+const CHUNK_PATCH_VALUES: usize = 1 << 21;
+
+/// Images `b0..b0 + n` of a channel-major `[C, B, plane]` batch, as
+/// `[C, n, plane]`.
+fn images_of<T: Real>(
+    x: &[T],
+    c: usize,
+    plane: usize,
+    batch: usize,
+    b0: usize,
+    n: usize,
+) -> Vec<T> {
+    assert_eq!(x.len(), c * batch * plane, "images_of: [C, B, plane]");
+    let mut out = Vec::with_capacity(c * n * plane);
+    for row in x.chunks_exact(batch * plane) {
+        out.extend_from_slice(&row[b0 * plane..(b0 + n) * plane]);
+    }
+    out
+}
+
+/// Writes `[C, n, plane]` into images `b0..b0 + n` of `[C, B, plane]`.
+fn put_images<T: Real>(dst: &mut [T], part: &[T], plane: usize, batch: usize, b0: usize) {
+    let c = dst.len() / (batch * plane).max(1);
+    let n = part.len() / (c * plane).max(1);
+    assert_eq!(part.len(), c * n * plane, "put_images: [C, n, plane]");
+    for (row, src) in dst
+        .chunks_exact_mut(batch * plane)
+        .zip(part.chunks_exact(n * plane))
+    {
+        row[b0 * plane..(b0 + n) * plane].copy_from_slice(src);
+    }
+}
+
+/// `Y = W P(X)` from the input `x` (`[C_in, B H W]`), a chunk of
+/// [`ConvGeometry::images_per_chunk`] images at a time, and the patches
+/// when they were built whole and are not `x` itself (for the backward).
+/// Every output depends on its own image alone, so chunks give the values
+/// of the whole-batch product.
+///
+/// # Shapes
+/// - `x`: `[C_in, B H W]`; `w`: `[C_out, C_in kh kw]`
+/// - returns `([C_out, B Ho Wo], Option<[C_in kh kw, B Ho Wo]>)`
+pub(crate) fn conv_forward_of_input<T: Real>(
+    x: &[T],
+    g: &ConvGeometry,
+    w: &[T],
+) -> (Vec<T>, Option<Vec<T>>) {
+    conv_forward_in_chunks(x, g, w, g.images_per_chunk())
+}
+
+fn conv_forward_in_chunks<T: Real>(
+    x: &[T],
+    g: &ConvGeometry,
+    w: &[T],
+    images: usize,
+) -> (Vec<T>, Option<Vec<T>>) {
+    assert_eq!(
+        x.len(),
+        g.c_in * g.in_pixels(),
+        "conv_forward: input length"
+    );
+    if g.is_pointwise() {
+        return (conv_forward(x, g, w), None);
+    }
+    if images >= g.batch {
+        let p = patches(x, g);
+        return (conv_forward(&p, g, w), Some(p));
+    }
+    let (in_plane, out_plane) = (g.height * g.width, g.out_height * g.out_width);
+    let mut z = vec![T::ZERO; g.c_out * g.out_pixels()];
+    for b0 in (0..g.batch).step_by(images) {
+        let n = images.min(g.batch - b0);
+        let gc = g.with_batch(n);
+        let p = patches(&images_of(x, g.c_in, in_plane, g.batch, b0, n), &gc);
+        put_images(&mut z, &conv_forward(&p, &gc, w), out_plane, g.batch, b0);
+    }
+    (z, None)
+}
+
+/// [`conv_backward`] from the input `x` and the patches kept by
+/// [`conv_forward_of_input`] (`None`: `x` is its own patch matrix, or the
+/// patches are rebuilt a chunk of images at a time). Chunked, `dX` has the
+/// whole batch's values; `dW` sums the chunks' products (other rounding).
+///
+/// # Shapes
+/// - as [`conv_backward`]; `x`: `[C_in, B H W]`
+pub(crate) fn conv_backward_of_input<T: Real>(
+    x: &[T],
+    kept: Option<&[T]>,
+    g: &ConvGeometry,
+    w: &[T],
+    dy: &[T],
+    input_gradient: bool,
+) -> (Vec<T>, Option<Vec<T>>) {
+    match kept {
+        Some(p) => conv_backward(p, g, w, dy, input_gradient),
+        None => conv_backward_in_chunks(x, g, w, dy, input_gradient, g.images_per_chunk()),
+    }
+}
+
+fn conv_backward_in_chunks<T: Real>(
+    x: &[T],
+    g: &ConvGeometry,
+    w: &[T],
+    dy: &[T],
+    input_gradient: bool,
+    images: usize,
+) -> (Vec<T>, Option<Vec<T>>) {
+    if g.is_pointwise() {
+        return conv_backward(x, g, w, dy, input_gradient);
+    }
+    if images >= g.batch {
+        return conv_backward(&patches(x, g), g, w, dy, input_gradient);
+    }
+    assert_eq!(
+        dy.len(),
+        g.c_out * g.out_pixels(),
+        "conv_backward: output gradient"
+    );
+    let (in_plane, out_plane) = (g.height * g.width, g.out_height * g.out_width);
+    let mut dw = vec![T::ZERO; g.c_out * g.patch_len()];
+    let mut dx = input_gradient.then(|| vec![T::ZERO; g.c_in * g.in_pixels()]);
+    for b0 in (0..g.batch).step_by(images) {
+        let n = images.min(g.batch - b0);
+        let gc = g.with_batch(n);
+        let p = patches(&images_of(x, g.c_in, in_plane, g.batch, b0, n), &gc);
+        let dyc = images_of(dy, g.c_out, out_plane, g.batch, b0, n);
+        let (dwc, dxc) = conv_backward(&p, &gc, w, &dyc, input_gradient);
+        add(&mut dw, &dwc);
+        if let (Some(dx), Some(dxc)) = (dx.as_mut(), dxc) {
+            put_images(dx, &dxc, in_plane, g.batch, b0);
+        }
+    }
     (dw, dx)
 }
 
@@ -950,6 +1111,53 @@ mod tests {
 
     fn random(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
         (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    fn random_f32(n: usize, rng: &mut SplitMix64) -> Vec<f32> {
+        random(n, rng).iter().map(|&v| v as f32).collect()
+    }
+
+    /// Chunks of images give the whole batch's output and input gradient
+    /// bit for bit, and its weight gradient up to rounding.
+    #[test]
+    fn chunked_convolution_equals_the_whole_batch() {
+        let mut rng = SplitMix64::new(31);
+        let shapes = [
+            (5, [9, 11], [3, 4], [7, 7], [2, 2], [3, 3, 3, 3]),
+            (4, [8, 8], [5, 6], [3, 3], [1, 1], [1, 1, 1, 1]),
+            (3, [7, 6], [4, 3], [3, 3], [2, 2], [1, 1, 1, 1]),
+            // Large enough for the parallel GEMM, whole and chunked.
+            (3, [32, 32], [16, 16], [3, 3], [1, 1], [1, 1, 1, 1]),
+        ];
+        for (batch, size, channels, kernel, stride, padding) in shapes {
+            let g = ConvGeometry::new(batch, size, channels, kernel, stride, padding);
+            let x = random_f32(g.c_in * g.in_pixels(), &mut rng);
+            let w = random_f32(g.c_out * g.patch_len(), &mut rng);
+            let dy = random_f32(g.c_out * g.out_pixels(), &mut rng);
+            let (z, kept) = conv_forward_in_chunks(&x, &g, &w, batch);
+            let kept = kept.expect("whole-batch patches are kept");
+            let (dw, dx) = conv_backward(&kept, &g, &w, &dy, true);
+            let dx = dx.expect("input gradient");
+            for images in [1, 2] {
+                let (zc, none) = conv_forward_in_chunks(&x, &g, &w, images);
+                assert!(none.is_none(), "chunked patches are not kept");
+                let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                assert_eq!(bits(&zc), bits(&z), "forward, {images} images a chunk");
+                let (dwc, dxc) = conv_backward_in_chunks(&x, &g, &w, &dy, true, images);
+                let dxc = dxc.expect("input gradient");
+                assert_eq!(
+                    bits(&dxc),
+                    bits(&dx),
+                    "input gradient, {images} images a chunk"
+                );
+                for (a, b) in dwc.iter().zip(&dw) {
+                    assert!(
+                        (a - b).abs() <= 1e-5 * (1.0 + b.abs()),
+                        "weight gradient {a} vs {b}"
+                    );
+                }
+            }
+        }
     }
 
     /// The blocked sum by index, value by value: the order [`row_sum2`]
