@@ -226,16 +226,10 @@ fn cross2(ax: f32, ay: f32, bx: f32, by: f32) -> f32 {
     ax * by - ay * bx
 }
 
-/// Conservative pixel box of a face, or `None` when no pixel centre can be inside.
+/// Conservative pixel box of a face with screen positions `a`, `b`, `c`,
+/// or `None` when no pixel centre can be inside.
 #[inline]
-pub(crate) fn pixel_box(
-    view: &ViewSetup,
-    proj: &ProjectedVerts,
-    tri: [u32; 3],
-) -> Option<PixelBox> {
-    let a = proj.screen[tri[0] as usize];
-    let b = proj.screen[tri[1] as usize];
-    let c = proj.screen[tri[2] as usize];
+fn pixel_box(view: &ViewSetup, [a, b, c]: [[f32; 2]; 3]) -> Option<PixelBox> {
     let off = PIXEL_CENTER.offset() as f32;
     let min_x = a[0].min(b[0]).min(c[0]) - off - BOX_MARGIN;
     let max_x = a[0].max(b[0]).max(c[0]) - off + BOX_MARGIN;
@@ -269,11 +263,36 @@ impl FaceEdges {
     /// front of the camera it equals the sign of `-n·p0` (normal towards the
     /// camera), up to the orientation of the image map, and it needs no f64
     /// work (the plane is set up only for faces that cover a pixel).
-    #[inline]
+    #[cfg(test)]
     pub fn new(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> Option<FaceEdges> {
-        let s0 = proj.screen[tri[0] as usize];
-        let sa = proj.screen[tri[1] as usize];
-        let sb = proj.screen[tri[2] as usize];
+        let screen = tri.map(|k| proj.screen[k as usize]);
+        let (s1, s2, area) = Self::kept_area(view, screen)?;
+        Self::in_front(view, proj, tri).then(|| Self::of(screen[0], s1, s2, area))
+    }
+
+    /// [`FaceEdges::new`] and the face's [`PixelBox`], cheapest rejection
+    /// first: culling (half the faces), the box (most small faces hold no
+    /// pixel centre), then the near test and the setup. The same faces as
+    /// `new` followed by the box.
+    #[inline]
+    pub fn with_box(
+        view: &ViewSetup,
+        proj: &ProjectedVerts,
+        tri: [u32; 3],
+    ) -> Option<(FaceEdges, PixelBox)> {
+        let screen = tri.map(|k| proj.screen[k as usize]);
+        let (s1, s2, area) = Self::kept_area(view, screen)?;
+        let bb = pixel_box(view, screen)?;
+        Self::in_front(view, proj, tri).then(|| (Self::of(screen[0], s1, s2, area), bb))
+    }
+
+    /// The edges relative to the first vertex and twice the signed screen
+    /// area, when the face is not degenerate and survives culling.
+    #[inline(always)]
+    fn kept_area(
+        view: &ViewSetup,
+        [s0, sa, sb]: [[f32; 2]; 3],
+    ) -> Option<([f32; 2], [f32; 2], f32)> {
         let s1 = [sa[0] - s0[0], sa[1] - s0[1]];
         let s2 = [sb[0] - s0[0], sb[1] - s0[1]];
         let area = cross2(s1[0], s1[1], s2[0], s2[1]);
@@ -288,22 +307,27 @@ impl FaceEdges {
             CullMode::Back => front,
             CullMode::Front => !front,
         };
-        if !keep {
-            return None;
-        }
+        keep.then_some((s1, s2, area))
+    }
+
+    /// Every vertex at or beyond the near plane.
+    #[inline(always)]
+    fn in_front(view: &ViewSetup, proj: &ProjectedVerts, tri: [u32; 3]) -> bool {
         let near = view.near as f64;
         let z = tri.map(|k| proj.cam[k as usize][2]);
-        if !(z[0] >= near && z[1] >= near && z[2] >= near) {
-            return None;
-        }
-        Some(FaceEdges {
+        z[0] >= near && z[1] >= near && z[2] >= near
+    }
+
+    #[inline(always)]
+    fn of(s0: [f32; 2], s1: [f32; 2], s2: [f32; 2], area: f32) -> FaceEdges {
+        FaceEdges {
             s0,
             s1,
             s2,
             sign: area.signum(),
             inv_area: 1.0 / area,
             off: PIXEL_CENTER.offset() as f32,
-        })
+        }
     }
 
     /// Whether the centre of pixel `(i, j)` is inside (edges inclusive).
@@ -415,12 +439,9 @@ pub(crate) fn zbuffer_view(
     let w = camera.width as usize;
     let proj = &scratch.proj;
     for (f, &tri) in faces.indices().iter().enumerate() {
-        // Cheap rejections first (culling, box); the f64 plane only once a
-        // pixel centre is inside (most faces cover 0-2 pixels).
-        let Some(edges) = FaceEdges::new(&view, proj, tri) else {
-            continue;
-        };
-        let Some(bb) = pixel_box(&view, proj, tri) else {
+        // Cheap rejections first (culling, box, near); the f64 plane only
+        // once a pixel centre is inside (most faces cover 0-2 pixels).
+        let Some((edges, bb)) = FaceEdges::with_box(&view, proj, tri) else {
             continue;
         };
         let mut plane: Option<Option<DepthPlane>> = None;

@@ -407,8 +407,10 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
             .zip(x.par_chunks(g.width))
             .with_min_len(min_items(g.width))
             .for_each(|(dst, src)| {
-                for (i, &v) in src.iter().enumerate() {
-                    dst[(i % sx) * phase_width + i / sx] = v;
+                for (phase, part) in dst.chunks_exact_mut(phase_width).enumerate() {
+                    for (d, &v) in part.iter_mut().zip(src.iter().skip(phase).step_by(sx)) {
+                        *d = v;
+                    }
                 }
             });
         phased = ph;
@@ -437,21 +439,17 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
                 let src = &rows[(c * g.batch + b) * plane..][..plane];
                 for oy in 0..g.out_height {
                     let out = &mut dst[b * out_plane + oy * g.out_width..][..g.out_width];
+                    let zero = std::mem::MaybeUninit::new(T::ZERO);
                     let Some(iy) = g.input_row(oy, ky) else {
-                        out.iter_mut().for_each(|o| {
-                            o.write(T::ZERO);
-                        });
+                        out.fill(zero);
                         continue;
                     };
                     let row_in = &src[iy * row_len..(iy + 1) * row_len];
                     let (before, rest) = out.split_at_mut(inside.start);
                     let (within, after) = rest.split_at_mut(n);
-                    for o in before.iter_mut().chain(after.iter_mut()) {
-                        o.write(T::ZERO);
-                    }
-                    for (o, &v) in within.iter_mut().zip(&row_in[offset..offset + n]) {
-                        o.write(v);
-                    }
+                    before.fill(zero);
+                    after.fill(zero);
+                    within.write_copy_of_slice(&row_in[offset..offset + n]);
                 }
             }
         })
@@ -461,6 +459,11 @@ pub(crate) fn patches<T: Real>(x: &[T], g: &ConvGeometry) -> Vec<T> {
 
 /// The adjoint of [`patches`]: every patch entry added back into its input
 /// position, `[C_in, B H W]`.
+///
+/// Gathered an input row at a time: the row's sums start at zero and take
+/// the taps in order, each input value at most one entry a tap, so the
+/// values are those of scattering the taps one after another into a zeroed
+/// input, with each input row written once.
 pub(crate) fn add_patches_into<T: Real>(dp: &[T], g: &ConvGeometry) -> Vec<T> {
     let cols = g.out_pixels();
     assert_eq!(
@@ -475,30 +478,45 @@ pub(crate) fn add_patches_into<T: Real>(dp: &[T], g: &ConvGeometry) -> Vec<T> {
     }
     let taps = g.kernel[0] * g.kernel[1];
     let out_plane = g.out_height * g.out_width;
+    let (sy, sx) = (g.stride[0], g.stride[1]);
+    // Per tap: its kernel row and the outputs of a row whose column lies
+    // inside, with the first input column they read.
+    let tap_columns: Vec<_> = (0..taps)
+        .map(|t| {
+            let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
+            let inside = g.inside_columns(kx);
+            let ix0 = (inside.start * sx + kx).wrapping_sub(g.padding[1]);
+            (ky, inside, ix0)
+        })
+        .collect();
+    // The output row that reads input row `iy` through kernel row `ky`.
+    let output_row = |iy: usize, ky: usize| {
+        (iy + g.padding[0])
+            .checked_sub(ky)
+            .filter(|d| d % sy == 0)
+            .map(|d| d / sy)
+            .filter(|&oy| oy < g.out_height)
+    };
     // One input channel per work item: its taps write only its planes.
     dx.par_chunks_mut(g.in_pixels())
         .with_min_len(min_items(g.in_pixels() * taps))
         .enumerate()
         .for_each(|(c, channel)| {
-            for t in 0..taps {
-                let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
-                let inside = g.inside_columns(kx);
-                let ix0 = (inside.start * g.stride[1] + kx).wrapping_sub(g.padding[1]);
-                let src = &dp[(c * taps + t) * cols..][..cols];
-                for b in 0..g.batch {
-                    let image = &mut channel[b * plane..][..plane];
-                    for oy in 0..g.out_height {
-                        let Some(iy) = g.input_row(oy, ky) else {
+            let rows = &dp[c * taps * cols..(c + 1) * taps * cols];
+            for (b, image) in channel.chunks_exact_mut(plane).enumerate() {
+                for (iy, row_in) in image.chunks_exact_mut(g.width).enumerate() {
+                    for (t, (ky, inside, ix0)) in tap_columns.iter().enumerate() {
+                        let Some(oy) = output_row(iy, *ky) else {
                             continue;
                         };
-                        let from = &src[b * out_plane + oy * g.out_width..][..g.out_width];
-                        let row_in = &mut image[iy * g.width..(iy + 1) * g.width];
-                        if g.stride[1] == 1 {
+                        let from =
+                            &rows[t * cols + b * out_plane + oy * g.out_width..][..g.out_width];
+                        if sx == 1 {
                             let n = inside.len();
-                            add(&mut row_in[ix0..ix0 + n], &from[inside.clone()]);
+                            add(&mut row_in[*ix0..*ix0 + n], &from[inside.clone()]);
                         } else {
                             for (k, ox) in inside.clone().enumerate() {
-                                row_in[ix0 + k * g.stride[1]] += from[ox];
+                                row_in[ix0 + k * sx] += from[ox];
                             }
                         }
                     }
@@ -1111,6 +1129,59 @@ mod tests {
 
     fn random(n: usize, rng: &mut SplitMix64) -> Vec<f64> {
         (0..n).map(|_| rng.uniform(-1.0, 1.0)).collect()
+    }
+
+    /// [`add_patches_into`] as a scatter: every tap in order over the
+    /// whole zeroed input.
+    fn add_patches_by_scatter(dp: &[f32], g: &ConvGeometry) -> Vec<f32> {
+        let (cols, taps) = (g.out_pixels(), g.kernel[0] * g.kernel[1]);
+        let mut dx = vec![0.0f32; g.c_in * g.in_pixels()];
+        for c in 0..g.c_in {
+            for t in 0..taps {
+                let (ky, kx) = (t / g.kernel[1], t % g.kernel[1]);
+                for b in 0..g.batch {
+                    for oy in 0..g.out_height {
+                        for ox in 0..g.out_width {
+                            let iy = (oy * g.stride[0] + ky) as isize - g.padding[0] as isize;
+                            let ix = (ox * g.stride[1] + kx) as isize - g.padding[1] as isize;
+                            if iy < 0 || ix < 0 || iy >= g.height as isize || ix >= g.width as isize
+                            {
+                                continue;
+                            }
+                            let at = ((c * g.batch + b) * g.height + iy as usize) * g.width
+                                + ix as usize;
+                            let from =
+                                (c * taps + t) * cols + (b * g.out_height + oy) * g.out_width + ox;
+                            dx[at] += dp[from];
+                        }
+                    }
+                }
+            }
+        }
+        dx
+    }
+
+    /// The gathered patch gradients equal the tap-by-tap scatter bit for bit.
+    #[test]
+    fn patch_gradients_gather_in_the_scatter_order() {
+        let mut rng = SplitMix64::new(41);
+        let shapes = [
+            (2, [9, 11], [3, 1], [7, 7], [2, 2], [3, 3, 3, 3]),
+            (3, [8, 8], [4, 1], [3, 3], [1, 1], [1, 1, 1, 1]),
+            (2, [7, 6], [2, 1], [3, 3], [2, 2], [1, 1, 1, 1]),
+            (2, [5, 9], [3, 1], [1, 1], [2, 2], [0, 0, 0, 0]),
+            (1, [6, 7], [2, 1], [3, 2], [1, 2], [2, 0, 1, 1]),
+        ];
+        for (batch, size, channels, kernel, stride, padding) in shapes {
+            let g = ConvGeometry::new(batch, size, channels, kernel, stride, padding);
+            let dp = random_f32(g.patch_len() * g.out_pixels(), &mut rng);
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(
+                bits(&add_patches_into(&dp, &g)),
+                bits(&add_patches_by_scatter(&dp, &g)),
+                "{g:?}"
+            );
+        }
     }
 
     fn random_f32(n: usize, rng: &mut SplitMix64) -> Vec<f32> {
