@@ -11,11 +11,14 @@
 //! - `default_preset_step` (B = 8): one whole training step of the default
 //!   preset (encoder with its backbone on the host kernels, decoder, FK,
 //!   LBS, 4 views of 96 x 96 rendered, all losses, backward, Adam) on
-//!   random images with a posed target.
+//!   random images with a posed target; the medians of its phases go to
+//!   stderr.
 //!
 //! Adam is the fused host Adam the trainer uses on CPU backends.
 //!
 //! Run: `cargo bench -p dhm-train --bench train_step`
+
+use std::time::Instant;
 
 use burn::optim::ModuleOptimizer;
 use burn::tensor::{DType, Device, Tensor, TensorData};
@@ -272,10 +275,14 @@ fn default_preset_step(bencher: divan::Bencher) {
     // so the host Adam updates them in place, as in training; a clone kept
     // here made every step copy the decoder's 77 MB of weights).
     let mut model = Some(f.model.clone());
+    // Each step's phases, printed as medians once the bench is done.
+    let mut phases: Vec<[f64; 7]> = Vec::new();
     bencher.bench_local(|| {
         let m = model.take().expect("model");
+        let t0 = Instant::now();
         // The backbone on the host kernels, as `dhm train` runs it on the CPU.
         let (theta, backbone) = m.encoder.forward_with(images.clone(), Kernels::Host);
+        let encoder_ms = ms(t0);
         let inputs = StepInputs {
             rig: &f.rig,
             losses: &f.losses,
@@ -290,17 +297,52 @@ fn default_preset_step(bencher: divan::Bencher) {
             }),
             skinning: Kernels::Host,
         };
-        let (terms, step_backward) =
-            step_losses(&m, theta, &inputs, &mut StepTimes::default()).unwrap();
+        let mut times = StepTimes::default();
+        let (terms, step_backward) = step_losses(&m, theta, &inputs, &mut times).unwrap();
+        let t = Instant::now();
         let grads =
             step_backward
                 .with_backbone(backbone)
                 .gradients(&terms.total, &m, TrainedPart::Whole);
+        let backward_ms = ms(t);
+        let t = Instant::now();
         model = Some(apply_step(
             &mut optim,
             m,
             grads,
             f.config.optim.learning_rates_at(0),
         ));
+        phases.push([
+            encoder_ms,
+            times.decoder_ms,
+            times.render_ms,
+            times.losses_ms,
+            backward_ms,
+            ms(t),
+            ms(t0),
+        ]);
     });
+    let names = [
+        "encoder forward",
+        "decoder",
+        "render",
+        "losses",
+        "backward (graph and backbone)",
+        "Adam",
+        "whole step",
+    ];
+    for (k, name) in names.iter().enumerate() {
+        let mut v: Vec<f64> = phases.iter().map(|p| p[k]).collect();
+        v.sort_by(f64::total_cmp);
+        if let Some(m) = v.get(v.len() / 2) {
+            eprintln!(
+                "default_preset_step {name}: {m:.1} ms (median of {})",
+                v.len()
+            );
+        }
+    }
+}
+
+fn ms(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
 }
