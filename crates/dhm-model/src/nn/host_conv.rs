@@ -621,7 +621,7 @@ pub(crate) fn conv_backward<T: Real>(
 /// for the whole batch at once (and the backbone keeps them for the
 /// backward); larger ones a chunk of images at a time
 /// ([`ConvGeometry::images_per_chunk`]).
-pub(crate) const WHOLE_PATCH_VALUES: usize = 1 << 24;
+const WHOLE_PATCH_VALUES: usize = 1 << 24;
 /// About this many patch values a chunk (8 MB of f32: the chunk is still in
 /// cache when the GEMM reads it).
 const CHUNK_PATCH_VALUES: usize = 1 << 21;
