@@ -6,7 +6,8 @@
 //! Burn's CPU matmul handles this shape poorly: `h^T g` took 20 ms with one
 //! sample (an outer product) and 21-30 ms with 32 at `256 x 37.5k` on the
 //! 2-core machine. [`weight_gradient`] writes each row of `dW` once,
-//! keeps a 64-column tile of `g` in L1 across a block of rows, accumulates
+//! keeps a tile of eight vectors of columns of `g` (64 with AVX2, 128 with
+//! AVX-512) in L1 across a block of rows, accumulates
 //! in vector registers, skips the zeros a ReLU left in `h`, and is compiled
 //! per instruction set and picked at run time with `pulp` (as
 //! [`crate::HostDecoder`]'s product).
