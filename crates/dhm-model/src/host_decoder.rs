@@ -30,7 +30,7 @@ use rayon::prelude::*;
 
 use crate::nn::{DecoderLayout, HandDecoder, IdentityCorrectives};
 
-/// Columns per packed tile of `W2` (four 16-lane vectors).
+/// Columns per packed tile of `W2`.
 const TILE: usize = 64;
 /// Samples per register block of the tile kernel.
 const ROWS: usize = 4;
@@ -136,69 +136,100 @@ impl pulp::WithSimd for TileProducts<'_> {
     type Output = ();
 
     #[inline(always)]
-    fn with_simd<S: pulp::Simd>(self, _simd: S) {
+    fn with_simd<S: pulp::Simd>(self, simd: S) {
         let (batch, k) = (self.batch, self.k);
         for (w, out) in self
             .w
             .chunks_exact(k * TILE)
             .zip(self.out.chunks_exact_mut(batch * TILE))
         {
-            tile_product(self.x, batch, k, w, out);
+            tile_product(simd, self.x, batch, k, w, out);
         }
     }
 }
 
-/// One tile of `x W`: `out[b][c] = sum_i x[b][i] w[i][c]`.
+/// One tile of `x W`: `out[b][c] = sum_i x[b][i] w[i][c]`, each sum one
+/// fused multiply-add after another in the order of `i` (so the tile's
+/// blocking does not change a bit).
+///
+/// The tile goes in blocks of two vectors of columns by [`ROWS`] samples:
+/// eight accumulators, which stay in registers with AVX2 as with AVX-512 (a
+/// block of the whole tile by four samples, 32 vectors with AVX2, spilled
+/// to the stack).
 ///
 /// # Shapes
 /// - x: `[B, K]`; w: `[K, TILE]`; out: `[B, TILE]`
 #[inline(always)]
-fn tile_product(x: &[f32], batch: usize, k: usize, w: &[f32], out: &mut [f32]) {
+fn tile_product<S: pulp::Simd>(
+    simd: S,
+    x: &[f32],
+    batch: usize,
+    k: usize,
+    w: &[f32],
+    out: &mut [f32],
+) {
+    let block = 2 * S::F32_LANES;
+    debug_assert_eq!(TILE % (2 * block), 0, "the tile is whole blocks");
+    let zero = simd.splat_f32s(0.0);
     let mut r0 = 0;
     while r0 + ROWS <= batch {
-        // Four named accumulator rows (16 vector registers with AVX-512):
-        // with constant indices only, they stay in registers.
-        let (mut a0, mut a1, mut a2, mut a3) = (
-            [0.0f32; TILE],
-            [0.0f32; TILE],
-            [0.0f32; TILE],
-            [0.0f32; TILE],
-        );
         let (x0, x1, x2, x3) = (
             &x[r0 * k..(r0 + 1) * k],
             &x[(r0 + 1) * k..(r0 + 2) * k],
             &x[(r0 + 2) * k..(r0 + 3) * k],
             &x[(r0 + 3) * k..(r0 + 4) * k],
         );
-        for (i, wi) in w.chunks_exact(TILE).enumerate() {
-            let wi: &[f32; TILE] = wi.try_into().expect("TILE columns");
-            let (s0, s1, s2, s3) = (x0[i], x1[i], x2[i], x3[i]);
-            for c in 0..TILE {
-                a0[c] = s0.mul_add(wi[c], a0[c]);
-                a1[c] = s1.mul_add(wi[c], a1[c]);
-                a2[c] = s2.mul_add(wi[c], a2[c]);
-                a3[c] = s3.mul_add(wi[c], a3[c]);
+        for c0 in (0..TILE).step_by(block) {
+            let [mut a00, mut a01, mut a10, mut a11] = [zero; 4];
+            let [mut a20, mut a21, mut a30, mut a31] = [zero; 4];
+            for (i, wi) in w.chunks_exact(TILE).enumerate() {
+                let (wv, _) = S::as_simd_f32s(&wi[c0..c0 + block]);
+                let (w0, w1) = (wv[0], wv[1]);
+                let s = simd.splat_f32s(x0[i]);
+                a00 = simd.mul_add_f32s(s, w0, a00);
+                a01 = simd.mul_add_f32s(s, w1, a01);
+                let s = simd.splat_f32s(x1[i]);
+                a10 = simd.mul_add_f32s(s, w0, a10);
+                a11 = simd.mul_add_f32s(s, w1, a11);
+                let s = simd.splat_f32s(x2[i]);
+                a20 = simd.mul_add_f32s(s, w0, a20);
+                a21 = simd.mul_add_f32s(s, w1, a21);
+                let s = simd.splat_f32s(x3[i]);
+                a30 = simd.mul_add_f32s(s, w0, a30);
+                a31 = simd.mul_add_f32s(s, w1, a31);
             }
-        }
-        for (r, acc) in [a0, a1, a2, a3].iter().enumerate() {
-            out[(r0 + r) * TILE..(r0 + r + 1) * TILE].copy_from_slice(acc);
+            for (r, pair) in [[a00, a01], [a10, a11], [a20, a21], [a30, a31]]
+                .iter()
+                .enumerate()
+            {
+                let at = (r0 + r) * TILE + c0;
+                let (ov, _) = S::as_mut_simd_f32s(&mut out[at..at + block]);
+                ov[..2].copy_from_slice(pair);
+            }
         }
         r0 += ROWS;
     }
-    // Leftover samples one at a time, over the hidden units left by the ReLU.
+    // Leftover samples one at a time, over the hidden units left by the
+    // ReLU, four vectors of columns a pass (the whole tile with AVX-512).
     for r in r0..batch {
         let xr = &x[r * k..(r + 1) * k];
-        let mut a0 = [0.0f32; TILE];
-        for (&s0, wi) in xr.iter().zip(w.chunks_exact(TILE)) {
-            if s0 == 0.0 {
-                continue;
+        for c0 in (0..TILE).step_by(2 * block) {
+            let [mut a0, mut a1, mut a2, mut a3] = [zero; 4];
+            for (&s0, wi) in xr.iter().zip(w.chunks_exact(TILE)) {
+                if s0 == 0.0 {
+                    continue;
+                }
+                let (wv, _) = S::as_simd_f32s(&wi[c0..c0 + 2 * block]);
+                let s = simd.splat_f32s(s0);
+                a0 = simd.mul_add_f32s(s, wv[0], a0);
+                a1 = simd.mul_add_f32s(s, wv[1], a1);
+                a2 = simd.mul_add_f32s(s, wv[2], a2);
+                a3 = simd.mul_add_f32s(s, wv[3], a3);
             }
-            let wi: &[f32; TILE] = wi.try_into().expect("TILE columns");
-            for c in 0..TILE {
-                a0[c] = s0.mul_add(wi[c], a0[c]);
-            }
+            let at = r * TILE + c0;
+            let (ov, _) = S::as_mut_simd_f32s(&mut out[at..at + 2 * block]);
+            ov[..4].copy_from_slice(&[a0, a1, a2, a3]);
         }
-        out[r * TILE..(r + 1) * TILE].copy_from_slice(&a0);
     }
 }
 
@@ -554,6 +585,42 @@ mod tests {
         );
         let (turn, _) = turn_and_stretch(SkeletonCorrectiveForm::Free);
         assert!(turn > 1e-3, "the free form should turn bones: sin {turn}");
+    }
+
+    /// Bit for bit: each entry one fused multiply-add after another in the
+    /// order of the inputs (zeros skipped for the samples past the last
+    /// whole block of `ROWS`, as the kernel does), then the base added.
+    #[test]
+    fn packed_product_sums_in_input_order() {
+        let (k, n, b) = (29, 150, 6);
+        let mut rng = SplitMix64::new(2);
+        let w: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
+        let base: Vec<f32> = (0..n).map(|_| rng.uniform(-5.0, 5.0) as f32).collect();
+        let x: Vec<f32> = (0..b * k)
+            .map(|i| {
+                if i % 4 == 0 {
+                    0.0
+                } else {
+                    rng.uniform(-1.0, 1.0) as f32
+                }
+            })
+            .collect();
+        let got = PackedMatrix::pack(&w, k, n).affine(&x, b, &base);
+        let whole_blocks = b / ROWS * ROWS;
+        for r in 0..b {
+            for c in 0..n {
+                let mut acc = 0.0f32;
+                for i in 0..k {
+                    let s = x[r * k + i];
+                    if r >= whole_blocks && s == 0.0 {
+                        continue;
+                    }
+                    acc = s.mul_add(w[i * n + c], acc);
+                }
+                let want = acc + base[c];
+                assert_eq!(got[r * n + c].to_bits(), want.to_bits(), "[{r}, {c}]");
+            }
+        }
     }
 
     #[test]
