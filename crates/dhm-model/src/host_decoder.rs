@@ -587,18 +587,21 @@ mod tests {
         assert!(turn > 1e-3, "the free form should turn bones: sin {turn}");
     }
 
-    /// Bit for bit: each entry one fused multiply-add after another in the
-    /// order of the inputs (zeros skipped for the samples past the last
-    /// whole block of `ROWS`, as the kernel does), then the base added.
-    #[test]
-    fn packed_product_sums_in_input_order() {
-        let (k, n, b) = (29, 150, 6);
-        let mut rng = SplitMix64::new(2);
+    /// Random `W [K, N]`, base `[N]` and `x [B, K]` (every `zero_every`-th
+    /// input 0, as after a ReLU), and the packed product `x W + base`.
+    fn packed_product_case(
+        k: usize,
+        n: usize,
+        b: usize,
+        seed: u64,
+        zero_every: usize,
+    ) -> (Vec<f32>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let mut rng = SplitMix64::new(seed);
         let w: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
         let base: Vec<f32> = (0..n).map(|_| rng.uniform(-5.0, 5.0) as f32).collect();
         let x: Vec<f32> = (0..b * k)
             .map(|i| {
-                if i % 4 == 0 {
+                if i % zero_every == 0 {
                     0.0
                 } else {
                     rng.uniform(-1.0, 1.0) as f32
@@ -606,6 +609,16 @@ mod tests {
             })
             .collect();
         let got = PackedMatrix::pack(&w, k, n).affine(&x, b, &base);
+        (w, base, x, got)
+    }
+
+    /// Bit for bit: each entry one fused multiply-add after another in the
+    /// order of the inputs (zeros skipped for the samples past the last
+    /// whole block of `ROWS`, as the kernel does), then the base added.
+    #[test]
+    fn packed_product_sums_in_input_order() {
+        let (k, n, b) = (29, 150, 6);
+        let (w, base, x, got) = packed_product_case(k, n, b, 2, 4);
         let whole_blocks = b / ROWS * ROWS;
         for r in 0..b {
             for c in 0..n {
@@ -627,19 +640,7 @@ mod tests {
     fn packed_product_equals_the_plain_loop() {
         // N not a multiple of the tile, B with a remainder, zeros in x.
         let (k, n, b) = (37, 200, 7);
-        let mut rng = SplitMix64::new(1);
-        let w: Vec<f32> = (0..k * n).map(|_| rng.uniform(-1.0, 1.0) as f32).collect();
-        let base: Vec<f32> = (0..n).map(|_| rng.uniform(-5.0, 5.0) as f32).collect();
-        let x: Vec<f32> = (0..b * k)
-            .map(|i| {
-                if i % 3 == 0 {
-                    0.0
-                } else {
-                    rng.uniform(-1.0, 1.0) as f32
-                }
-            })
-            .collect();
-        let got = PackedMatrix::pack(&w, k, n).affine(&x, b, &base);
+        let (w, base, x, got) = packed_product_case(k, n, b, 1, 3);
         for r in 0..b {
             for c in 0..n {
                 let want: f64 = base[c] as f64
